@@ -1,0 +1,33 @@
+# Two commands set everything up on a fresh Debian machine (as root) and run:
+#   make demo   - the main job on the example scene
+#   make test   - the whole test suite
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test setup clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt setup.cfg pyproject.toml
+	@if ! ldconfig -p | grep -q libOSMesa; then \
+		apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libosmesa6; \
+	fi
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r requirements.txt
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/matfuse-usd requests examples/scene.usda
+	$(BIN)/matfuse-usd import-maps examples/materials/bricks --scene examples/scene.usda \
+		--prim /World/Floor --out out/demo
+	@echo "open out/demo/scene.usda in any USD reader"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

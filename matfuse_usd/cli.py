@@ -1,0 +1,74 @@
+"""`matfuse-usd`: thin commands over the package. Exit 0 ok, 1 some request failed, 2 usage error."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _cmd_requests(args) -> int:
+    from .usd.requests import describe, read_requests
+    from .usd.scene import open_scene
+
+    scan = read_requests(open_scene(args.scene), max_resolution=args.max_resolution)
+    for request in scan.requests:
+        print(describe(request))
+    for error in scan.errors:
+        print(f"ERR {error}", file=sys.stderr)
+    print(f"{len(scan.requests)} valid, {len(scan.errors)} invalid request(s)")
+    return EXIT_FAILED if scan.errors else EXIT_OK
+
+
+def _cmd_import_maps(args) -> int:
+    from .usd.import_maps import import_maps
+    from .usd.scene import open_scene
+
+    out = import_maps(open_scene(args.scene), args.maps_dir, args.prim, args.out,
+                      tileable=not args.clamp, texture_format=args.format)
+    for prim, material in out.materials.items():
+        print(f"{prim} -> {material}")
+    print(f"wrote {out.root_layer}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="matfuse-usd", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = commands.add_parser("requests", help="list the material requests of a scene and their errors")
+    p.add_argument("scene")
+    p.add_argument("--max-resolution", type=int, default=2048, help="resolution cap (default 2048)")
+    p.set_defaults(run=_cmd_requests)
+
+    p = commands.add_parser("import-maps", help="bind a material made from a folder of maps")
+    p.add_argument("maps_dir", metavar="MAPS_DIR",
+                   help="folder with diffuse.*, normal.*, roughness.*, specular.*")
+    p.add_argument("--scene", required=True, help="source scene (never written)")
+    p.add_argument("--prim", required=True, help="prim to bind (or Material to fill)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--format", choices=("png8", "png16", "exr"), default="png8", help="texture format")
+    p.add_argument("--clamp", action="store_true", help="clamp textures instead of repeating them")
+    p.set_defaults(run=_cmd_import_maps)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except KeyboardInterrupt:
+        print("matfuse-usd: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # one line per error; the traceback only when asked for
+        if args.debug:
+            traceback.print_exc()
+        print(f"matfuse-usd: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

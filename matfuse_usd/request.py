@@ -1,0 +1,103 @@
+"""`MaterialRequest`: what to generate, validated, independent of USD."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .maps import MAP_NAMES
+
+MAX_PALETTE_COLOURS = 5
+DEFAULT_MAX_RESOLUTION = 2048
+
+
+class RequestError(ValueError):
+    """An invalid request; `str()` is one line naming the file, the prim and the attribute."""
+
+    def __init__(self, message: str, *, file: str = "", prim: str = "", attribute: str = ""):
+        self.file, self.prim, self.attribute, self.reason = file, prim, attribute, message
+        where = ": ".join(part for part in (file, prim, attribute) if part)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+@dataclass(frozen=True)
+class MaterialRequest:
+    """One material to generate, or to edit.
+
+    Paths are absolute files on disk. `palette` colours are sRGB-encoded in [0, 1], as the
+    model sees them. `edit_maps` names the maps to regenerate from `edit_source_maps`;
+    `edit_mask` restricts regeneration to its white pixels.
+    """
+
+    prompt: str = ""
+    palette: tuple[tuple[float, float, float], ...] = ()
+    sketch: str | None = None
+    image: str | None = None
+    seed: int = 0
+    resolution: int = 256
+    steps: int = 50
+    guidance_scale: float = 5.0
+    tileable: bool = True
+    model: str = "default"
+    edit_maps: tuple[str, ...] = ()
+    edit_mask: str | None = None
+    edit_source_maps: dict[str, str] = field(default_factory=dict)
+    # Where the request came from (USD side); not part of what is generated.
+    prim_path: str = field(default="", compare=False)
+    target: str = field(default="geometry", compare=False)  # "geometry" (bind) or "material" (fill)
+    edit_source: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self, max_resolution: int | None = None) -> None:
+        """Raises RequestError; `max_resolution` is the caller's cap (None: no cap)."""
+        def fail(attribute, message):
+            raise RequestError(message, prim=self.prim_path, attribute=attribute)
+
+        if len(self.palette) > MAX_PALETTE_COLOURS:
+            fail("matfuse:palette", f"{len(self.palette)} colours given, at most {MAX_PALETTE_COLOURS}")
+        for colour in self.palette:
+            if len(colour) != 3 or not all(0.0 <= c <= 1.0 for c in colour):
+                fail("matfuse:palette", f"colour {tuple(colour)} is outside [0, 1]")
+        if self.resolution <= 0 or self.resolution % 8:
+            fail("matfuse:resolution", f"{self.resolution} is not a positive multiple of 8")
+        if max_resolution is not None and self.resolution > max_resolution:
+            fail("matfuse:resolution", f"{self.resolution} is above the cap of {max_resolution}")
+        if self.steps < 1 or self.steps > 1000:
+            fail("matfuse:steps", f"{self.steps} is not between 1 and 1000")
+        if self.guidance_scale < 0:
+            fail("matfuse:guidanceScale", f"{self.guidance_scale} is negative")
+        unknown = [m for m in self.edit_maps if m not in MAP_NAMES]
+        if unknown:
+            fail("matfuse:edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")
+        if self.edit_maps:
+            kept = [m for m in MAP_NAMES if m not in self.edit_source_maps]
+            if kept:
+                fail("matfuse:edit:source", f"the source material has no {kept[0]} texture to edit")
+        for attribute, path in (("matfuse:sketch", self.sketch), ("matfuse:image", self.image),
+                                ("matfuse:edit:mask", self.edit_mask)):
+            if path is not None and not Path(path).is_file():
+                fail(attribute, f"file not found: {path}")
+
+    @property
+    def is_edit(self) -> bool:
+        return bool(self.edit_maps)
+
+    def content_hash(self) -> str:
+        """sha256 over what determines the generated maps: the conditions, the files' bytes, the options."""
+        fields = asdict(self)
+        for name in ("prim_path", "target", "edit_source"):
+            fields.pop(name)
+        for name in ("sketch", "image", "edit_mask"):
+            if fields[name]:
+                fields[name] = _file_digest(fields[name])
+        fields["edit_source_maps"] = {k: _file_digest(v) for k, v in sorted(self.edit_source_maps.items())}
+        blob = json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+
+def _file_digest(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

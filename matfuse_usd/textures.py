@@ -1,0 +1,120 @@
+"""Texture files through OpenImageIO: read any format it reads, write PNG / EXR atomically.
+
+Values are taken as stored (an 8-bit sRGB PNG gives its encoded values / 255); colour
+decoding belongs to whoever interprets the map, as USD's `sourceColorSpace` says.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from .maps import MAP_NAMES, MaterialMaps
+
+READ_EXTENSIONS = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".tga", ".bmp", ".hdr")
+WRITE_FORMATS = {"png8": ("png", "uint8"), "png16": ("png", "uint16"), "exr": ("exr", "half")}
+
+
+class TextureError(Exception):
+    """A texture that cannot be read or written; the message names the file."""
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, C) float32; 8/16-bit files scaled to [0, 1], float files as stored."""
+    path = str(path)
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise TextureError(f"{path}: cannot read image: {oiio.geterror() or 'unknown format'}")
+    try:
+        pixels = inp.read_image(0, 0, 0, inp.spec().nchannels, "float")
+        if pixels is None:
+            raise TextureError(f"{path}: cannot read image: {inp.geterror()}")
+    finally:
+        inp.close()
+    pixels = np.asarray(pixels, dtype=np.float32)
+    return pixels[..., None] if pixels.ndim == 2 else pixels
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) from the header alone."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise TextureError(f"{path}: cannot read image: {oiio.geterror() or 'unknown format'}")
+    spec = inp.spec()
+    inp.close()
+    return spec.width, spec.height
+
+
+def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8") -> Path:
+    """Write (H, W, C) float pixels; the file appears complete or not at all."""
+    ext, dtype = WRITE_FORMATS[fmt]
+    path = Path(path)
+    if path.suffix.lower() != f".{ext}":
+        raise TextureError(f"{path}: a {fmt} texture needs the .{ext} extension")
+    pixels = np.asarray(pixels, dtype=np.float32)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    if ext == "png":
+        pixels = np.clip(pixels, 0.0, 1.0)
+    height, width, channels = pixels.shape
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Keep the real extension last so OpenImageIO picks the right writer for the temp file.
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None:
+        raise TextureError(f"{path}: no writer: {oiio.geterror()}")
+    spec = oiio.ImageSpec(width, height, channels, dtype)
+    if ext == "exr":
+        spec.attribute("compression", "zip")
+    try:
+        if not out.open(str(tmp), spec) or not out.write_image(pixels):
+            raise TextureError(f"{path}: cannot write image: {out.geterror()}")
+        out.close()
+        os.replace(tmp, path)
+    except BaseException:
+        out.close()
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def find_map_files(folder: str | os.PathLike) -> dict[str, Path]:
+    """The `diffuse.*`, `normal.*`, `roughness.*`, `specular.*` files of a material folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise TextureError(f"{folder}: not a folder of material maps")
+    found = {}
+    for name in MAP_NAMES:
+        matches = sorted(p for p in folder.iterdir()
+                         if p.stem.lower() == name and p.suffix.lower() in READ_EXTENSIONS)
+        if not matches:
+            raise TextureError(f"{folder}: no {name} map (expected {name}.png, .jpg, .exr or .tif)")
+        found[name] = matches[0]
+    return found
+
+
+def read_maps(folder_or_files) -> MaterialMaps:
+    """Maps from a material folder, or from a {map name: path} dict."""
+    files = folder_or_files if isinstance(folder_or_files, dict) else find_map_files(folder_or_files)
+    arrays = {name: read_image(files[name]) for name in MAP_NAMES}
+    for name, arr in arrays.items():
+        if arr.shape[2] == 4:  # drop alpha
+            arrays[name] = arr[..., :3]
+    try:
+        return MaterialMaps(**arrays)
+    except ValueError as err:
+        raise TextureError(f"{Path(files['diffuse']).parent}: {err}") from None
+
+
+def map_file_name(stem: str, map_name: str, fmt: str = "png8") -> str:
+    """Deterministic texture file name for one map of one material."""
+    return f"{stem}_{map_name}.{WRITE_FORMATS[fmt][0]}"
+
+
+def write_maps(maps: MaterialMaps, folder: str | os.PathLike, stem: str, fmt: str = "png8") -> dict[str, Path]:
+    """Write the four maps; returns {map name: path}. Roughness stays one channel."""
+    return {name: write_image(Path(folder) / map_file_name(stem, name, fmt), arr, fmt)
+            for name, arr in maps.items()}

@@ -1,0 +1,1 @@
+"""USD side: schema, request reading, material writing. Never imported by the model."""

@@ -1,0 +1,37 @@
+"""`import-maps`: bind a material made from an existing map folder (MatFuse / MatSynth layout)."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from pxr import Usd, UsdGeom, UsdShade
+
+from ..request import MaterialRequest, RequestError
+from ..textures import find_map_files, read_maps
+from .writer import GeneratedMaterial, OutputPaths, write_output
+
+
+def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir: str | Path,
+                tileable: bool = True, texture_format: str = "png8") -> OutputPaths:
+    prim = stage.GetPrimAtPath(prim_path)
+    source = stage.GetRootLayer().realPath
+    if not prim:
+        raise RequestError("no such prim in the composed scene", file=source, prim=prim_path)
+    if prim.IsInstanceProxy():
+        raise RequestError("the prim is inside an instance, where nothing can be authored",
+                           file=source, prim=prim_path)
+    if prim.IsA(UsdShade.Material):
+        target = "material"
+    elif prim.IsA(UsdGeom.Imageable) or prim.IsA(UsdGeom.Subset):
+        target = "geometry"
+    else:
+        raise RequestError(f"cannot bind a material to a {prim.GetTypeName() or 'typeless prim'}",
+                           file=source, prim=prim_path)
+    files = find_map_files(maps_dir)
+    maps = read_maps(files)
+    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in files.values())).hexdigest()
+    request = MaterialRequest(prim_path=str(prim.GetPath()), target=target, tileable=tileable,
+                              resolution=maps.resolution[0] // 8 * 8 or 8)
+    provenance = {"model": "import-maps", "source": str(Path(maps_dir).resolve()), "requestHash": digest}
+    return write_output(stage, out_dir, [GeneratedMaterial(request, maps, provenance)], texture_format)

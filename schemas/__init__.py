@@ -1,0 +1,1 @@
+"""The codeless MatFuseRequestAPI USD schema plug-in (installed as matfuse_usd.schemas)."""
