@@ -149,10 +149,23 @@ def _bind(stage: Usd.Stage, prim_path: str, material: UsdShade.Material) -> None
         raise RequestError("cannot bind inside an instance: put the request on the instance's root "
                            "prim or make that prim non-instanceable", prim=prim_path)
     if prim.IsA(UsdGeom.Subset):
-        subset = UsdGeom.Subset(prim)
-        if subset.GetFamilyNameAttr().Get() != UsdShade.Tokens.materialBind:
-            subset.GetFamilyNameAttr().Set(UsdShade.Tokens.materialBind)
+        _join_material_bind_family(UsdGeom.Subset(prim))
     UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
+
+
+def _join_material_bind_family(subset: UsdGeom.Subset) -> None:
+    """Only subsets of the `materialBind` family take bindings; a family of faces that do not
+    overlap is declared `nonOverlapping`, as USD's validators ask."""
+    if subset.GetFamilyNameAttr().Get() == UsdShade.Tokens.materialBind:
+        return
+    subset.GetFamilyNameAttr().Set(UsdShade.Tokens.materialBind)
+    geom = UsdGeom.Imageable(subset.GetPrim().GetParent())
+    binding = UsdShade.MaterialBindingAPI(geom.GetPrim())
+    if binding.GetMaterialBindSubsetsFamilyType() == UsdGeom.Tokens.unrestricted:
+        element = subset.GetElementTypeAttr().Get()
+        valid, _ = UsdGeom.Subset.ValidateFamily(geom, element, UsdShade.Tokens.materialBind)
+        if valid:
+            binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.nonOverlapping)
 
 
 class _MaterialNames:

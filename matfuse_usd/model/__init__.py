@@ -1,0 +1,1 @@
+"""The MatFuse model: VQ compression, conditions, diffusion UNet, sampling. Never imports pxr."""

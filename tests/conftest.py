@@ -1,0 +1,24 @@
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+import matfuse_usd  # noqa: F401  (registers the schema before any stage opens)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("MATFUSE_SHARED", REPO.parent / "shared"))
+FIXTURES = SHARED / "fixtures"
+USD_WG = FIXTURES / "usd-wg"
+EXAMPLES = REPO / "examples"
+TEAPOT = USD_WG / "full_assets" / "Teapot" / "Teapot.usd"
+VEHICLES = USD_WG / "full_assets" / "Vehicles" / "USD_Mini_Car_Kit" / "assets" / "vehicles" / "vehicleVariants.usda"
+TEXCOORD = USD_WG / "test_assets" / "TextureCoordinateTest" / "TextureCoordinateTest.usda"
+
+
+@pytest.fixture
+def example_scene(tmp_path) -> Path:
+    """A private copy of the examples folder (scene, request files, material folders)."""
+    dst = tmp_path / "examples"
+    shutil.copytree(EXAMPLES, dst, ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    return dst / "scene.usda"

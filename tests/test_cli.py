@@ -1,0 +1,61 @@
+import subprocess
+import sys
+
+from pxr import Usd, UsdShade
+
+from .conftest import EXAMPLES
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd)
+
+
+def test_help_on_every_command():
+    for command in ([], ["requests"], ["import-maps"]):
+        out = run(*command, "--help")
+        assert out.returncode == 0 and "usage: matfuse-usd" in out.stdout
+
+
+def test_usage_error_exits_2():
+    assert run("import-maps", "x").returncode == 2
+    assert run("no-such-command").returncode == 2
+
+
+def test_requests_lists_and_exit_codes(example_scene, tmp_path):
+    out = run("requests", example_scene)
+    assert out.returncode == 0, out.stderr
+    assert "/World/Floor" in out.stdout and "5 valid, 0 invalid" in out.stdout
+    bad = tmp_path / "bad.usda"
+    bad.write_text('#usda 1.0\n\ndef Mesh "Box"\n{\n    int matfuse:resolution = 13\n}\n\n'
+                   'def Mesh "Good"\n{\n    string matfuse:prompt = "granite"\n}\n')
+    out = run("requests", bad)
+    assert out.returncode == 1
+    assert "1 valid, 1 invalid" in out.stdout
+    (line,) = out.stderr.strip().splitlines()
+    assert str(bad) in line and "/Box" in line and "matfuse:resolution" in line
+
+
+def test_import_maps_cli(example_scene, tmp_path):
+    out = run("import-maps", EXAMPLES / "materials" / "bricks", "--scene", example_scene,
+              "--prim", "/World/Crate", "--out", tmp_path / "out")
+    assert out.returncode == 0, out.stderr
+    stage = Usd.Stage.Open(str(tmp_path / "out" / "scene.usda"))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Crate")).ComputeBoundMaterial()
+    assert material.GetPath() == "/World/Looks/Crate"
+
+
+def test_errors_are_one_line_without_traceback(example_scene, tmp_path):
+    out = run("import-maps", tmp_path, "--scene", example_scene, "--prim", "/World/Crate", "--out", tmp_path / "o")
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    (line,) = out.stderr.strip().splitlines()
+    assert "no diffuse map" in line and str(tmp_path) in line
+    out = run("import-maps", EXAMPLES / "materials" / "bricks", "--scene", example_scene, "--prim", "/World/Nope",
+              "--out", tmp_path / "o")
+    assert out.returncode == 1 and "/World/Nope" in out.stderr and "no such prim" in out.stderr
+    notusd = tmp_path / "notusd.usda"
+    notusd.write_text("this is not usd")
+    out = run("requests", notusd)
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1 and "notusd.usda" in out.stderr
+    out = run("--debug", "requests", notusd)
+    assert "Traceback" in out.stderr

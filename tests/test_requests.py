@@ -1,0 +1,207 @@
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+from matfuse_usd.request import MaterialRequest, RequestError
+from matfuse_usd.textures import write_image
+from matfuse_usd.usd.requests import read_requests
+
+from .conftest import EXAMPLES
+
+
+def scene_with(tmp_path, author, name="scene.usda", apply_schema=True):
+    """A saved scene with /World/Box (Mesh) and /World/Looks/Mat (Material); `author(stage, box)` adds to it."""
+    path = tmp_path / name
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    box = UsdGeom.Mesh.Define(stage, "/World/Box").GetPrim()
+    UsdShade.Material.Define(stage, "/World/Looks/Mat")
+    if apply_schema:
+        box.ApplyAPI("MatFuseRequestAPI")
+    author(stage, box)
+    stage.GetRootLayer().Save()
+    return Usd.Stage.Open(str(path)), path
+
+
+def set_attr(prim, name, type_name, value):
+    prim.CreateAttribute(f"matfuse:{name}", type_name).Set(value)
+
+
+def one_error(tmp_path, author, apply_schema=True):
+    stage, path = scene_with(tmp_path, author, apply_schema=apply_schema)
+    scan = read_requests(stage)
+    assert not scan.requests and len(scan.errors) == 1
+    err = scan.errors[0]
+    assert str(path) in str(err) and "/World/Box" in str(err) and "\n" not in str(err)
+    return err
+
+
+def test_example_scene_requests():
+    scan = read_requests(Usd.Stage.Open(str(EXAMPLES / "scene.usda")))
+    assert not scan.errors
+    by_prim = {r.prim_path: r for r in scan.requests}
+    assert set(by_prim) == {"/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Pillar"}
+    assert by_prim["/World/Floor"].prompt == "worn red bricks with grey mortar" and by_prim["/World/Floor"].seed == 7
+    assert by_prim["/World/Panel"].sketch.endswith("requests/sketch.png")
+    assert by_prim["/World/Plinth"].image.endswith("requests/reference.png")
+    edit = by_prim["/World/Pillar"]
+    assert edit.is_edit and edit.edit_maps == ("diffuse",) and edit.edit_source == "/World/Looks/Stone"
+    assert set(edit.edit_source_maps) == {"diffuse", "normal", "roughness", "specular"}
+    assert edit.edit_mask.endswith("requests/mask.png")
+    # Defaults from the schema where nothing is authored.
+    assert by_prim["/World/Crate"].resolution == 256 and by_prim["/World/Crate"].steps == 50
+    assert by_prim["/World/Crate"].guidance_scale == 5.0 and by_prim["/World/Crate"].tileable
+
+
+def test_palette_linear_is_converted_to_srgb_and_hex_accepted(tmp_path):
+    def author(stage, box):
+        set_attr(box, "palette", Sdf.ValueTypeNames.Color3fArray, [(0.214041, 0.0, 1.0)])
+        set_attr(box, "palette:hex", Sdf.ValueTypeNames.StringArray, ["#ff8000"])
+    stage, _ = scene_with(tmp_path, author)
+    (req,) = read_requests(stage).requests
+    np.testing.assert_allclose(req.palette[0], (0.5, 0.0, 1.0), atol=1e-4)
+    np.testing.assert_allclose(req.palette[1], (1.0, 128 / 255, 0.0), atol=1e-6)
+
+
+def test_palette_colour_space_metadata_is_honoured(tmp_path):
+    def author(stage, box):
+        attr = box.CreateAttribute("matfuse:palette", Sdf.ValueTypeNames.Color3fArray)
+        attr.Set([(0.5, 0.25, 0.125)])
+        attr.SetColorSpace("srgb_rec709_scene")
+    stage, _ = scene_with(tmp_path, author)
+    (req,) = read_requests(stage).requests
+    np.testing.assert_allclose(req.palette[0], (0.5, 0.25, 0.125), atol=1e-6)
+
+
+def test_plain_attributes_without_the_schema_are_requests(tmp_path):
+    """A DCC without the plug-in authors plain namespaced attributes."""
+    stage, _ = scene_with(tmp_path, lambda s, b: set_attr(b, "prompt", Sdf.ValueTypeNames.String, "rust"),
+                          apply_schema=False)
+    (req,) = read_requests(stage).requests
+    assert req.prompt == "rust" and req.resolution == 256
+
+
+def test_request_on_material_means_fill(tmp_path):
+    def author(stage, box):
+        box.RemoveAPI("MatFuseRequestAPI")
+        set_attr(stage.GetPrimAtPath("/World/Looks/Mat"), "prompt", Sdf.ValueTypeNames.String, "marble")
+    stage, _ = scene_with(tmp_path, author)
+    (req,) = read_requests(stage).requests
+    assert req.target == "material" and req.prim_path == "/World/Looks/Mat"
+
+
+def test_missing_sketch(tmp_path):
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "sketch", Sdf.ValueTypeNames.Asset, "./nope.png"))
+    assert err.attribute == "matfuse:sketch" and "file not found: ./nope.png" in str(err)
+
+
+def test_unreadable_sketch(tmp_path):
+    (tmp_path / "bad.png").write_bytes(b"\x89PNG garbage")
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "sketch", Sdf.ValueTypeNames.Asset, "./bad.png"))
+    assert err.attribute == "matfuse:sketch" and "unreadable image ./bad.png" in str(err)
+
+
+def test_too_many_palette_colours(tmp_path):
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "palette", Sdf.ValueTypeNames.Color3fArray, [(0.1,) * 3] * 6))
+    assert err.attribute == "matfuse:palette" and "6 colours given, at most 5" in str(err)
+
+
+def test_palette_out_of_range(tmp_path):
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "palette", Sdf.ValueTypeNames.Color3fArray, [(1.5, 0, 0)]))
+    assert err.attribute == "matfuse:palette" and "outside [0, 1]" in str(err)
+
+
+def test_bad_hex_colour(tmp_path):
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "palette:hex", Sdf.ValueTypeNames.StringArray, ["#12345"]))
+    assert err.attribute == "matfuse:palette:hex" and "#rrggbb" in str(err)
+
+
+def test_resolution_not_multiple_of_8(tmp_path):
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "resolution", Sdf.ValueTypeNames.Int, 250))
+    assert err.attribute == "matfuse:resolution" and "multiple of 8" in str(err)
+
+
+def test_resolution_above_cap(tmp_path):
+    stage, _ = scene_with(tmp_path, lambda s, b: set_attr(b, "resolution", Sdf.ValueTypeNames.Int, 1024))
+    (err,) = read_requests(stage, max_resolution=512).errors
+    assert err.attribute == "matfuse:resolution" and "above the cap of 512" in str(err)
+    assert read_requests(stage, max_resolution=2048).requests
+
+
+def test_unknown_edit_map(tmp_path):
+    def author(stage, box):
+        set_attr(box, "edit:maps", Sdf.ValueTypeNames.TokenArray, ["albedo"])
+        box.CreateRelationship("matfuse:edit:source").SetTargets(["/World/Looks/Mat"])
+    err = one_error(tmp_path, author)
+    assert err.attribute == "matfuse:edit:maps" and "unknown map 'albedo'" in str(err)
+
+
+def test_edit_source_not_a_material(tmp_path):
+    def author(stage, box):
+        set_attr(box, "edit:maps", Sdf.ValueTypeNames.TokenArray, ["diffuse"])
+        box.CreateRelationship("matfuse:edit:source").SetTargets(["/World"])
+    err = one_error(tmp_path, author)
+    assert err.attribute == "matfuse:edit:source" and "/World is not a Material (Xform)" in str(err)
+
+
+def test_edit_source_without_textures(tmp_path):
+    def author(stage, box):
+        set_attr(box, "edit:maps", Sdf.ValueTypeNames.TokenArray, ["diffuse"])
+        box.CreateRelationship("matfuse:edit:source").SetTargets(["/World/Looks/Mat"])
+    err = one_error(tmp_path, author)
+    assert err.attribute == "matfuse:edit:source" and "no diffuse texture" in str(err)
+
+
+def test_wrong_value_type(tmp_path):
+    """Without the plug-in nothing stops a DCC from authoring the wrong type."""
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "seed", Sdf.ValueTypeNames.String, "seven"),
+                    apply_schema=False)
+    assert err.attribute == "matfuse:seed" and "expected a number" in str(err)
+
+
+def test_error_names_the_layer_that_authored_it(tmp_path):
+    """An opinion from a sublayer is reported against that sublayer's file."""
+    sub = Sdf.Layer.CreateNew(str(tmp_path / "requests.usda"))
+    spec = Sdf.CreatePrimInLayer(sub, "/World/Box")
+    spec.specifier = Sdf.SpecifierOver
+    Sdf.AttributeSpec(spec, "matfuse:resolution", Sdf.ValueTypeNames.Int).default = 100
+    sub.Save()
+    stage, path = scene_with(tmp_path, lambda s, b: s.GetRootLayer().subLayerPaths.append("./requests.usda"))
+    (err,) = read_requests(stage).errors
+    assert str(tmp_path / "requests.usda") in str(err)
+
+
+def test_one_bad_request_does_not_stop_the_others(tmp_path):
+    def author(stage, box):
+        set_attr(box, "resolution", Sdf.ValueTypeNames.Int, 7)
+        other = UsdGeom.Mesh.Define(stage, "/World/Other").GetPrim()
+        set_attr(other, "prompt", Sdf.ValueTypeNames.String, "granite")
+    stage, _ = scene_with(tmp_path, author)
+    scan = read_requests(stage)
+    assert [r.prim_path for r in scan.requests] == ["/World/Other"] and len(scan.errors) == 1
+
+
+def test_request_inside_an_instance_is_an_error(tmp_path):
+    proto = tmp_path / "asset.usda"
+    layer = Usd.Stage.CreateNew(str(proto))
+    layer.SetDefaultPrim(UsdGeom.Xform.Define(layer, "/Asset").GetPrim())
+    set_attr(UsdGeom.Mesh.Define(layer, "/Asset/Geo").GetPrim(), "prompt", Sdf.ValueTypeNames.String, "tin")
+    layer.GetRootLayer().Save()
+
+    def author(stage, box):
+        box.RemoveAPI("MatFuseRequestAPI")
+        inst = stage.DefinePrim("/World/Instance")
+        inst.GetReferences().AddReference("./asset.usda")
+        inst.SetInstanceable(True)
+    stage, _ = scene_with(tmp_path, author)
+    (err,) = read_requests(stage).errors
+    assert "/World/Instance/Geo" in str(err) and "inside an instance" in str(err)
+
+
+def test_material_request_validates_directly():
+    with pytest.raises(RequestError, match="multiple of 8"):
+        MaterialRequest(resolution=12, prim_path="/A")
+    a = MaterialRequest(prompt="x", prim_path="/A")
+    b = MaterialRequest(prompt="x", prim_path="/B")
+    assert a.content_hash() == b.content_hash()  # where it sits does not change what is generated
+    assert a.content_hash() != MaterialRequest(prompt="x", seed=1).content_hash()

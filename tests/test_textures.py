@@ -1,0 +1,63 @@
+import os
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from matfuse_usd.maps import MAP_NAMES
+from matfuse_usd.textures import TextureError, find_map_files, read_image, read_maps, write_image, write_maps
+
+from .test_maps import random_maps
+
+
+@pytest.mark.parametrize("fmt,ext,tol", [("png8", "png", 0.5 / 255 + 1e-6), ("png16", "png", 0.5 / 65535 + 1e-6),
+                                         ("exr", "exr", 1e-3)])
+def test_round_trip_every_format(tmp_path, fmt, ext, tol):
+    maps = random_maps(np.random.default_rng(1), 32)
+    files = write_maps(maps, tmp_path, "mat", fmt)
+    assert sorted(files) == sorted(MAP_NAMES)
+    assert files["roughness"].name == f"mat_roughness.{ext}"
+    assert read_image(files["roughness"]).shape == (32, 32, 1)  # grey stays one channel
+    back = read_maps(files)
+    for name, arr in maps.items():
+        np.testing.assert_allclose(getattr(back, name), arr, atol=tol)
+    spec = oiio.ImageInput.open(str(files["diffuse"])).spec()
+    assert spec.format == {"png8": oiio.UINT8, "png16": oiio.UINT16, "exr": oiio.HALF}[fmt]
+
+
+@pytest.mark.parametrize("ext", ["jpg", "tif"])
+def test_reads_other_formats(tmp_path, ext):
+    pixels = np.tile(np.linspace(0, 1, 16, dtype=np.float32)[None, :, None], (16, 1, 3))
+    path = tmp_path / f"ramp.{ext}"
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(16, 16, 3, "uint8"))
+    out.write_image(pixels)
+    out.close()
+    np.testing.assert_allclose(read_image(path), pixels, atol=0.03 if ext == "jpg" else 0.5 / 255 + 1e-6)
+
+
+def test_write_is_atomic_and_leaves_no_temporaries(tmp_path):
+    target = tmp_path / "a.png"
+    write_image(target, np.zeros((8, 8, 3)))
+    before = target.read_bytes()
+    with pytest.raises(Exception):
+        write_image(target, np.zeros((8, 8, 7, 2)))  # not an image: fails before the rename
+    assert target.read_bytes() == before
+    assert os.listdir(tmp_path) == ["a.png"]
+
+
+def test_unreadable_and_missing_maps_name_the_file(tmp_path):
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"not a png")
+    with pytest.raises(TextureError, match="broken.png"):
+        read_image(bad)
+    write_image(tmp_path / "diffuse.png", np.zeros((8, 8, 3)))
+    with pytest.raises(TextureError, match="no normal map"):
+        find_map_files(tmp_path)
+
+
+def test_maps_of_different_sizes_are_refused(tmp_path):
+    for name in MAP_NAMES:
+        write_image(tmp_path / f"{name}.png", np.zeros((16 if name == "normal" else 8,) * 2 + (3,)))
+    with pytest.raises(TextureError, match="one resolution"):
+        read_maps(tmp_path)
