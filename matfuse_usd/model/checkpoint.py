@@ -1,0 +1,212 @@
+"""Model folders (`config.json` + `model.safetensors`) and conversion of official checkpoints.
+
+Pickled checkpoints are never allowed to run code: they are read with torch's weights-only
+unpickler, and any other object a Lightning checkpoint carries (callbacks, hyper-parameters)
+becomes an inert placeholder that records its arguments and is never called.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import torch
+from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, convert_ldm_vae_checkpoint
+from safetensors.torch import load_file, save_file
+
+from .config import MAPS, MatFuseConfig
+from .matfuse import MatFuseModel
+
+CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
+# Frozen hub towers inside official checkpoints: CLIP comes from its own local folder instead.
+_FROZEN_PREFIXES = ("cond_stage_model.image_embed.", "cond_stage_model.text_embed.")
+_TRAINING_ONLY_PREFIXES = ("loss.", "model_ema.")
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+# --- model folders --------------------------------------------------------------------------
+def save_pretrained(model: MatFuseModel, folder: str | os.PathLike, dtype: torch.dtype | None = None) -> Path:
+    """Writes config.json and model.safetensors atomically (temp names, then rename)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    state = {k: (v.to(dtype) if dtype is not None and v.is_floating_point() else v).detach().contiguous().cpu()
+             for k, v in model.state_dict().items()}
+    tmp_weights, tmp_config = folder / f".{WEIGHTS_NAME}.tmp", folder / f".{CONFIG_NAME}.tmp"
+    save_file(state, str(tmp_weights), metadata={"format": "pt", "name": model.config.name})
+    model.config.save(tmp_config)
+    os.replace(tmp_weights, folder / WEIGHTS_NAME)
+    os.replace(tmp_config, folder / CONFIG_NAME)
+    return folder
+
+
+def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
+    folder = Path(folder)
+    for name in (CONFIG_NAME, WEIGHTS_NAME):
+        if not (folder / name).is_file():
+            raise CheckpointError(f"{folder}: not a model folder (no {name})")
+    try:
+        config = MatFuseConfig.load(folder / CONFIG_NAME)
+    except (ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{folder / CONFIG_NAME}: {err}") from None
+    model = MatFuseModel(config, clip_dir=clip_dir)
+    load_state(model, load_file(str(folder / WEIGHTS_NAME)), source=str(folder / WEIGHTS_NAME))
+    return model.eval()
+
+
+def load_state(model: MatFuseModel, state: dict, source: str) -> None:
+    """Strict load with a clear error listing missing / unexpected keys and shape mismatches."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs config {tuple(own[k].shape)}"
+              for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing keys ({_few(missing)})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected keys ({_few(unexpected)})")
+        if shapes:
+            parts.append(f"{len(shapes)} shape mismatches ({_few(shapes)}): the config does not match the weights")
+        raise CheckpointError(f"{source}: " + "; ".join(parts))
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
+
+
+def _few(items: list[str], n: int = 5) -> str:
+    return ", ".join(items[:n]) + (f", ... {len(items) - n} more" if len(items) > n else "")
+
+
+# --- reading pickled checkpoints safely -----------------------------------------------------
+class InertObject:
+    """Stands in for any non-tensor object of a checkpoint; nothing of the original is run."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+    def __setstate__(self, state):
+        self.state = state
+
+    def __repr__(self):
+        return f"<inert {type(self).__qualname__}>"
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """The state dict of a `.ckpt` / `.pt` / `.safetensors` file, without running pickled code."""
+    path = Path(path)
+    if path.suffix == ".safetensors":
+        return load_file(str(path))
+    placeholders: list[tuple[type, str]] = []
+    for _ in range(256):
+        try:
+            with torch.serialization.safe_globals(placeholders):
+                data = torch.load(str(path), map_location="cpu", weights_only=True)
+            break
+        except Exception as err:  # an object beyond tensors: allow an inert stand-in under its name
+            found = re.search(r"GLOBAL (\S+) was not an allowed global", str(err))
+            if not found:
+                raise CheckpointError(f"{path}: cannot read checkpoint safely: {str(err).splitlines()[0]}") from None
+            name = found.group(1)
+            placeholders.append((type(name.rsplit(".", 1)[-1], (InertObject,), {"__qualname__": name}), name))
+    else:
+        raise CheckpointError(f"{path}: too many non-tensor objects in the checkpoint")
+    state = data.get("state_dict", data) if isinstance(data, dict) else None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: no state_dict in the checkpoint")
+    odd = sorted(k for k, v in state.items() if not isinstance(v, torch.Tensor))
+    if odd:
+        raise CheckpointError(f"{path}: the state dict holds non-tensor entries, refused: {_few(odd)}")
+    return state
+
+
+# --- official Lightning checkpoint -> our model ---------------------------------------------
+def convert_official(state: dict, config: MatFuseConfig, use_ema: bool = True) -> dict:
+    """Official `LatentDiffusion` state dict -> this package's `MatFuseModel` state dict."""
+    state = dict(state)
+    if use_ema:
+        state = _with_ema_unet(state)
+    model_keys = MatFuseModel(config).state_dict().keys() if config.conditions.prompt_encoder == "offline" else None
+    out = {}
+
+    # VQ: diffusers' converter handles one LDM encoder + decoder; run it once per map encoder.
+    levels = len(config.vq.ch_mult)
+    vae_config = {"down_block_types": ["DownEncoderBlock2D"] * levels, "up_block_types": ["UpDecoderBlock2D"] * levels}
+    decoder = {"decoder." + k[len("first_stage_model.decoder."):]: v
+               for k, v in state.items() if k.startswith("first_stage_model.decoder.")}
+    for i in range(MAPS):
+        prefix = f"first_stage_model.encoder_{i}."
+        encoder = {"encoder." + k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+        if not encoder:
+            raise CheckpointError(f"no {prefix}* keys: not a MatFuse multi-encoder checkpoint")
+        converted = convert_ldm_vae_checkpoint({**encoder, **decoder}, vae_config)
+        for k, v in converted.items():
+            if k.startswith("encoder."):
+                out[f"vq.encoders.{i}.{k[len('encoder.'):]}"] = v
+            elif k.startswith("decoder.") and i == 0:
+                out[f"vq.{k}"] = v
+        for kind in ("weight", "bias"):
+            out[f"vq.quant_convs.{i}.{kind}"] = state[f"first_stage_model.quant_conv_{i}.{kind}"]
+        out[f"vq.codebooks.{i}.embedding.weight"] = state[f"first_stage_model.quantize_{i}.embedding.weight"]
+    for kind in ("weight", "bias"):
+        out[f"vq.post_quant_conv.{kind}"] = state[f"first_stage_model.post_quant_conv.{kind}"]
+
+    # UNet: diffusers' own LDM converter, with the config our builder gives.
+    from .matfuse import build_unet
+    unet_config = build_unet(config.unet).config
+    for k, v in convert_ldm_unet_checkpoint(state, unet_config).items():
+        out[f"unet.{k}"] = v
+
+    for k, v in state.items():
+        for ours, theirs in (("palette_encoder.", "cond_stage_model.palette_encoder."),
+                             ("sketch_encoder.", "cond_stage_model.sketch_encoder.")):
+            if k.startswith(theirs):
+                out[ours + k[len(theirs):]] = v
+    out["alphas_cumprod"] = state["alphas_cumprod"]
+
+    if model_keys is not None:  # offline towers are ours: keep a fresh init for what the checkpoint lacks
+        fresh = MatFuseModel(config).state_dict()
+        for k in model_keys:
+            if k.startswith("prompts.") and k not in out:
+                out[k] = fresh[k]
+    _check_consumed(state, out)
+    return out
+
+
+def _with_ema_unet(state: dict) -> dict:
+    """Replace the UNet weights by their EMA copies when the checkpoint holds them."""
+    ema = {k: v for k, v in state.items() if k.startswith("model_ema.") and k not in
+           ("model_ema.decay", "model_ema.num_updates")}
+    if not ema:
+        return state
+    unet_keys = [k for k in state if k.startswith("model.diffusion_model.")]
+    flat = {k: "model_ema." + "".join(k.split(".")[1:]) for k in unet_keys}
+    lacking = [k for k, e in flat.items() if e not in ema]
+    if lacking:
+        raise CheckpointError(f"the checkpoint's EMA weights lack {len(lacking)} UNet keys ({_few(lacking)}); "
+                              f"convert with the raw weights instead")
+    return {**state, **{k: ema[e] for k, e in flat.items()}}
+
+
+def _check_consumed(state: dict, out: dict) -> None:
+    """Every official key must be used, known to be training-only, or a frozen hub tower."""
+    consumed_prefixes = ("first_stage_model.", "model.diffusion_model.", "cond_stage_model.palette_encoder.",
+                         "cond_stage_model.sketch_encoder.")
+    schedule = {"betas", "alphas_cumprod", "alphas_cumprod_prev", "sqrt_alphas_cumprod",
+                "sqrt_one_minus_alphas_cumprod", "log_one_minus_alphas_cumprod", "sqrt_recip_alphas_cumprod",
+                "sqrt_recipm1_alphas_cumprod", "posterior_variance", "posterior_log_variance_clipped",
+                "posterior_mean_coef1", "posterior_mean_coef2", "logvar", "scale_factor"}
+    extra = sorted(k for k in state if not k.startswith(consumed_prefixes + _FROZEN_PREFIXES + _TRAINING_ONLY_PREFIXES)
+                   and k not in schedule)
+    if extra:
+        raise CheckpointError(f"{len(extra)} unexpected keys in the official checkpoint ({_few(extra)})")
+
+
+def convert_official_checkpoint(ckpt: str | os.PathLike, config: MatFuseConfig, out_dir: str | os.PathLike,
+                                use_ema: bool = True) -> Path:
+    state = read_checkpoint(ckpt)
+    model = MatFuseModel(config)
+    load_state(model, convert_official(state, config, use_ema), source=str(ckpt))
+    return save_pretrained(model, out_dir)

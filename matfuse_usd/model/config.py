@@ -1,0 +1,176 @@
+"""Model configuration: one dataclass tree, saved as `config.json` beside the weights.
+
+Presets: `official` matches the published MatFuse checkpoint (matfuse-ldm-vq_f8.yaml);
+`tiny` is the reduced configuration of the compatibility fixtures, for tests.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+MAPS = 4  # diffuse, normal, roughness, specular: one encoder and one codebook each
+
+
+@dataclass
+class VQConfig:
+    ch: int = 128
+    ch_mult: tuple[int, ...] = (1, 1, 2, 4)  # 4 levels: f = 8
+    num_res_blocks: int = 2
+    z_channels: int = 256
+    embed_dim: int = 3  # latent channels per map
+    n_embed: int = 4096  # codebook size per map
+    in_channels: int = 3  # per encoder
+    out_ch: int = 12  # the shared decoder outputs all four maps
+
+    @property
+    def block_out_channels(self) -> list[int]:
+        return [self.ch * m for m in self.ch_mult]
+
+    @property
+    def latent_channels(self) -> int:
+        return MAPS * self.embed_dim
+
+    @property
+    def downsample(self) -> int:
+        return 2 ** (len(self.ch_mult) - 1)
+
+
+@dataclass
+class UNetConfig:
+    model_channels: int = 256
+    channel_mult: tuple[int, ...] = (1, 2, 4)
+    num_res_blocks: int = 2
+    attention_resolutions: tuple[int, ...] = (4, 2, 1)  # LDM naming: downsampling factors with attention
+    num_head_channels: int = 32
+    transformer_depth: int = 1
+    context_dim: int = 512
+    in_channels: int = 16  # 12 latent + 4 sketch feature channels
+    out_channels: int = 12
+
+    @property
+    def block_out_channels(self) -> list[int]:
+        return [self.model_channels * m for m in self.channel_mult]
+
+    @property
+    def attention_levels(self) -> list[bool]:
+        return [2 ** i in self.attention_resolutions for i in range(len(self.channel_mult))]
+
+    @property
+    def heads(self) -> list[int]:
+        # diffusers' `attention_head_dim` must be the number of heads per level for LDM weights.
+        return [c // self.num_head_channels for c in self.block_out_channels]
+
+
+@dataclass
+class ConditionConfig:
+    palette_colours: int = 5
+    palette_hidden: int = 64
+    sketch_channels: int = 4
+    # "clip": OpenAI CLIP ViT-B/16 towers from a local folder (the official model);
+    # "offline": the MiniLM sentence encoder shipped on PyPI + a small trained image encoder.
+    prompt_encoder: str = "clip"
+    text_embed_dim: int = 384  # offline: MiniLM output, projected to context_dim
+    image_size: int = 64  # offline image encoder input
+    image_channels: int = 32  # offline image encoder width
+
+
+@dataclass
+class ScheduleConfig:
+    timesteps: int = 1000
+    linear_start: float = 0.0015
+    linear_end: float = 0.0195
+    scale_factor: float = 1.0
+
+
+@dataclass
+class MatFuseConfig:
+    vq: VQConfig = field(default_factory=VQConfig)
+    unet: UNetConfig = field(default_factory=UNetConfig)
+    conditions: ConditionConfig = field(default_factory=ConditionConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    resolution: int = 256  # training resolution of the maps
+    name: str = "matfuse"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "MatFuseConfig":
+        parts = {"vq": VQConfig, "unet": UNetConfig, "conditions": ConditionConfig, "schedule": ScheduleConfig}
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown model config keys: {', '.join(sorted(unknown))}")
+        kwargs = {}
+        for key, value in data.items():
+            if key in parts:
+                kwargs[key] = _dataclass_from(parts[key], value)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> "MatFuseConfig":
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def _dataclass_from(kind, values: dict):
+    names = {f.name for f in fields(kind)}
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(f"unknown {kind.__name__} keys: {', '.join(sorted(unknown))}")
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def from_official(config: dict) -> MatFuseConfig:
+    """From the official repository's configuration (its YAML, loaded, or the same as JSON)."""
+    params = config["model"]["params"]
+    unet = params["unet_config"]["params"]
+    vq = params["first_stage_config"]["params"]
+    dd = vq["ddconfig"]
+    cond = params["cond_stage_config"]["params"]
+    palette = cond.get("palette_proj_config", {}).get("params", {})
+    sketch = cond.get("binary_encoder_config", {}).get("params", {})
+    if dd.get("attn_resolutions"):
+        raise ValueError("VQ attention outside the middle block is not part of the MatFuse architecture")
+    if unet.get("num_head_channels", -1) == -1:
+        raise ValueError("only num_head_channels-style UNet configs are supported")
+    return MatFuseConfig(
+        vq=VQConfig(ch=dd["ch"], ch_mult=tuple(dd["ch_mult"]), num_res_blocks=dd["num_res_blocks"],
+                    z_channels=dd["z_channels"], embed_dim=vq["embed_dim"], n_embed=vq["n_embed"],
+                    in_channels=dd["in_channels"], out_ch=dd["out_ch"]),
+        unet=UNetConfig(model_channels=unet["model_channels"], channel_mult=tuple(unet["channel_mult"]),
+                        num_res_blocks=unet["num_res_blocks"],
+                        attention_resolutions=tuple(unet["attention_resolutions"]),
+                        num_head_channels=unet["num_head_channels"], transformer_depth=unet["transformer_depth"],
+                        context_dim=unet["context_dim"], in_channels=unet["in_channels"],
+                        out_channels=unet["out_channels"]),
+        conditions=ConditionConfig(palette_hidden=palette.get("hid_ch", 64),
+                                   sketch_channels=sketch.get("out_channels", 4), prompt_encoder="clip"),
+        schedule=ScheduleConfig(timesteps=params.get("timesteps", 1000), linear_start=params["linear_start"],
+                                linear_end=params["linear_end"], scale_factor=float(params.get("scale_factor", 1.0))),
+        resolution=dd["resolution"],
+        name="matfuse-official",
+    )
+
+
+def official() -> MatFuseConfig:
+    return MatFuseConfig(name="matfuse-official")
+
+
+def tiny() -> MatFuseConfig:
+    """The compatibility fixtures' reduced model (64 px maps, 8x8 latents)."""
+    return MatFuseConfig(
+        vq=VQConfig(ch=32, ch_mult=(1, 1, 1, 1), num_res_blocks=1, z_channels=16, n_embed=64),
+        unet=UNetConfig(model_channels=32, channel_mult=(1, 1, 2), num_res_blocks=1, num_head_channels=8,
+                        context_dim=64),
+        conditions=ConditionConfig(palette_hidden=64, prompt_encoder="offline", image_channels=8),
+        resolution=64, name="matfuse-tiny")
+
+
+PRESETS = {"official": official, "tiny": tiny}

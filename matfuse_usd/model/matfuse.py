@@ -1,0 +1,89 @@
+"""The whole MatFuse model: VQ, diffusion UNet, condition encoders and the noise schedule."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import torch
+from diffusers import DDIMScheduler, UNet2DConditionModel
+from torch import nn
+
+from .conditions import ClipPromptTowers, OfflinePromptTowers, PaletteEncoder, SketchEncoder
+from .config import MatFuseConfig, UNetConfig
+from .vq import MultiEncoderVQ
+
+
+def build_unet(config: UNetConfig) -> UNet2DConditionModel:
+    """The LDM openaimodel UNet as diffusers' UNet2DConditionModel (the same class as the official port)."""
+    attn = config.attention_levels
+    return UNet2DConditionModel(
+        in_channels=config.in_channels, out_channels=config.out_channels,
+        down_block_types=tuple("CrossAttnDownBlock2D" if a else "DownBlock2D" for a in attn),
+        up_block_types=tuple("CrossAttnUpBlock2D" if a else "UpBlock2D" for a in reversed(attn)),
+        mid_block_type="UNetMidBlock2DCrossAttn",
+        block_out_channels=tuple(config.block_out_channels), layers_per_block=config.num_res_blocks,
+        attention_head_dim=tuple(config.heads), cross_attention_dim=config.context_dim,
+        transformer_layers_per_block=config.transformer_depth, use_linear_projection=False,
+        flip_sin_to_cos=True, freq_shift=0)  # LDM's [cos, sin] timestep embedding
+
+
+def official_betas(schedule) -> torch.Tensor:
+    """LDM's "linear" schedule (diffusers: scaled_linear), computed in float64 as the official code."""
+    return torch.linspace(schedule.linear_start ** 0.5, schedule.linear_end ** 0.5, schedule.timesteps,
+                          dtype=torch.float64) ** 2
+
+
+class MatFuseModel(nn.Module):
+    def __init__(self, config: MatFuseConfig, clip_dir=None):
+        super().__init__()
+        self.config = config
+        self.vq = MultiEncoderVQ(config.vq)
+        self.unet = build_unet(config.unet)
+        c = config.conditions
+        self.palette_encoder = PaletteEncoder(c.palette_colours, c.palette_hidden, config.unet.context_dim)
+        self.sketch_encoder = SketchEncoder(c.sketch_channels)
+        if c.prompt_encoder == "offline":
+            self.prompts = OfflinePromptTowers(c, config.unet.context_dim)
+        elif c.prompt_encoder == "clip":
+            self.prompts = ClipPromptTowers(clip_dir)
+        else:
+            raise ValueError(f"unknown prompt_encoder {c.prompt_encoder!r} (expected 'offline' or 'clip')")
+        alphas = torch.cumprod(1.0 - official_betas(config.schedule), dim=0)
+        self.register_buffer("alphas_cumprod", alphas.float())  # float64 cumprod stored float32, as official
+
+    def scheduler(self) -> DDIMScheduler:
+        """DDIM with the official sampler's spacing (1, 21, ..., 981 for 50 steps) and last alpha."""
+        s = self.config.schedule
+        scheduler = DDIMScheduler(num_train_timesteps=s.timesteps, beta_start=s.linear_start,
+                                  beta_end=s.linear_end, beta_schedule="scaled_linear", clip_sample=False,
+                                  set_alpha_to_one=False, steps_offset=1, timestep_spacing="leading",
+                                  prediction_type="epsilon")
+        # Bit-exact steps: use the checkpoint's own float32 alphas rather than diffusers' float32 cumprod.
+        scheduler.alphas_cumprod = self.alphas_cumprod.detach().cpu().float().clone()
+        scheduler.final_alpha_cumprod = scheduler.alphas_cumprod[0]
+        return scheduler
+
+    def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor) -> torch.Tensor:
+        """-> (B, 3, D): [image, text, palette]."""
+        return torch.stack([image_tokens, text_tokens, self.palette_encoder(palette)], dim=1)
+
+    def eps(self, latent: torch.Tensor, t: torch.Tensor, sketch_feat: torch.Tensor,
+            context: torch.Tensor) -> torch.Tensor:
+        """Noise prediction; the sketch features are concatenated after the 12 latent channels."""
+        return self.unet(torch.cat([latent, sketch_feat], dim=1), t, encoder_hidden_states=context).sample
+
+
+@contextmanager
+def circular_padding(*modules: nn.Module):
+    """Within the block, every padded Conv2d of `modules` wraps around: outputs tile seamlessly."""
+    changed = []
+    for module in modules:
+        for conv in module.modules():
+            if isinstance(conv, nn.Conv2d) and conv.padding_mode == "zeros" and any(p > 0 for p in conv.padding):
+                conv.padding_mode = "circular"
+                changed.append(conv)
+    try:
+        yield
+    finally:
+        for conv in changed:
+            conv.padding_mode = "zeros"

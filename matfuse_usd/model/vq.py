@@ -1,0 +1,88 @@
+"""MatFuse's multi-encoder VQ compression model (Vecchio et al., CVPR 2024, Sec. 3.1).
+
+Each SVBRDF map has its own encoder (diffusers' LDM `Encoder`), 1x1 `quant_conv` and
+codebook; the four quantized latents are concatenated and decoded together by one shared
+decoder that outputs all 12 channels. The diffusion model works on the quantized latent.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from diffusers.models.autoencoders.vae import Decoder, Encoder
+from torch import nn
+
+from .config import MAPS, VQConfig
+
+
+class Codebook(nn.Module):
+    """Nearest-neighbour vector quantizer (the taming-transformers "legacy" VQ, beta 0.25)."""
+
+    def __init__(self, n_embed: int, dim: int, beta: float = 0.25):
+        super().__init__()
+        self.beta = beta
+        self.embedding = nn.Embedding(n_embed, dim)
+        nn.init.uniform_(self.embedding.weight, -1.0 / n_embed, 1.0 / n_embed)
+
+    def indices(self, z: torch.Tensor) -> torch.Tensor:
+        """z (B, C, H, W) -> (B*H*W,) codebook rows by argmin |z|^2 + |e|^2 - 2 z.e (first on ties)."""
+        flat = z.permute(0, 2, 3, 1).reshape(-1, z.shape[1])
+        e = self.embedding.weight
+        d = flat.pow(2).sum(1, keepdim=True) + e.pow(2).sum(1) - 2 * flat @ e.t()
+        return d.argmin(dim=1)
+
+    def forward(self, z: torch.Tensor):
+        """-> (quantized z with straight-through gradient, codebook + commitment loss, indices)."""
+        idx = self.indices(z)
+        b, c, h, w = z.shape
+        zq = self.embedding(idx).view(b, h, w, c).permute(0, 3, 1, 2)
+        # legacy form: beta weights the codebook term, as the official checkpoint was trained
+        loss = F.mse_loss(zq.detach(), z) + self.beta * F.mse_loss(zq, z.detach())
+        return z + (zq - z).detach(), loss, idx
+
+
+class MultiEncoderVQ(nn.Module):
+    def __init__(self, config: VQConfig):
+        super().__init__()
+        self.config = config
+        blocks = config.block_out_channels
+        self.encoders = nn.ModuleList(
+            Encoder(in_channels=config.in_channels, out_channels=config.z_channels,
+                    down_block_types=("DownEncoderBlock2D",) * len(blocks), block_out_channels=blocks,
+                    layers_per_block=config.num_res_blocks, double_z=False)
+            for _ in range(MAPS))
+        self.quant_convs = nn.ModuleList(nn.Conv2d(config.z_channels, config.embed_dim, 1) for _ in range(MAPS))
+        self.codebooks = nn.ModuleList(Codebook(config.n_embed, config.embed_dim) for _ in range(MAPS))
+        self.post_quant_conv = nn.Conv2d(config.latent_channels, config.z_channels, 1)
+        self.decoder = Decoder(in_channels=config.z_channels, out_channels=config.out_ch,
+                               up_block_types=("UpDecoderBlock2D",) * len(blocks), block_out_channels=blocks,
+                               layers_per_block=config.num_res_blocks)
+
+    def pre_quant(self, maps: torch.Tensor) -> torch.Tensor:
+        """maps (B, 12, H, W) in [-1, 1] -> h (B, 4*embed_dim, H/8, W/8), one slice per map."""
+        c = self.config.in_channels
+        return torch.cat([conv(enc(maps[:, c * i:c * (i + 1)]))
+                          for i, (enc, conv) in enumerate(zip(self.encoders, self.quant_convs))], dim=1)
+
+    def quantize(self, h: torch.Tensor):
+        """-> (quantized latent like h, summed codebook loss, indices (4, B*h*w))."""
+        d = self.config.embed_dim
+        parts, losses, indices = [], [], []
+        for i, codebook in enumerate(self.codebooks):
+            zq, loss, idx = codebook(h[:, d * i:d * (i + 1)])
+            parts.append(zq)
+            losses.append(loss)
+            indices.append(idx)
+        return torch.cat(parts, dim=1), torch.stack(losses).sum(), torch.stack(indices)
+
+    def encode(self, maps: torch.Tensor) -> torch.Tensor:
+        """maps (B, 12, H, W) -> the quantized latent (B, 12, H/8, W/8) the diffusion model samples."""
+        return self.quantize(self.pre_quant(maps))[0]
+
+    def decode(self, latent: torch.Tensor) -> torch.Tensor:
+        """latent (B, 12, h, w) -> maps (B, 12, 8h, 8w); no re-quantization, no clamp (as official)."""
+        return self.decoder(self.post_quant_conv(latent))
+
+    def forward(self, maps: torch.Tensor):
+        zq, codebook_loss, indices = self.quantize(self.pre_quant(maps))
+        return self.decode(zq), codebook_loss, indices
