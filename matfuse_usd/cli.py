@@ -34,6 +34,15 @@ def _cmd_import_maps(args) -> int:
     return EXIT_OK
 
 
+def _cmd_convert_checkpoint(args) -> int:
+    from .model.checkpoint import convert_official_checkpoint, load_official_config
+
+    folder = convert_official_checkpoint(args.ckpt, load_official_config(args.config), args.out,
+                                         use_ema=not args.raw_weights)
+    print(f"wrote {folder}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="matfuse-usd", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -53,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("png8", "png16", "exr"), default="png8", help="texture format")
     p.add_argument("--clamp", action="store_true", help="clamp textures instead of repeating them")
     p.set_defaults(run=_cmd_import_maps)
+
+    p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
+    p.add_argument("ckpt", metavar="CKPT", help="official Lightning .ckpt (read without running pickled code)")
+    p.add_argument("--config", help="the official model config (YAML or JSON); default: the official preset")
+    p.add_argument("--out", required=True, help="model folder to write (config.json + model.safetensors)")
+    p.add_argument("--raw-weights", action="store_true", help="use the raw UNet weights, not the EMA ones")
+    p.set_defaults(run=_cmd_convert_checkpoint)
     return parser
 
 

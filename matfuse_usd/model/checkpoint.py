@@ -16,7 +16,7 @@ from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, con
 from safetensors.torch import load_file, save_file
 
 from .config import MAPS, MatFuseConfig
-from .matfuse import MatFuseModel
+from .matfuse import MatFuseModel, build_unet
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
 # Frozen hub towers inside official checkpoints: CLIP comes from its own local folder instead.
@@ -154,8 +154,8 @@ def convert_official(state: dict, config: MatFuseConfig, use_ema: bool = True) -
         out[f"vq.post_quant_conv.{kind}"] = state[f"first_stage_model.post_quant_conv.{kind}"]
 
     # UNet: diffusers' own LDM converter, with the config our builder gives.
-    from .matfuse import build_unet
-    unet_config = build_unet(config.unet).config
+    with torch.device("meta"):  # only its config is needed: allocate nothing
+        unet_config = build_unet(config.unet).config
     for k, v in convert_ldm_unet_checkpoint(state, unet_config).items():
         out[f"unet.{k}"] = v
 
@@ -202,6 +202,24 @@ def _check_consumed(state: dict, out: dict) -> None:
                    and k not in schedule)
     if extra:
         raise CheckpointError(f"{len(extra)} unexpected keys in the official checkpoint ({_few(extra)})")
+
+
+def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
+    """The official repository's YAML (or the same structure as JSON); None: the `official` preset."""
+    from .config import from_official, official
+    if path is None:
+        return official()
+    text = Path(path).read_text()
+    if Path(path).suffix in (".yaml", ".yml"):
+        import yaml
+        data = yaml.safe_load(text)
+    else:
+        import json
+        data = json.loads(text)
+    try:
+        return from_official(data)
+    except (KeyError, TypeError) as err:
+        raise CheckpointError(f"{path}: not an official MatFuse config (missing {err})") from None
 
 
 def convert_official_checkpoint(ckpt: str | os.PathLike, config: MatFuseConfig, out_dir: str | os.PathLike,

@@ -83,6 +83,12 @@ class MultiEncoderVQ(nn.Module):
         """latent (B, 12, h, w) -> maps (B, 12, 8h, 8w); no re-quantization, no clamp (as official)."""
         return self.decoder(self.post_quant_conv(latent))
 
+    def decode_circular_pad(self, latent: torch.Tensor, pad: int = 7) -> torch.Tensor:
+        """The official app's tiling: pad the latent circularly, decode, crop the centre back."""
+        maps = self.decode(F.pad(latent, (pad,) * 4, mode="circular"))
+        f = maps.shape[-1] // (latent.shape[-1] + 2 * pad)
+        return maps[..., pad * f:maps.shape[-2] - pad * f, pad * f:maps.shape[-1] - pad * f]
+
     def forward(self, maps: torch.Tensor):
         zq, codebook_loss, indices = self.quantize(self.pre_quant(maps))
         return self.decode(zq), codebook_loss, indices

@@ -1,0 +1,210 @@
+"""`MatFusePipeline`: MaterialRequests in, MaterialMaps out.
+
+    pipe = MatFusePipeline.from_pretrained("path/to/model", device="auto", dtype="fp32")
+    maps = pipe([MaterialRequest(prompt="red bricks", seed=3)])
+"""
+
+from __future__ import annotations
+
+import contextlib
+from itertools import groupby
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..conditions import binarize_sketch, pad_palette
+from ..maps import MAP_NAMES, MaterialMaps
+from ..request import MaterialRequest
+from ..textures import read_image, read_maps
+from . import checkpoint
+from .config import PRESETS
+from .matfuse import MatFuseModel, circular_padding
+from .sampling import Conditioning, Inpainting, ddim_sample
+
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
+FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
+
+
+def resolve_device(device: str = "auto") -> torch.device:
+    if device == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        if getattr(torch.backends, "mps", None) and torch.backends.mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    return torch.device(device)
+
+
+class MatFusePipeline:
+    def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
+                 model_id: str = ""):
+        if dtype not in DTYPES:
+            raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
+        self.device = resolve_device(device)
+        self.dtype = DTYPES[dtype]
+        self.model = model.to(self.device).eval()
+        self.batch_size = batch_size
+        self.model_id = model_id or model.config.name
+
+    @classmethod
+    def from_pretrained(cls, name_or_folder: str = "default", clip_dir=None, **kwargs) -> "MatFusePipeline":
+        """A model folder, "default" (the model shipped in the package) or a preset name (random weights)."""
+        if name_or_folder in PRESETS:
+            return cls(MatFuseModel(PRESETS[name_or_folder](), clip_dir=clip_dir),
+                       model_id=f"{name_or_folder}-random-init", **kwargs)
+        folder = DEFAULT_MODEL if name_or_folder == "default" else Path(name_or_folder)
+        if name_or_folder == "default" and not (folder / checkpoint.WEIGHTS_NAME).is_file():
+            raise FileNotFoundError(f"no default model is shipped in {folder} yet; pass a model folder")
+        return cls(checkpoint.from_pretrained(folder, clip_dir=clip_dir), model_id=str(name_or_folder), **kwargs)
+
+    @property
+    def resolution_step(self) -> int:
+        return self.model.config.vq.downsample
+
+    def __call__(self, requests: MaterialRequest | list[MaterialRequest], progress: bool = True):
+        single = isinstance(requests, MaterialRequest)
+        requests = [requests] if single else list(requests)
+        results: list[MaterialMaps | None] = [None] * len(requests)
+        order = sorted(range(len(requests)), key=lambda i: self._batch_key(requests[i]))
+        for _, group in groupby(order, key=lambda i: self._batch_key(requests[i])):
+            group = list(group)
+            for start in range(0, len(group), self.batch_size):
+                chunk = group[start:start + self.batch_size]
+                for i, maps in zip(chunk, self._generate([requests[i] for i in chunk], progress)):
+                    results[i] = maps
+        return results[0] if single else results
+
+    def _batch_key(self, r: MaterialRequest):
+        return (self._resolution(r), r.steps, r.tileable)
+
+    def _resolution(self, r: MaterialRequest) -> int:
+        if r.is_edit:  # edits run at the source maps' size so that kept pixels come back unchanged
+            return read_maps(r.edit_source_maps).resolution[0]
+        return r.resolution
+
+    # --- one batch -----------------------------------------------------------------------
+    @torch.no_grad()
+    def _generate(self, batch: list[MaterialRequest], progress: bool) -> list[MaterialMaps]:
+        model, dev = self.model, self.device
+        size, steps, tileable = self._batch_key(batch[0])
+        if size % self.resolution_step:
+            raise ValueError(f"{batch[0].prim_path or 'request'}: resolution {size} is not a multiple of "
+                             f"{self.resolution_step}")
+        latent = size // self.resolution_step
+        c_lat = model.config.vq.latent_channels
+        noise = [torch.randn((c_lat, latent, latent), generator=torch.Generator().manual_seed(r.seed))
+                 for r in batch]
+        x_t = torch.stack(noise).to(dev)
+        guidance = torch.tensor([r.guidance_scale for r in batch], device=dev)
+
+        cond, uncond = self._conditioning(batch, size)
+        sources = [read_maps(r.edit_source_maps) if r.is_edit else None for r in batch]
+        inpaint = self._inpainting(batch, sources, size, latent) if any(sources) else None
+        # Tiling: every padded conv of the UNet and the decoder wraps around while sampling and decoding.
+        padding = circular_padding(model.unet, model.vq.decoder) if tileable else contextlib.nullcontext()
+        with padding:
+            with self._autocast():
+                x0 = ddim_sample(model, x_t, cond, uncond, steps, guidance, inpaint=inpaint, progress=progress)
+            decoded = model.vq.decode(x0.float()).clamp(-1, 1).cpu()
+        out = []
+        for r, packed, source in zip(batch, decoded, sources):
+            maps = _normalise_normals(MaterialMaps.from_packed(packed))
+            out.append(_composite_edit(r, maps, source, size) if source is not None else maps)
+        return out
+
+    def _autocast(self):
+        if self.dtype == torch.float32:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=self.dtype)
+
+    def _conditioning(self, batch: list[MaterialRequest], size: int):
+        model, dev = self.model, self.device
+        n = len(batch)
+        images = torch.stack([_read_rgb(r.image, size) if r.image else torch.zeros(3, size, size) for r in batch])
+        sketches = torch.stack([torch.from_numpy(binarize_sketch(read_image(r.sketch), size))[None]
+                                if r.sketch else torch.zeros(1, size, size) for r in batch])
+        palettes = torch.stack([torch.from_numpy(pad_palette(r.palette, model.config.conditions.palette_colours))
+                                if r.palette else torch.zeros(model.config.conditions.palette_colours, 3)
+                                for r in batch])
+        zeros_image = torch.zeros(1, 3, size, size, device=dev)
+        null_image = model.prompts.encode_image(zeros_image).expand(n, -1)
+        null_text = model.prompts.encode_text([""], device=dev).expand(n, -1)
+        # An absent condition is the same encoder on its null input, as in training.
+        image_tok = torch.where(torch.tensor([bool(r.image) for r in batch], device=dev)[:, None],
+                                model.prompts.encode_image(images.to(dev)), null_image)
+        text_tok = model.prompts.encode_text([r.prompt for r in batch], device=dev)
+        cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev)),
+                            model.sketch_encoder(sketches.to(dev)))
+        uncond = Conditioning(model.context(null_image, null_text, torch.zeros_like(palettes, device=dev)),
+                              model.sketch_encoder(torch.zeros_like(sketches, device=dev)))
+        return cond, uncond
+
+    def _inpainting(self, batch, sources, size, latent) -> Inpainting:
+        model, dev = self.model, self.device
+        c_lat = model.config.vq.latent_channels
+        x0, keep = [], []
+        for r, source in zip(batch, sources):
+            if source is None:  # a plain request in a batch with edits: regenerate everything
+                x0.append(torch.zeros(c_lat, latent, latent))
+                keep.append(torch.zeros(c_lat, latent, latent))
+                continue
+            packed = torch.from_numpy(source.to_packed())[None].to(dev)
+            x0.append(model.vq.encode(packed)[0].cpu())
+            regen = torch.ones(1, latent, latent)
+            if r.edit_mask:  # a latent cell is regenerated if any of its pixels is
+                pixel = torch.from_numpy(_read_mask(r.edit_mask, size))[None, None]
+                regen = F.max_pool2d(pixel, self.resolution_step)[0]
+            per_map = model.config.vq.embed_dim
+            k = torch.ones(c_lat, latent, latent)
+            for m, name in enumerate(MAP_NAMES):
+                if name in r.edit_maps:
+                    k[m * per_map:(m + 1) * per_map] = 1 - regen
+            keep.append(k)
+        x0, keep = torch.stack(x0).to(dev), torch.stack(keep).to(dev)
+        gen = torch.Generator().manual_seed(batch[0].seed + 1)
+        return Inpainting(x0, keep, lambda i: torch.randn(x0.shape, generator=gen).to(dev))
+
+
+def _read_rgb(path: str, size: int) -> torch.Tensor:
+    img = read_image(path)
+    img = np.repeat(img, 3, axis=2) if img.shape[2] == 1 else img[..., :3]
+    img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA) if img.shape[:2] != (size, size) else img
+    return torch.from_numpy(np.clip(img, 0, 1)).permute(2, 0, 1).float()
+
+
+def _read_mask(path: str, size: int) -> np.ndarray:
+    """White = regenerate; (size, size) float32 in {0, 1}."""
+    img = read_image(path)
+    grey = img[..., :3].mean(axis=2) if img.shape[2] >= 3 else img[..., 0]
+    if grey.shape != (size, size):
+        grey = cv2.resize(grey, (size, size), interpolation=cv2.INTER_NEAREST)
+    return (grey > 0.5).astype(np.float32)
+
+
+def _normalise_normals(maps: MaterialMaps) -> MaterialMaps:
+    n = maps.normal * 2 - 1
+    n[..., 2] = np.maximum(n[..., 2], 1e-3)  # tangent-space normals face out of the surface
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    return maps.replace(normal=n * 0.5 + 0.5)
+
+
+def _composite_edit(r: MaterialRequest, generated: MaterialMaps, source: MaterialMaps, size: int) -> MaterialMaps:
+    """Kept maps and pixels are the source's exactly; regenerated pixels ramp in over FEATHER_PX
+    inside the mask's border so no seam shows."""
+    if r.edit_mask:
+        regen = _read_mask(r.edit_mask, size)
+        inside = cv2.distanceTransform((regen > 0).astype(np.uint8), cv2.DIST_L2, 5)
+        alpha = np.clip(inside / FEATHER_PX, 0.0, 1.0)[..., None].astype(np.float32)
+    else:
+        alpha = np.ones((size, size, 1), dtype=np.float32)
+    out = {}
+    for name, src in source.items():
+        if name in r.edit_maps:
+            out[name] = src * (1 - alpha) + getattr(generated, name) * alpha
+        else:
+            out[name] = src
+    return MaterialMaps(**out)
