@@ -8,7 +8,7 @@ becomes an inert placeholder that records its arguments and is never called.
 from __future__ import annotations
 
 import os
-import re
+import pickle
 from pathlib import Path
 
 import torch
@@ -94,25 +94,51 @@ class InertObject:
         return f"<inert {type(self).__qualname__}>"
 
 
+class _InertUnpickler(pickle.Unpickler):
+    """Resolves only the globals torch's weights-only loader allows; every other global becomes
+    an `InertObject` subclass of the same name, so unpickling can never call real code."""
+
+    _placeholders: dict[str, type] = {}
+
+    def find_class(self, module: str, name: str):
+        allowed = _torch_allowed_globals()
+        full = f"{module}.{name}"
+        if full in allowed:
+            return allowed[full]
+        if full not in self._placeholders:
+            self._placeholders[full] = type(name, (InertObject,), {"__qualname__": full})
+        return self._placeholders[full]
+
+
+def _torch_allowed_globals() -> dict:
+    from torch import _weights_only_unpickler
+    return _weights_only_unpickler._get_allowed_globals()
+
+
+class _InertPickleModule:
+    """What `torch.load(pickle_module=...)` needs of a pickle module."""
+    Unpickler = _InertUnpickler
+    __name__ = "matfuse_inert_pickle"
+
+    @staticmethod
+    def load(file, **kwargs):
+        return _InertUnpickler(file, **kwargs).load()
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict:
     """The state dict of a `.ckpt` / `.pt` / `.safetensors` file, without running pickled code."""
     path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
     if path.suffix == ".safetensors":
         return load_file(str(path))
-    placeholders: list[tuple[type, str]] = []
-    for _ in range(256):
+    try:
+        data = torch.load(str(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # other objects beside the tensors (Lightning callbacks, hparams)
         try:
-            with torch.serialization.safe_globals(placeholders):
-                data = torch.load(str(path), map_location="cpu", weights_only=True)
-            break
-        except Exception as err:  # an object beyond tensors: allow an inert stand-in under its name
-            found = re.search(r"GLOBAL (\S+) was not an allowed global", str(err))
-            if not found:
-                raise CheckpointError(f"{path}: cannot read checkpoint safely: {str(err).splitlines()[0]}") from None
-            name = found.group(1)
-            placeholders.append((type(name.rsplit(".", 1)[-1], (InertObject,), {"__qualname__": name}), name))
-    else:
-        raise CheckpointError(f"{path}: too many non-tensor objects in the checkpoint")
+            data = torch.load(str(path), map_location="cpu", weights_only=False, pickle_module=_InertPickleModule)
+        except Exception as err:
+            raise CheckpointError(f"{path}: cannot read checkpoint safely: {str(err).splitlines()[0]}") from None
     state = data.get("state_dict", data) if isinstance(data, dict) else None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: no state_dict in the checkpoint")

@@ -1,0 +1,100 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from matfuse_usd.model.checkpoint import (CheckpointError, from_pretrained, load_state, read_checkpoint,
+                                          save_pretrained)
+from matfuse_usd.model.config import MatFuseConfig, tiny
+from matfuse_usd.model.matfuse import MatFuseModel
+
+from .conftest import FIXTURES
+
+OFFICIAL = FIXTURES / "official"
+
+
+class RunsACommand:
+    """Unpickling this with plain pickle would run a shell command."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+        return (os.system, (f"touch {self.marker}",))
+
+
+class LightningCallbackLike:
+    def __init__(self):
+        self.monitor = "val/loss"
+
+
+def test_pickled_code_is_never_run(tmp_path):
+    marker = tmp_path / "pwned"
+    state = read_checkpoint(OFFICIAL / "tiny-official.ckpt")
+    ckpt = tmp_path / "evil.ckpt"
+    torch.save({"state_dict": state, "callbacks": {"x": RunsACommand(marker)},
+                "hyper_parameters": LightningCallbackLike(), "epoch": 3}, ckpt)
+    loaded = read_checkpoint(ckpt)
+    assert not marker.exists()
+    assert loaded.keys() == state.keys()
+    # The same file really would run the command under an unrestricted load.
+    torch.load(ckpt, weights_only=False)
+    assert marker.exists()
+
+
+def test_state_dict_needing_more_than_tensors_is_refused(tmp_path):
+    ckpt = tmp_path / "odd.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(2), "hook": LightningCallbackLike()}}, ckpt)
+    with pytest.raises(CheckpointError, match="non-tensor entries.*hook"):
+        read_checkpoint(ckpt)
+
+
+def test_save_and_load_pretrained(tmp_path):
+    torch.manual_seed(0)
+    model = MatFuseModel(tiny())
+    folder = save_pretrained(model, tmp_path / "m")
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "model.safetensors"]
+    again = from_pretrained(folder)
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, again.state_dict()[k]), k
+    assert json.loads((folder / "config.json").read_text())["vq"]["n_embed"] == 64
+
+
+def test_missing_extra_and_mismatched_keys_are_listed(tmp_path):
+    model = MatFuseModel(tiny())
+    state = dict(model.state_dict())
+    state.pop("vq.post_quant_conv.bias")
+    state["surplus.weight"] = torch.zeros(1)
+    with pytest.raises(CheckpointError, match=r"1 missing keys \(vq.post_quant_conv.bias\).*1 unexpected keys \(surplus"):
+        load_state(model, state, "x")
+    other = MatFuseConfig.from_dict({**tiny().to_dict(), "vq": {**tiny().to_dict()["vq"], "n_embed": 32}})
+    save_pretrained(MatFuseModel(tiny()), tmp_path / "m")
+    other.save(tmp_path / "m" / "config.json")
+    with pytest.raises(CheckpointError, match="config does not match the weights"):
+        from_pretrained(tmp_path / "m")
+
+
+def test_unknown_config_keys_are_an_error(tmp_path):
+    save_pretrained(MatFuseModel(tiny()), tmp_path / "m")
+    data = json.loads((tmp_path / "m" / "config.json").read_text())
+    data["vq"]["colour"] = 1
+    (tmp_path / "m" / "config.json").write_text(json.dumps(data))
+    with pytest.raises(CheckpointError, match="unknown VQConfig keys: colour"):
+        from_pretrained(tmp_path / "m")
+
+
+def test_convert_checkpoint_cli(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "convert-checkpoint",
+                          str(OFFICIAL / "tiny-official.ckpt"), "--config", str(OFFICIAL / "tiny-config.json"),
+                          "--out", str(tmp_path / "model")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    model = from_pretrained(tmp_path / "model")
+    assert model.config.unet.model_channels == 32 and model.config.conditions.prompt_encoder == "clip"
+    # The default preset is the full official model: the tiny checkpoint does not fit it, and says so.
+    out = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "convert-checkpoint",
+                          str(OFFICIAL / "tiny-official.ckpt"), "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True)
+    assert out.returncode == 1 and "shape mismatches" in out.stderr and len(out.stderr.strip().splitlines()) == 1
