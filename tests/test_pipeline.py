@@ -1,0 +1,122 @@
+"""The public generation API on a randomly initialised `tiny` model (CPU)."""
+
+import numpy as np
+import pytest
+import torch
+
+from matfuse_usd.maps import MAP_NAMES, MaterialMaps
+from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
+from matfuse_usd.model.tiling import seam_ratio
+from matfuse_usd.request import MaterialRequest, RequestError
+from matfuse_usd.textures import read_maps, write_image, write_maps
+
+from .conftest import EXAMPLES
+
+RES, STEPS = 64, 6
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    torch.manual_seed(0)
+    return MatFusePipeline.from_pretrained("tiny", device="cpu")
+
+
+def request(**kw):
+    return MaterialRequest(**{"resolution": RES, "steps": STEPS, **kw})
+
+
+def test_every_condition_mix_generates(pipe):
+    reqs = [request(), request(prompt="rusty metal"), request(palette=((0.8, 0.2, 0.1), (0.1, 0.1, 0.1))),
+            request(sketch=str(EXAMPLES / "requests" / "sketch.png")),  # a 256 px sketch, resized to 64
+            request(image=str(EXAMPLES / "requests" / "reference.png"), guidance_scale=1.0)]
+    out = pipe(reqs, progress=False)
+    assert len(out) == len(reqs)
+    for maps in out:
+        assert isinstance(maps, MaterialMaps) and maps.resolution == (RES, RES)
+        assert maps.roughness.shape == (RES, RES, 1)
+        n = maps.normal * 2 - 1
+        np.testing.assert_allclose(np.linalg.norm(n, axis=2), 1.0, atol=1e-3)  # unit normals
+    assert not np.array_equal(out[0].diffuse, out[1].diffuse)  # conditions change the result
+
+
+def test_seed_reproduces_and_batching_matches(pipe):
+    a = pipe(request(prompt="oak", seed=5), progress=False)
+    b = pipe(request(prompt="oak", seed=5), progress=False)
+    c = pipe(request(prompt="oak", seed=6), progress=False)
+    assert all(np.array_equal(getattr(a, m), getattr(b, m)) for m in MAP_NAMES)
+    assert not np.array_equal(a.diffuse, c.diffuse)
+    batched = pipe([request(prompt="oak", seed=6), request(prompt="oak", seed=5)], progress=False)
+    for m in MAP_NAMES:  # batching only changes float rounding
+        np.testing.assert_allclose(getattr(batched[1], m), getattr(a, m), atol=1e-4)
+
+
+def test_progress_bar_can_be_turned_off(pipe, capsys):
+    pipe(request(), progress=False)
+    assert capsys.readouterr().err == ""
+    pipe(request(), progress=True)
+    assert "DDIM" in capsys.readouterr().err
+
+
+def test_tiling_seam_ratio(pipe):
+    """Seam ratio per map (wrap-edge difference / interior neighbour difference), mean over seeds."""
+    tiled = np.mean([[seam_ratio(a) for _, a in pipe(request(prompt="x", seed=s), progress=False).items()]
+                     for s in range(3)], axis=0)
+    plain = np.mean([[seam_ratio(a) for _, a in pipe(request(prompt="x", seed=s, tileable=False),
+                                                         progress=False).items()] for s in range(3)], axis=0)
+    print("seam ratio tileable", np.round(tiled, 3), "not tileable", np.round(plain, 3))
+    assert (tiled <= 1.2).all(), tiled
+    assert plain.max() > 1.2  # the measure does see a seam when tiling is off
+
+
+@pytest.fixture
+def edit_setup(tmp_path):
+    rng = np.random.default_rng(0)
+    y = np.linspace(0, 1, RES, dtype=np.float32)
+    source = MaterialMaps(diffuse=np.stack([np.tile(y[:, None], (1, RES))] * 3, axis=2),
+                          normal=np.full((RES, RES, 3), 0.5) + [0, 0, 0.5],
+                          roughness=rng.uniform(0.4, 0.6, (RES, RES, 1)), specular=np.full((RES, RES, 3), 0.2))
+    files = {k: str(v) for k, v in write_maps(source, tmp_path, "src").items()}
+    mask = np.zeros((RES, RES), dtype=np.float32)
+    mask[RES // 2:] = 1.0  # regenerate the lower half
+    write_image(tmp_path / "mask.png", mask)
+    return read_maps(files), files, str(tmp_path / "mask.png")
+
+
+def test_edit_keeps_other_maps_pixel_identical(pipe, edit_setup):
+    source, files, _ = edit_setup
+    out = pipe(request(prompt="moss", edit_maps=("diffuse", "roughness"), edit_source_maps=files), progress=False)
+    for name in ("normal", "specular"):
+        assert np.array_equal(getattr(out, name), getattr(source, name)), name
+    assert not np.array_equal(out.diffuse, source.diffuse)
+
+
+def test_masked_edit_keeps_region_and_blends_without_seam(pipe, edit_setup):
+    source, files, mask = edit_setup
+    out = pipe(request(prompt="moss", edit_maps=("diffuse",), edit_mask=mask, edit_source_maps=files), progress=False)
+    half = RES // 2
+    assert np.array_equal(out.diffuse[:half], source.diffuse[:half])  # kept region, exactly
+    assert np.array_equal(out.normal, source.normal)
+    assert np.abs(out.diffuse[half + FEATHER_PX:] - source.diffuse[half + FEATHER_PX:]).mean() > 0.01
+    # No seam: the step across the mask border is no larger than the steps inside the new region.
+    border = np.abs(out.diffuse[half] - out.diffuse[half - 1]).mean()
+    inside = np.abs(np.diff(out.diffuse[half + FEATHER_PX:], axis=0)).mean()
+    print("edit border step", border, "interior step", inside)
+    assert border <= inside
+
+
+def test_bad_input_is_a_clear_error(pipe, tmp_path):
+    with pytest.raises(RequestError, match="multiple of 8"):
+        request(resolution=60)
+    with pytest.raises(RequestError, match="at most 5"):
+        request(palette=((0.1, 0.1, 0.1),) * 6)
+    with pytest.raises(ValueError, match=r"\(12, H, W\)"):
+        MaterialMaps.from_packed(np.zeros((3, 8, 8)))
+    with pytest.raises(ValueError, match="dtype"):
+        MatFusePipeline(pipe.model, dtype="int8")
+
+
+def test_bf16_runs(pipe):
+    fast = MatFusePipeline(pipe.model, device="cpu", dtype="bf16")
+    maps = fast(request(prompt="slate"), progress=False)
+    assert maps.resolution == (RES, RES) and np.isfinite(maps.diffuse).all()
+    MatFusePipeline(pipe.model, device="cpu")  # leave the shared model in fp32

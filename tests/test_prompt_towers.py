@@ -1,0 +1,54 @@
+"""Both prompt-tower families behind one interface, loaded from local files only."""
+
+import pytest
+import torch
+
+from matfuse_usd.model.conditions import ClipPromptTowers, OfflinePromptTowers
+from matfuse_usd.model.config import ConditionConfig
+
+
+def test_missing_clip_folder_says_what_to_place_where(tmp_path, monkeypatch):
+    monkeypatch.delenv(ClipPromptTowers.ENV, raising=False)
+    with pytest.raises(FileNotFoundError, match="clip-vit-base-patch16.*MATFUSE_CLIP_DIR"):
+        ClipPromptTowers(tmp_path / "nothing").encode_text(["x"])
+
+
+def test_clip_towers_from_a_local_folder(tmp_path):
+    """A small randomly initialised CLIP saved with transformers stands in for ViT-B/16."""
+    from transformers import CLIPConfig, CLIPImageProcessor, CLIPModel, CLIPProcessor, CLIPTokenizerFast
+    from tokenizers import Tokenizer, models, pre_tokenizers
+
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    symbols = ["<|startoftext|>", "<|endoftext|>", "[UNK]", *letters, *(c + "</w>" for c in letters)]
+    vocab = {s: i for i, s in enumerate(symbols)}
+    tok = Tokenizer(models.BPE(vocab=vocab, merges=[], unk_token="[UNK]", end_of_word_suffix="</w>"))
+    tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    tok.save(str(tmp_path / "tokenizer.json"))
+    tokenizer = CLIPTokenizerFast(tokenizer_file=str(tmp_path / "tokenizer.json"), bos_token="<|startoftext|>",
+                                  eos_token="<|endoftext|>", unk_token="[UNK]", pad_token="<|endoftext|>")
+    config = CLIPConfig(text_config=dict(vocab_size=len(vocab), hidden_size=32, intermediate_size=64, num_hidden_layers=1,
+                                         num_attention_heads=2, max_position_embeddings=16, eos_token_id=1, bos_token_id=0),
+                        vision_config=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1,
+                                           num_attention_heads=2, image_size=32, patch_size=8),
+                        projection_dim=16)
+    CLIPModel(config).save_pretrained(tmp_path / "clip")
+    CLIPProcessor(image_processor=CLIPImageProcessor(size={"shortest_edge": 32}, crop_size=32),
+                  tokenizer=tokenizer).save_pretrained(tmp_path / "clip")
+
+    towers = ClipPromptTowers(tmp_path / "clip")
+    text = towers.encode_text(["red bricks", ""])
+    assert text.shape == (2, 16) and not torch.allclose(text[0], text[1])
+    image = towers.encode_image(torch.rand(2, 3, 64, 64))
+    assert image.shape == (2, 16)
+    torch.testing.assert_close(image.norm(dim=-1), torch.ones(2))  # L2-normalised, as the official image token
+
+
+def test_offline_towers_use_the_shipped_minilm():
+    towers = OfflinePromptTowers(ConditionConfig(prompt_encoder="offline"), context_dim=24)
+    feats = towers.sentence_embeddings(["red bricks", "red brick wall", "blue fabric"])
+    assert feats.shape == (3, 384)
+    sim = torch.nn.functional.cosine_similarity
+    assert sim(feats[0:1], feats[1:2]) > sim(feats[0:1], feats[2:3])  # real sentence embeddings
+    assert towers.encode_text(["x"]).shape == (1, 24)
+    img = towers.encode_image(torch.rand(2, 3, 96, 96))
+    torch.testing.assert_close(img.norm(dim=-1), torch.ones(2))
