@@ -60,6 +60,11 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
 def load_state(model: MatFuseModel, state: dict, source: str) -> None:
     """Strict load with a clear error listing missing / unexpected keys and shape mismatches."""
     own = model.state_dict()
+    check_keys(own, state, source)
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
+
+
+def check_keys(own: dict, state: dict, source: str) -> None:
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs config {tuple(own[k].shape)}"
@@ -73,7 +78,6 @@ def load_state(model: MatFuseModel, state: dict, source: str) -> None:
         if shapes:
             parts.append(f"{len(shapes)} shape mismatches ({_few(shapes)}): the config does not match the weights")
         raise CheckpointError(f"{source}: " + "; ".join(parts))
-    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
 
 
 def _few(items: list[str], n: int = 5) -> str:
@@ -250,7 +254,9 @@ def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
 
 def convert_official_checkpoint(ckpt: str | os.PathLike, config: MatFuseConfig, out_dir: str | os.PathLike,
                                 use_ema: bool = True) -> Path:
-    state = read_checkpoint(ckpt)
+    converted = convert_official(read_checkpoint(ckpt), config, use_ema)
+    with torch.device("meta"):  # check keys and shapes before allocating a full-size model
+        check_keys(MatFuseModel(config).state_dict(), converted, str(ckpt))
     model = MatFuseModel(config)
-    load_state(model, convert_official(state, config, use_ema), source=str(ckpt))
+    load_state(model, converted, source=str(ckpt))
     return save_pretrained(model, out_dir)
