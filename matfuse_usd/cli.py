@@ -43,6 +43,54 @@ def _cmd_convert_checkpoint(args) -> int:
     return EXIT_OK
 
 
+def _cmd_train(args) -> int:
+    if args.stage == "vq":
+        from .train.vq import train_vq
+        train_vq(args)
+    else:
+        from .train.ldm import train_ldm
+        train_ldm(args)
+    return EXIT_OK
+
+
+def _add_train_parser(commands) -> None:
+    p = commands.add_parser("train", help="train the VQ-GAN or the diffusion model (torchrun-ready)")
+    stages = p.add_subparsers(dest="stage", required=True, metavar="STAGE")
+    for stage, text in (("vq", "the multi-encoder VQ-GAN"), ("ldm", "the conditioned latent diffusion UNet")):
+        t = stages.add_parser(stage, help=f"train {text}; resumes from OUT/state.pt")
+        t.add_argument("--out", required=True, help="run folder (checkpoint, losses.csv, losses.png)")
+        t.add_argument("--data", default="procedural", help="'procedural' or a dataset folder")
+        t.add_argument("--layout", choices=("matfuse", "matsynth"), default="matfuse", help="dataset folder layout")
+        t.add_argument("--train-seeds", default="0:1000", help="procedural seeds START:STOP")
+        t.add_argument("--size", type=int, default=256, help="procedural map size")
+        t.add_argument("--steps", type=int, default=1000, help="total steps (a resumed run continues to it)")
+        t.add_argument("--batch", type=int, default=8, help="batch size per process")
+        t.add_argument("--lr", type=float, default=2e-4)
+        t.add_argument("--warmup", type=int, default=100, help="linear warm-up steps")
+        t.add_argument("--seed", type=int, default=0)
+        t.add_argument("--bf16", action="store_true", help="bf16 autocast")
+        t.add_argument("--device", default="auto")
+        t.add_argument("--log-every", type=int, default=10)
+        t.add_argument("--save-every", type=int, default=100)
+        t.add_argument("--config", default="small", help="model preset or config.json (ldm: the VQ part comes "
+                                                         "from --vq)")
+        if stage == "vq":
+            t.add_argument("--crop", type=int, default=64, help="random crop size")
+            t.add_argument("--render-weight", type=float, default=1.0)
+            t.add_argument("--disc-start", type=int, default=50001, help="step the PatchGAN switches on")
+            t.add_argument("--disc-weight", type=float, default=0.5)
+            t.add_argument("--perceptual-weights", help="local VGG16 state dict (torchvision layout)")
+            t.add_argument("--perceptual-weight", type=float, default=1.0)
+            t.add_argument("--restart-every", type=int, default=200, help="re-seed unused codes every N steps")
+        else:
+            t.add_argument("--vq", required=True, help="VQ run folder (its state.pt) or a model folder")
+            t.add_argument("--ema", type=float, default=0.999, help="EMA decay of the saved weights")
+            t.add_argument("--flip-copies", action="store_true", help="also encode flipped copies once")
+            t.add_argument("--model-out", help="write the finished model folder here")
+            t.add_argument("--fp16-weights", action="store_true", help="store the model folder's weights in fp16")
+    p.set_defaults(run=_cmd_train)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="matfuse-usd", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -69,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="model folder to write (config.json + model.safetensors)")
     p.add_argument("--raw-weights", action="store_true", help="use the raw UNet weights, not the EMA ones")
     p.set_defaults(run=_cmd_convert_checkpoint)
+
+    _add_train_parser(commands)
     return parser
 
 

@@ -33,8 +33,10 @@ def save_pretrained(model: MatFuseModel, folder: str | os.PathLike, dtype: torch
     """Writes config.json and model.safetensors atomically (temp names, then rename)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    state = {k: (v.to(dtype) if dtype is not None and v.is_floating_point() else v).detach().contiguous().cpu()
-             for k, v in model.state_dict().items()}
+    def stored(key, value):  # the noise schedule stays float32: DDIM steps depend on it
+        cast = dtype is not None and value.is_floating_point() and key != "alphas_cumprod"
+        return (value.to(dtype) if cast else value).detach().contiguous().cpu()
+    state = {k: stored(k, v) for k, v in model.state_dict().items()}
     tmp_weights, tmp_config = folder / f".{WEIGHTS_NAME}.tmp", folder / f".{CONFIG_NAME}.tmp"
     save_file(state, str(tmp_weights), metadata={"format": "pt", "name": model.config.name})
     model.config.save(tmp_config)

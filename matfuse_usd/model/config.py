@@ -173,4 +173,14 @@ def tiny() -> MatFuseConfig:
         resolution=64, name="matfuse-tiny")
 
 
-PRESETS = {"official": official, "tiny": tiny}
+def small() -> MatFuseConfig:
+    """The package's shipped model: MatFuse's design at a width two CPU cores can train."""
+    return MatFuseConfig(
+        vq=VQConfig(ch=32, ch_mult=(1, 2, 2, 4), num_res_blocks=1, z_channels=64, n_embed=512),
+        unet=UNetConfig(model_channels=64, channel_mult=(1, 2, 3), num_res_blocks=1, attention_resolutions=(2, 4),
+                        num_head_channels=32, context_dim=256),
+        conditions=ConditionConfig(prompt_encoder="offline", image_channels=32),
+        resolution=256, name="matfuse-small")
+
+
+PRESETS = {"official": official, "tiny": tiny, "small": small}

@@ -1,0 +1,1 @@
+"""Training data: procedural materials and dataset folders (official MatFuse layout, MatSynth)."""

@@ -1,0 +1,148 @@
+"""Training datasets: the official MatFuse folder layout, MatSynth folders, procedural samples.
+
+Each item is a dict: `maps` (12, S, S) in [-1, 1], `caption` str, `palette` (5, 3), `sketch`
+(1, S, S), `image` (3, S, S) a render for image prompts. Random crops and flips (flips negate
+the normal map's matching component, so the surface stays the same surface).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..conditions import extract_palette, extract_sketch, pad_palette
+from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
+from ..textures import READ_EXTENSIONS, TextureError, read_image, read_maps
+from . import procedural
+
+log = logging.getLogger(__name__)
+
+
+class DatasetError(Exception):
+    pass
+
+
+def augment(item: dict, rng: np.random.Generator, crop: int | None, flip: bool = True) -> dict:
+    """Random crop (all images alike) and flips; horizontal flip negates normal x, vertical negates y."""
+    maps = item["maps"]
+    size = maps.shape[-1]
+    keys = ("maps", "sketch", "image")
+    if crop and crop < size:
+        y, x = (int(v) for v in rng.integers(0, size - crop + 1, 2))
+        item = {**item, **{k: item[k][..., y:y + crop, x:x + crop] for k in keys}}
+    if flip:
+        out = dict(item)
+        if rng.random() < 0.5:
+            out.update({k: out[k].flip(-1) for k in keys})
+            out["maps"] = out["maps"].clone()
+            out["maps"][3] = -out["maps"][3]
+        if rng.random() < 0.5:
+            out.update({k: out[k].flip(-2) for k in keys})
+            out["maps"] = out["maps"].clone()
+            out["maps"][4] = -out["maps"][4]
+        item = out
+    return item
+
+
+def _item(maps: MaterialMaps, caption: str, palette, sketch, image) -> dict:
+    return {"maps": torch.from_numpy(maps.to_packed()), "caption": caption,
+            "palette": torch.from_numpy(pad_palette(palette).astype(np.float32)),
+            "sketch": torch.from_numpy(np.asarray(sketch, np.float32))[None],
+            "image": torch.from_numpy(np.asarray(image, np.float32)).permute(2, 0, 1).contiguous()}
+
+
+class _Augmented(Dataset):
+    def __init__(self, crop: int | None, flip: bool, seed: int):
+        self.crop, self.flip, self.seed, self.epoch = crop, flip, seed, 0
+
+    def set_epoch(self, epoch: int):
+        self.epoch = epoch
+
+    def __getitem__(self, index):
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        return augment(self.load(index), rng, self.crop, self.flip)
+
+
+class ProceduralDataset(_Augmented):
+    """Procedural samples for the given seeds, generated on the fly (or cached in memory)."""
+
+    def __init__(self, seeds, size: int = 256, crop: int | None = None, flip: bool = True, cache: bool = True):
+        super().__init__(crop, flip, seed=0)
+        self.seeds, self.size, self._cache = list(seeds), size, {} if cache else None
+
+    def __len__(self):
+        return len(self.seeds)
+
+    def load(self, index):
+        if self._cache is not None and index in self._cache:
+            return self._cache[index]
+        s = procedural.generate(self.seeds[index], self.size)
+        item = _item(s.maps, s.caption, s.palette, s.sketch, s.renders[0])
+        item["family"] = s.family
+        if self._cache is not None:
+            self._cache[index] = item
+        return item
+
+
+class FolderDataset(_Augmented):
+    """One material per subfolder. `layout` "matfuse": diffuse/normal/roughness/specular (+ sketch.png,
+    renders/, metadata.json with tags and palette). "matsynth": basecolor/normal/roughness/metallic,
+    converted to the specular workflow (diffuse = base (1 - m), F0 = lerp(0.04, base, m), in linear)."""
+
+    def __init__(self, root: str | Path, layout: str = "matfuse", crop: int | None = None, flip: bool = True):
+        super().__init__(crop, flip, seed=0)
+        self.root, self.layout = Path(root), layout
+        if layout not in ("matfuse", "matsynth"):
+            raise DatasetError(f"unknown dataset layout {layout!r} (matfuse or matsynth)")
+        folders = sorted(p for p in self.root.iterdir() if p.is_dir()) if self.root.is_dir() else []
+        self.items = []
+        for folder in folders:
+            try:
+                self.items.append(self._read(folder))
+            except (TextureError, DatasetError, ValueError, OSError) as err:
+                log.warning("skipping %s: %s", folder, err)
+        if not self.items:
+            raise DatasetError(f"{self.root}: no usable {layout} materials")
+
+    def __len__(self):
+        return len(self.items)
+
+    def load(self, index):
+        return self.items[index]
+
+    def _read(self, folder: Path) -> dict:
+        maps = read_maps(folder) if self.layout == "matfuse" else _matsynth_maps(folder)
+        h, w = maps.resolution
+        if h != w:
+            raise DatasetError(f"{folder}: maps are {w}x{h}, not square")
+        meta_file = folder / "metadata.json"
+        meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
+        renders = sorted((folder / "renders").glob("*.png")) if (folder / "renders").is_dir() else []
+        image = read_image(renders[0])[..., :3] if renders else maps.diffuse
+        if image.shape[:2] != (h, w):
+            raise DatasetError(f"{renders[0]}: render size differs from the maps")
+        sketch_file = folder / "sketch.png"
+        sketch = (read_image(sketch_file)[..., 0] > 0.5).astype(np.float32) if sketch_file.is_file() \
+            else extract_sketch(image)
+        palette = meta.get("palette") or extract_palette(image)
+        caption = meta.get("caption") or " ".join(meta.get("tags", []))
+        return _item(maps, caption, palette, sketch, image)
+
+
+def _matsynth_maps(folder: Path) -> MaterialMaps:
+    def find(name):
+        for ext in READ_EXTENSIONS:
+            if (folder / f"{name}{ext}").is_file():
+                return read_image(folder / f"{name}{ext}")
+        raise DatasetError(f"{folder}: no {name} map")
+    base = srgb_to_linear(find("basecolor")[..., :3])
+    metallic = find("metallic")[..., :1]
+    diffuse = linear_to_srgb(base * (1 - metallic))
+    specular = linear_to_srgb(0.04 * (1 - metallic) + base * metallic)
+    return MaterialMaps(diffuse=diffuse, normal=find("normal")[..., :3], roughness=find("roughness")[..., :1],
+                        specular=specular)

@@ -1,0 +1,98 @@
+"""Procedural SVBRDF samples: maps, height, caption, palette, sketch and renders, deterministic per seed."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from skimage.color import deltaE_cie76, rgb2lab
+
+from ..conditions import extract_palette, extract_sketch, pad_palette
+from ..maps import MaterialMaps
+from ..render.svbrdf import render, sample_lighting
+from ..textures import write_image
+from .families import FAMILIES
+from .noise import height_to_normal
+
+FAMILY_NAMES = tuple(FAMILIES)
+# Colour words for captions, matched in Lab to the albedo's dominant colour.
+_COLOUR_WORDS = {
+    "white": (0.92, 0.92, 0.9), "light grey": (0.7, 0.7, 0.7), "grey": (0.5, 0.5, 0.5),
+    "dark grey": (0.25, 0.25, 0.26), "black": (0.07, 0.07, 0.07), "red": (0.65, 0.15, 0.12),
+    "brown": (0.42, 0.26, 0.15), "beige": (0.8, 0.72, 0.58), "orange": (0.85, 0.45, 0.15),
+    "yellow": (0.85, 0.78, 0.25), "green": (0.25, 0.5, 0.25), "blue": (0.2, 0.35, 0.65),
+    "purple": (0.45, 0.25, 0.55), "pink": (0.9, 0.55, 0.65), "teal": (0.15, 0.5, 0.5),
+}
+
+
+@dataclass
+class ProceduralSample:
+    maps: MaterialMaps
+    height: np.ndarray  # (H, W)
+    family: str
+    caption: str
+    palette: np.ndarray  # (5, 3) sRGB, from a render
+    sketch: np.ndarray  # (H, W) binary, Canny on a diffuse-lit render
+    renders: np.ndarray  # (N, H, W, 3) sRGB: diffuse then specular configurations
+    seed: int
+
+
+def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2) -> ProceduralSample:
+    """One sample; the same seed (and size) gives the same sample."""
+    rng = np.random.default_rng(seed)
+    family = family or FAMILY_NAMES[int(rng.integers(len(FAMILY_NAMES)))]
+    surface = FAMILIES[family](rng, size)
+    height = np.clip(surface.height, 0, 1).astype(np.float32)
+    maps = MaterialMaps(diffuse=np.clip(surface.albedo, 0, 1), normal=height_to_normal(height, surface.bump),
+                        roughness=np.clip(surface.roughness, 0.02, 1)[..., None],
+                        specular=np.clip(surface.specular, 0, 1))
+    packed = torch.from_numpy(maps.to_packed())[None]
+    gen = torch.Generator().manual_seed(seed)
+    images = []
+    for i in range(renders):
+        light, view, power = sample_lighting(1, gen, specular=bool(i % 2))
+        images.append(render(packed, light, view, power, ambient=0.05)[0].permute(1, 2, 0).numpy())
+    images = np.stack(images)
+    return ProceduralSample(maps=maps, height=height, family=family, caption=caption(surface, maps),
+                            palette=pad_palette(extract_palette(images[0])), sketch=extract_sketch(images[0]),
+                            renders=images, seed=seed)
+
+
+def caption(surface, maps: MaterialMaps) -> str:
+    words = list(surface.words)
+    rough = float(maps.roughness.mean())
+    if rough < 0.3 and not {"shiny", "polished"} & set(words):
+        words.append("shiny")
+    elif rough > 0.75 and "rough" not in words:
+        words.append("rough")
+    return " ".join([*words, colour_word(extract_palette(maps.diffuse, colours=1)[0]), surface.noun])
+
+
+def colour_word(rgb) -> str:
+    names = list(_COLOUR_WORDS)
+    lab = rgb2lab(np.asarray([list(_COLOUR_WORDS.values())], np.float32))[0]
+    d = deltaE_cie76(lab, rgb2lab(np.asarray(rgb, np.float32)[None, None])[0])
+    return names[int(np.argmin(d))]
+
+
+def write_sample(sample: ProceduralSample, folder: str | Path) -> Path:
+    """The official MatFuse dataset layout: the four maps, sketch.png, renders/, metadata.json."""
+    folder = Path(folder)
+    for name, arr in sample.maps.items():
+        write_image(folder / f"{name}.png", arr)
+    write_image(folder / "sketch.png", sample.sketch)
+    for i, img in enumerate(sample.renders):
+        write_image(folder / "renders" / f"render_{i:02d}.png", img)
+    meta = {"tags": sample.caption.split(), "caption": sample.caption, "family": sample.family,
+            "palette": np.round(sample.palette, 5).tolist(), "seed": sample.seed}
+    tmp = folder / ".metadata.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=1) + "\n")
+    tmp.replace(folder / "metadata.json")
+    return folder
+
+
+def write_dataset(root: str | Path, seeds, size: int = 256) -> list[Path]:
+    return [write_sample(generate(s, size), Path(root) / f"{s:06d}") for s in seeds]

@@ -1,0 +1,1 @@
+"""Trainers: the VQ-GAN and the latent diffusion model, one process or many (torchrun)."""

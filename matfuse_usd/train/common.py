@@ -1,0 +1,137 @@
+"""What both trainers share: torchrun/DDP set-up, atomic resumable checkpoints, loss logs and curves.
+
+The same command runs as one process or under `torchrun --nproc_per_node N` (gloo on CPU, nccl
+on GPU): rank, world size and the process group come from torchrun's environment variables.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+    device: torch.device = torch.device("cpu")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def setup_distributed(device: str = "auto") -> Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(dev)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
+    return Dist(rank, world, dev)
+
+
+def cleanup_distributed():
+    if dist.is_initialized():
+        dist.destroy_process_group()
+
+
+def save_state(path: Path, state: dict) -> None:
+    """Atomic: a crash mid-write leaves the previous checkpoint intact."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_state(path: Path) -> dict | None:
+    return torch.load(path, map_location="cpu", weights_only=True) if path.is_file() else None
+
+
+class LossLog:
+    """Appends one CSV row per logged step and redraws loss-curve PNGs."""
+
+    def __init__(self, run_dir: Path, enabled: bool = True):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.csv = run_dir / "losses.csv"
+        self.png = run_dir / "losses.png"
+        self.enabled = enabled
+        self.start = time.time()
+
+    def write(self, step: int, values: dict) -> None:
+        if not self.enabled:
+            return
+        row = {"step": step, "seconds": round(time.time() - self.start, 1), **{k: f"{v:.6g}" for k, v in values.items()}}
+        new = not self.csv.exists()
+        with self.csv.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def plot(self) -> None:
+        if self.enabled and self.csv.exists():
+            plot_losses(self.csv, self.png)
+
+
+def plot_losses(csv_path: Path, png_path: Path, width: int = 900, height: int = 500) -> None:
+    """A plain loss-curve chart (log scale, one colour per column) with Pillow."""
+    from PIL import Image, ImageDraw
+
+    with csv_path.open() as f:
+        rows = [r for r in csv.DictReader(f)]
+    if len(rows) < 2:
+        return
+    columns = [c for c in rows[0] if c not in ("step", "seconds")]
+    steps = np.array([float(r["step"]) for r in rows])
+    img = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(img)
+    left, right, top, bottom = 60, width - 160, 20, height - 40
+    draw.rectangle([left, top, right, bottom], outline="black")
+    colours = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
+    series = {}
+    for c in columns:
+        v = np.array([float(r[c]) if r.get(c) not in (None, "") else np.nan for r in rows])
+        v = np.log10(np.clip(np.abs(v), 1e-6, None))
+        series[c] = v
+    lo = min(np.nanmin(v) for v in series.values())
+    hi = max(np.nanmax(v) for v in series.values())
+    hi = hi if hi > lo else lo + 1
+    for i, (c, v) in enumerate(series.items()):
+        ok = ~np.isnan(v)
+        xs = left + (steps[ok] - steps.min()) / max(steps.max() - steps.min(), 1) * (right - left)
+        ys = bottom - (v[ok] - lo) / (hi - lo) * (bottom - top)
+        if len(xs) > 1:
+            draw.line(list(zip(xs.tolist(), ys.tolist())), fill=colours[i % len(colours)], width=2)
+        draw.text((right + 10, top + 16 * i), c, fill=colours[i % len(colours)])
+    draw.text((left, bottom + 8), f"step {int(steps.min())}", fill="black")
+    draw.text((right - 80, bottom + 8), f"step {int(steps.max())}", fill="black")
+    draw.text((5, top), f"1e{hi:.1f}", fill="black")
+    draw.text((5, bottom - 10), f"1e{lo:.1f}", fill="black")
+    tmp = png_path.with_name(f".{png_path.name}.tmp.png")
+    img.save(tmp)
+    os.replace(tmp, png_path)
+
+
+def lr_at(step: int, base: float, warmup: int) -> float:
+    return base * min(1.0, (step + 1) / max(warmup, 1))
+
+
+def average_gradients(module: torch.nn.Module, world: int) -> None:
+    """All-reduce gradients by hand for parameters DDP does not own (none when DDP wraps everything)."""
+    if world > 1:
+        for p in module.parameters():
+            if p.grad is not None:
+                dist.all_reduce(p.grad)
+                p.grad /= world

@@ -1,0 +1,170 @@
+"""`matfuse-usd train ldm`: the conditioned latent diffusion model on a frozen VQ.
+
+Latents, text features, sketches, palettes and image prompts are computed once and cached in
+RUN/latents.pt. Condition dropout as the paper: per sample 10 % drop all, 10 % keep all, else
+each condition dropped with p = 0.5. AdamW with linear warm-up; an EMA of the trained weights
+is what the finished model folder holds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel as DDP
+
+from ..model.checkpoint import from_pretrained, save_pretrained
+from ..model.config import MatFuseConfig
+from ..model.matfuse import MatFuseModel
+from .vq import load_model_config
+from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed
+from .data import build_dataset
+
+CONDITIONS = ("image", "text", "palette", "sketch")
+
+
+class Denoiser(nn.Module):
+    """The trained part of MatFuse, as one module for DDP: conditions -> context, then the UNet."""
+
+    def __init__(self, model: MatFuseModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x_t, t, sketch, image, text_feats, palette):
+        m = self.model
+        context = m.context(m.prompts.encode_image(image), m.prompts.text_proj(text_feats), palette)
+        return m.eps(x_t, t, m.sketch_encoder(sketch), context)
+
+
+def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
+    """A new model of `config` whose VQ (weights and sizes) comes from a VQ run folder or a model folder."""
+    path = Path(path)
+    if (path / "state.pt").is_file():
+        state = load_state(path / "state.pt")
+        vq_config, vq_state = MatFuseConfig.from_dict(state["config"]).vq, state["vq"]
+    else:
+        trained = from_pretrained(path)
+        vq_config, vq_state = trained.config.vq, trained.vq.state_dict()
+    model = MatFuseModel(dataclasses.replace(config, vq=vq_config))
+    model.vq.load_state_dict(vq_state)
+    return model
+
+
+@torch.no_grad()
+def precompute(model: MatFuseModel, dataset, flip_copies: bool, device) -> dict:
+    """Everything the UNet's training needs, computed once."""
+    latents, sketches, images, palettes, captions = [], [], [], [], []
+    size = model.config.conditions.image_size
+    for i in range(len(dataset)):
+        item = dataset.load(i)
+        variants = [item]
+        if flip_copies:
+            flipped = {**item, "maps": item["maps"].flip(-1).clone(), "sketch": item["sketch"].flip(-1),
+                       "image": item["image"].flip(-1)}
+            flipped["maps"][3] = -flipped["maps"][3]  # a mirrored surface's normals point the other way in x
+            variants.append(flipped)
+        for v in variants:
+            latents.append(model.vq.encode(v["maps"][None].to(device))[0].cpu())
+            sketches.append(v["sketch"] > 0.5)
+            images.append(F.interpolate(v["image"][None], size=(size, size), mode="bilinear", antialias=True)[0])
+            palettes.append(v["palette"])
+            captions.append(v["caption"])
+    text = model.prompts.sentence_embeddings(captions + [""])
+    return {"latents": torch.stack(latents), "sketches": torch.stack(sketches), "images": torch.stack(images),
+            "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float()}
+
+
+def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """(n,) keep-masks per condition: 10 % drop all, 10 % keep all, otherwise each kept with p 0.5."""
+    r = torch.rand(n, generator=generator)
+    each = torch.rand(n, len(CONDITIONS), generator=generator) < 0.5
+    keep = torch.where((r < 0.1)[:, None], torch.zeros_like(each), torch.where((r < 0.2)[:, None],
+                                                                               torch.ones_like(each), each))
+    return {name: keep[:, i] for i, name in enumerate(CONDITIONS)}
+
+
+def train_ldm(args) -> Path:
+    env = setup_distributed(args.device)
+    run = Path(args.out)
+    torch.manual_seed(args.seed)
+    state = load_state(run / "state.pt")
+    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
+    model = load_vq_model(args.vq, config).to(env.device)
+    model.vq.requires_grad_(False).eval()
+    cache_file = run / "latents.pt"
+    cache = load_state(cache_file)
+    if cache is None:
+        if env.main:
+            print("encoding the dataset once ...", flush=True)
+        cache = precompute(model, build_dataset(args, crop=None), args.flip_copies, env.device)
+        if env.main:
+            save_state(cache_file, cache)
+    denoiser = Denoiser(model)
+    trainable = [p for n, p in denoiser.named_parameters() if not n.startswith("model.vq.")]
+    opt = torch.optim.AdamW(trainable, lr=args.lr, weight_decay=0.01)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    step = 0
+    if state:
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        opt.load_state_dict(state["opt"])
+        step = state["step"]
+        if env.main:
+            print(f"resuming {run} at step {step}")
+    net = DDP(denoiser) if env.world > 1 else denoiser
+    alphas = model.alphas_cumprod.to(env.device)
+    losses = LossLog(run, enabled=env.main)
+    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
+    n = len(cache["latents"])
+    dev = env.device
+
+    while step < args.steps:
+        gen = torch.Generator().manual_seed(hash((args.seed, env.rank, step)) % 2 ** 62)
+        idx = torch.randint(n, (args.batch,), generator=gen)
+        x0 = cache["latents"][idx].to(dev)
+        keep = drop_conditions(args.batch, gen)
+        sketch = (cache["sketches"][idx].float() * keep["sketch"].view(-1, 1, 1, 1)).to(dev)
+        image = (cache["images"][idx] * keep["image"].view(-1, 1, 1, 1)).to(dev)
+        palette = (cache["palettes"][idx] * keep["palette"].view(-1, 1, 1)).to(dev)
+        text = torch.where(keep["text"][:, None], cache["text"][idx], cache["null_text"][None]).to(dev)
+        t = torch.randint(model.config.schedule.timesteps, (args.batch,), generator=gen).to(dev)
+        noise = torch.randn(x0.shape, generator=gen).to(dev)
+        a = alphas[t].view(-1, 1, 1, 1)
+        x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, args.lr, args.warmup)
+        with autocast():
+            eps = net(x_t, t, sketch, image, text, palette)
+        loss = F.mse_loss(eps.float(), noise)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trainable, 1.0)
+        opt.step()
+        step += 1
+        with torch.no_grad():
+            decay = min(args.ema, (1 + step) / (10 + step))
+            for e, p in zip(ema.parameters(), model.parameters()):
+                e.lerp_(p, 1 - decay)
+            for e, b in zip(ema.buffers(), model.buffers()):
+                e.copy_(b)
+        if step % args.log_every == 0 or step == args.steps:
+            losses.write(step, {"mse": loss.item()})
+            if env.main:
+                print(f"ldm step {step}: mse {loss.item():.4f}", flush=True)
+        if env.main and (step % args.save_every == 0 or step == args.steps):
+            save_state(run / "state.pt", {"model": model.state_dict(), "ema": ema.state_dict(),
+                                          "opt": opt.state_dict(), "step": step, "config": model.config.to_dict()})
+            losses.plot()
+    if env.main and args.model_out:
+        save_pretrained(ema, args.model_out, dtype=torch.float16 if args.fp16_weights else None)
+        print(f"wrote {args.model_out}")
+    if env.world > 1:
+        dist.barrier()
+    cleanup_distributed()
+    return run

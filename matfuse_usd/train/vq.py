@@ -1,0 +1,144 @@
+"""`matfuse-usd train vq`: the multi-encoder VQ-GAN.
+
+Loss: per-map L1 + codebook/commitment + rendering MSE (+ hinge PatchGAN after --disc-start,
++ VGG perceptual when --perceptual-weights is given). Unused codebook rows are re-seeded from
+encoder outputs every --restart-every steps. Resumes from RUN/state.pt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel as DDP
+from torch.utils.data import DataLoader, DistributedSampler
+
+from ..model.config import MatFuseConfig, VQConfig
+from ..model.vq import MultiEncoderVQ
+from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed
+from .data import build_dataset, collate
+from .losses import PatchDiscriminator, VGGPerceptual, hinge_d_loss, per_map_l1, rendering_loss
+
+log = logging.getLogger(__name__)
+
+
+def train_vq(args) -> Path:
+    env = setup_distributed(args.device)
+    run = Path(args.out)
+    torch.manual_seed(args.seed)
+    state = load_state(run / "state.pt")
+    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
+    vq = MultiEncoderVQ(config.vq).to(env.device)
+    disc = PatchDiscriminator().to(env.device)
+    opt = torch.optim.AdamW(vq.parameters(), lr=args.lr, betas=(0.5, 0.9), weight_decay=0.0)
+    opt_d = torch.optim.AdamW(disc.parameters(), lr=args.lr, betas=(0.5, 0.9), weight_decay=0.0)
+    step = 0
+    if state:
+        vq.load_state_dict(state["vq"])
+        disc.load_state_dict(state["disc"])
+        opt.load_state_dict(state["opt"])
+        opt_d.load_state_dict(state["opt_d"])
+        step = state["step"]
+        if env.main:
+            print(f"resuming {run} at step {step}")
+    vq_ddp = DDP(vq) if env.world > 1 else vq
+    disc_ddp = DDP(disc) if env.world > 1 else disc
+    perceptual = VGGPerceptual(args.perceptual_weights).to(env.device) if args.perceptual_weights else None
+
+    dataset = build_dataset(args, crop=args.crop)
+    sampler = DistributedSampler(dataset, env.world, env.rank, seed=args.seed) if env.world > 1 else None
+    loader = DataLoader(dataset, batch_size=args.batch, sampler=sampler, shuffle=sampler is None,
+                        drop_last=True, collate_fn=collate, num_workers=0,
+                        generator=torch.Generator().manual_seed(args.seed + step))
+    losses = LossLog(run, enabled=env.main)
+    render_gen = torch.Generator().manual_seed(args.seed * 7919 + env.rank + step)
+    usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
+    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
+
+    epoch = step // max(len(loader), 1)
+    while step < args.steps:
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        dataset.set_epoch(epoch)
+        for batch in loader:
+            if step >= args.steps:
+                break
+            maps = batch["maps"].to(env.device)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, args.lr, args.warmup)
+            with autocast():
+                recon, codebook_loss, indices = vq_ddp(maps)
+            recon = recon.float()
+            l1 = per_map_l1(recon, maps)
+            rend = rendering_loss(recon, maps, render_gen)
+            loss = l1 + codebook_loss.float() + args.render_weight * rend
+            terms = {"l1": l1.item(), "codebook": codebook_loss.item(), "render": rend.item()}
+            if perceptual is not None:
+                p = perceptual(recon, maps)
+                loss = loss + args.perceptual_weight * p
+                terms["perceptual"] = p.item()
+            gan_on = step >= args.disc_start
+            if gan_on:
+                g_adv = -disc_ddp(recon).mean()
+                loss = loss + args.disc_weight * g_adv
+                terms["g_adv"] = g_adv.item()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if gan_on:
+                d_loss = hinge_d_loss(disc_ddp(maps), disc_ddp(recon.detach()))
+                opt_d.zero_grad(set_to_none=True)
+                d_loss.backward()
+                opt_d.step()
+                terms["d"] = d_loss.item()
+            for i in range(4):
+                usage[i] += torch.bincount(indices[i].cpu(), minlength=config.vq.n_embed)
+            step += 1
+            if args.restart_every and step % args.restart_every == 0:
+                _restart_dead_codes(vq, maps, usage, env)
+                usage.zero_()
+            if step % args.log_every == 0 or step == args.steps:
+                terms["total"] = loss.item()
+                losses.write(step, terms)
+                if env.main:
+                    print(f"vq step {step}: " + " ".join(f"{k} {v:.4f}" for k, v in terms.items()), flush=True)
+            if env.main and (step % args.save_every == 0 or step == args.steps):
+                save_state(run / "state.pt", {"vq": vq.state_dict(), "disc": disc.state_dict(), "opt": opt.state_dict(),
+                                              "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict()})
+                losses.plot()
+        epoch += 1
+    if env.world > 1:
+        dist.barrier()
+    cleanup_distributed()
+    return run
+
+
+@torch.no_grad()
+def _restart_dead_codes(vq: MultiEncoderVQ, maps: torch.Tensor, usage: torch.Tensor, env) -> int:
+    """Re-seed never-used codebook rows with encoder outputs of the current batch (rank 0's, broadcast)."""
+    h = vq.pre_quant(maps).float()
+    d = vq.config.embed_dim
+    restarted = 0
+    for i, codebook in enumerate(vq.codebooks):
+        dead = (usage[i] == 0).nonzero().flatten()
+        if len(dead) and env.main:
+            z = h[:, d * i:d * (i + 1)].permute(0, 2, 3, 1).reshape(-1, d)
+            pick = z[torch.randint(len(z), (len(dead),))]
+            codebook.embedding.weight[dead.to(pick.device)] = pick + 0.01 * torch.randn_like(pick)
+            restarted += len(dead)
+        if env.world > 1:
+            dist.broadcast(codebook.embedding.weight.data, 0)
+    return restarted
+
+
+def load_model_config(name_or_path: str) -> MatFuseConfig:
+    from ..model.config import PRESETS
+    if name_or_path in PRESETS:
+        return PRESETS[name_or_path]()
+    return MatFuseConfig.load(name_or_path)
+
+
+__all__ = ["train_vq", "VQConfig"]
