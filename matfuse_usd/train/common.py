@@ -60,25 +60,33 @@ def load_state(path: Path) -> dict | None:
 
 
 class LossLog:
-    """Appends one CSV row per logged step and redraws loss-curve PNGs."""
+    """One CSV row per logged step (columns may appear later, e.g. once the GAN starts) and a
+    loss-curve PNG. On resume, rows logged after the resumed checkpoint are dropped."""
 
-    def __init__(self, run_dir: Path, enabled: bool = True):
+    def __init__(self, run_dir: Path, enabled: bool = True, start_step: int = 0):
         run_dir.mkdir(parents=True, exist_ok=True)
         self.csv = run_dir / "losses.csv"
         self.png = run_dir / "losses.png"
         self.enabled = enabled
+        self.rows = []
+        if self.csv.exists():
+            with self.csv.open() as f:
+                self.rows = [r for r in csv.DictReader(f) if int(r["step"]) <= start_step]
+        self.offset = float(self.rows[-1]["seconds"]) if self.rows else 0.0
         self.start = time.time()
 
     def write(self, step: int, values: dict) -> None:
         if not self.enabled:
             return
-        row = {"step": step, "seconds": round(time.time() - self.start, 1), **{k: f"{v:.6g}" for k, v in values.items()}}
-        new = not self.csv.exists()
-        with self.csv.open("a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        seconds = round(self.offset + time.time() - self.start, 1)
+        self.rows.append({"step": step, "seconds": seconds, **{k: f"{v:.6g}" for k, v in values.items()}})
+        columns = list(dict.fromkeys(k for row in self.rows for k in row))
+        tmp = self.csv.with_name(f".{self.csv.name}.tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns)
+            writer.writeheader()
+            writer.writerows(self.rows)
+        os.replace(tmp, self.csv)
 
     def plot(self) -> None:
         if self.enabled and self.csv.exists():
@@ -102,9 +110,12 @@ def plot_losses(csv_path: Path, png_path: Path, width: int = 900, height: int = 
     colours = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
     series = {}
     for c in columns:
-        v = np.array([float(r[c]) if r.get(c) not in (None, "") else np.nan for r in rows])
+        v = np.array([float(r[c]) if r.get(c) not in (None, "", "nan") else np.nan for r in rows])
         v = np.log10(np.clip(np.abs(v), 1e-6, None))
         series[c] = v
+    series = {c: v for c, v in series.items() if np.isfinite(v).any()}
+    if not series:
+        return
     lo = min(np.nanmin(v) for v in series.values())
     hi = max(np.nanmax(v) for v in series.values())
     hi = hi if hi > lo else lo + 1
@@ -128,10 +139,10 @@ def lr_at(step: int, base: float, warmup: int) -> float:
     return base * min(1.0, (step + 1) / max(warmup, 1))
 
 
-def average_gradients(module: torch.nn.Module, world: int) -> None:
-    """All-reduce gradients by hand for parameters DDP does not own (none when DDP wraps everything)."""
-    if world > 1:
-        for p in module.parameters():
-            if p.grad is not None:
-                dist.all_reduce(p.grad)
-                p.grad /= world
+
+
+def sync_buffers(module: torch.nn.Module) -> None:
+    """Rank 0's buffers (BatchNorm statistics) everywhere: DDP only re-syncs them at the next forward."""
+    if dist.is_initialized():
+        for buffer in module.buffers():
+            dist.broadcast(buffer.data, 0)

@@ -23,7 +23,7 @@ from ..model.checkpoint import from_pretrained, save_pretrained
 from ..model.config import MatFuseConfig
 from ..model.matfuse import MatFuseModel
 from .vq import load_model_config
-from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed
+from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed, sync_buffers
 from .data import build_dataset
 
 CONDITIONS = ("image", "text", "palette", "sketch")
@@ -89,7 +89,8 @@ def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tenso
     return {name: keep[:, i] for i, name in enumerate(CONDITIONS)}
 
 
-def train_ldm(args) -> Path:
+def train_ldm(args) -> torch.nn.Module:
+    """Trains and returns this process's model (every rank ends with the same weights)."""
     env = setup_distributed(args.device)
     run = Path(args.out)
     torch.manual_seed(args.seed)
@@ -119,7 +120,7 @@ def train_ldm(args) -> Path:
             print(f"resuming {run} at step {step}")
     net = DDP(denoiser) if env.world > 1 else denoiser
     alphas = model.alphas_cumprod.to(env.device)
-    losses = LossLog(run, enabled=env.main)
+    losses = LossLog(run, enabled=env.main, start_step=step)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
     n = len(cache["latents"])
     dev = env.device
@@ -164,7 +165,7 @@ def train_ldm(args) -> Path:
     if env.main and args.model_out:
         save_pretrained(ema, args.model_out, dtype=torch.float16 if args.fp16_weights else None)
         print(f"wrote {args.model_out}")
-    if env.world > 1:
-        dist.barrier()
+    for module in (model, ema,):
+        sync_buffers(module)
     cleanup_distributed()
-    return run
+    return model

@@ -18,14 +18,15 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from ..model.config import MatFuseConfig, VQConfig
 from ..model.vq import MultiEncoderVQ
-from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed
+from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed, sync_buffers
 from .data import build_dataset, collate
 from .losses import PatchDiscriminator, VGGPerceptual, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
 
 
-def train_vq(args) -> Path:
+def train_vq(args) -> torch.nn.Module:
+    """Trains and returns this process's model (every rank ends with the same weights)."""
     env = setup_distributed(args.device)
     run = Path(args.out)
     torch.manual_seed(args.seed)
@@ -53,7 +54,7 @@ def train_vq(args) -> Path:
     loader = DataLoader(dataset, batch_size=args.batch, sampler=sampler, shuffle=sampler is None,
                         drop_last=True, collate_fn=collate, num_workers=0,
                         generator=torch.Generator().manual_seed(args.seed + step))
-    losses = LossLog(run, enabled=env.main)
+    losses = LossLog(run, enabled=env.main, start_step=step)
     render_gen = torch.Generator().manual_seed(args.seed * 7919 + env.rank + step)
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
@@ -81,15 +82,18 @@ def train_vq(args) -> Path:
                 loss = loss + args.perceptual_weight * p
                 terms["perceptual"] = p.item()
             gan_on = step >= args.disc_start
-            if gan_on:
-                g_adv = -disc_ddp(recon).mean()
+            if gan_on:  # the local (synced) discriminator, frozen: this term trains the VQ only
+                disc.requires_grad_(False)
+                g_adv = -disc(recon).mean()
+                disc.requires_grad_(True)
                 loss = loss + args.disc_weight * g_adv
                 terms["g_adv"] = g_adv.item()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             if gan_on:
-                d_loss = hinge_d_loss(disc_ddp(maps), disc_ddp(recon.detach()))
+                logits = disc_ddp(torch.cat([maps, recon.detach()]))  # one forward per backward under DDP
+                d_loss = hinge_d_loss(*logits.chunk(2))
                 opt_d.zero_grad(set_to_none=True)
                 d_loss.backward()
                 opt_d.step()
@@ -110,10 +114,10 @@ def train_vq(args) -> Path:
                                               "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict()})
                 losses.plot()
         epoch += 1
-    if env.world > 1:
-        dist.barrier()
+    for module in (vq, disc,):
+        sync_buffers(module)
     cleanup_distributed()
-    return run
+    return vq
 
 
 @torch.no_grad()

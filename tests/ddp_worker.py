@@ -1,0 +1,20 @@
+"""Run under torchrun by test_train.py: trains with the real trainer, then saves this rank's weights."""
+
+import sys
+
+import torch
+from safetensors.torch import save_file
+
+from matfuse_usd.cli import build_parser
+
+if __name__ == "__main__":
+    dump, argv = sys.argv[1], sys.argv[2:]
+    args = build_parser().parse_args(argv)
+    if args.stage == "vq":
+        from matfuse_usd.train.vq import train_vq as train
+    else:
+        from matfuse_usd.train.ldm import train_ldm as train
+    model = train(args)
+    import os
+    rank = os.environ.get("RANK", "0")
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, f"{dump}.rank{rank}.safetensors")

@@ -1,0 +1,63 @@
+"""Trainers for real on tiny settings: two torchrun CPU processes end with identical weights; runs resume."""
+
+import csv
+import os
+import subprocess
+import sys
+
+import torch
+from safetensors.torch import load_file
+
+from matfuse_usd.model.checkpoint import from_pretrained
+
+from .conftest import REPO
+
+TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+COMMON = ["--train-seeds", "0:8", "--size", "64", "--batch", "2", "--log-every", "1", "--save-every", "2",
+          "--device", "cpu", "--config", "tiny"]
+
+
+def torchrun(tmp_path, *args):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    out = subprocess.run([*TORCHRUN, str(REPO / "tests" / "ddp_worker.py"), str(tmp_path / "w"), "train", *args],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return [load_file(str(tmp_path / f"w.rank{r}.safetensors")) for r in (0, 1)]
+
+
+def assert_identical(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_vq_two_processes_identical_and_resumable(tmp_path):
+    run = tmp_path / "vq"
+    r0, r1 = torchrun(tmp_path, "vq", "--out", str(run), "--steps", "3", "--crop", "32", "--disc-start", "2",
+                      "--restart-every", "2", *COMMON)
+    assert_identical(r0, r1)
+    rows = list(csv.DictReader((run / "losses.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(float(r["l1"]) > 0 for r in rows)
+    assert "d" in rows[-1] and rows[-1]["d"]  # the discriminator switched on at step 2
+    assert (run / "losses.png").is_file()
+    # Resume: a second call continues from step 3 to 4 instead of starting over.
+    torchrun(tmp_path, "vq", "--out", str(run), "--steps", "4", "--crop", "32", *COMMON)
+    rows = list(csv.DictReader((run / "losses.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+    assert torch.load(run / "state.pt", weights_only=True)["step"] == 4
+
+
+def test_ldm_two_processes_identical_and_model_folder(tmp_path):
+    vq_run = tmp_path / "vq"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "train", "vq", "--out", str(vq_run), "--steps", "1",
+                    "--crop", "32", *COMMON], check=True, capture_output=True, env=env)
+    model_dir = tmp_path / "model"
+    r0, r1 = torchrun(tmp_path, "ldm", "--vq", str(vq_run), "--out", str(tmp_path / "ldm"), "--steps", "3",
+                      "--model-out", str(model_dir), "--fp16-weights", *COMMON)
+    assert_identical(r0, r1)
+    model = from_pretrained(model_dir)
+    assert model.config.name == "matfuse-tiny"
+    assert load_file(str(model_dir / "model.safetensors"))["unet.conv_in.weight"].dtype == torch.float16
+    assert load_file(str(model_dir / "model.safetensors"))["alphas_cumprod"].dtype == torch.float32
+    assert (tmp_path / "ldm" / "latents.pt").is_file()  # latents computed once, reused on resume
