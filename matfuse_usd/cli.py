@@ -34,6 +34,24 @@ def _cmd_import_maps(args) -> int:
     return EXIT_OK
 
 
+def _cmd_generate(args) -> int:
+    from .generate import Overrides, generate_scene
+
+    result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed),
+                            device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
+                            progress=sys.stderr.isatty() and not args.quiet)
+    for line in result.lines:
+        print(line)
+    for error in result.errors:
+        print(f"ERR {error}", file=sys.stderr)
+    if result.output:
+        print(f"wrote {result.output.root_layer}")
+        if not args.no_thumbnail:
+            from .preview.thumbnail import thumbnail_for_output
+            print(f"thumbnail {thumbnail_for_output(result.output, size=args.thumbnail_size)}")
+    return EXIT_FAILED if result.errors else EXIT_OK
+
+
 def _cmd_convert_checkpoint(args) -> int:
     from .model.checkpoint import convert_official_checkpoint, load_official_config
 
@@ -110,6 +128,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("png8", "png16", "exr"), default="png8", help="texture format")
     p.add_argument("--clamp", action="store_true", help="clamp textures instead of repeating them")
     p.set_defaults(run=_cmd_import_maps)
+
+    p = commands.add_parser("generate", help="generate every requested material of a scene")
+    p.add_argument("scene")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--model", help="'default' (shipped), a model folder, or a converted official folder")
+    p.add_argument("--steps", type=int, help="DDIM steps (wins over matfuse:steps)")
+    p.add_argument("--guidance", type=float, help="guidance scale (wins over matfuse:guidanceScale)")
+    p.add_argument("--seed", type=int, help="seed (wins over matfuse:seed)")
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
+    p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32")
+    p.add_argument("--max-resolution", type=int, default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
+    p.add_argument("--thumbnail-size", type=int, default=512)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(run=_cmd_generate)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
     p.add_argument("ckpt", metavar="CKPT", help="official Lightning .ckpt (read without running pickled code)")

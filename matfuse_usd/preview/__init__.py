@@ -1,0 +1,1 @@
+"""Previews: stage to pyrender scene, scene thumbnails, material contact sheets."""

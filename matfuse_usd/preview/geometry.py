@@ -1,0 +1,197 @@
+"""Composed USD stage -> drawable triangle meshes in world space (Y up), with their surfaces.
+
+Payloads loaded, instance proxies and point instancers expanded, `visibility` and `purpose`
+honoured (default and render drawn; proxy only where a stage has no render-purpose prim; guide
+never). Every primvar interpolation is expanded to face corners, so n-gons, holes, left-handed
+winding and GeomSubsets with their own bindings all reduce to one corner-indexed layout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Gf, Usd, UsdGeom, UsdShade
+
+from .shading import Surface, TextureCache, surface_for
+
+
+@dataclass
+class DrawMesh:
+    positions: np.ndarray  # (N, 3) float32, one per face corner, in the mesh's own space
+    normals: np.ndarray  # (N, 3)
+    uvs: np.ndarray | None  # (N, 2)
+    colors: np.ndarray | None  # (N, 3) displayColor when it varies
+    triangles: np.ndarray  # (T, 3) corner indices
+    surface: Surface
+    poses: list[np.ndarray]  # world matrices (4, 4), column-vector convention; several for instancers
+    path: str
+
+
+def _matrix(m: Gf.Matrix4d) -> np.ndarray:
+    """USD matrices are row-vector: transpose for column-vector renderers."""
+    return np.array(m, dtype=np.float64).T
+
+
+def z_up_to_y_up() -> np.ndarray:
+    r = np.eye(4)
+    r[1:3, 1:3] = [[0, 1], [-1, 0]]  # rotate -90 degrees about X: +Z becomes +Y
+    return r
+
+
+def stage_meshes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list[DrawMesh], list[str]]:
+    """All drawable meshes and the warnings met on the way."""
+    xforms = UsdGeom.XformCache(time)
+    cache = TextureCache()
+    up = z_up_to_y_up() if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
+    render_purpose = any(UsdGeom.Imageable(p).ComputePurpose() == UsdGeom.Tokens.render
+                         for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Imageable))
+    shown = {UsdGeom.Tokens.default_, UsdGeom.Tokens.render} | (set() if render_purpose else {UsdGeom.Tokens.proxy})
+    meshes, warnings = [], []
+    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+    for prim in it:
+        if not prim.IsA(UsdGeom.Imageable):
+            continue
+        img = UsdGeom.Imageable(prim)
+        if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible or img.ComputePurpose() not in shown:
+            it.PruneChildren()
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            meshes += _instanced(UsdGeom.PointInstancer(prim), xforms, cache, time, up, warnings)
+            it.PruneChildren()
+        elif prim.IsA(UsdGeom.Mesh):
+            pose = up @ _matrix(xforms.GetLocalToWorldTransform(prim))
+            meshes += _mesh_draws(UsdGeom.Mesh(prim), [pose], cache, time, warnings)
+    return meshes, warnings
+
+
+def _instanced(instancer: UsdGeom.PointInstancer, xforms, cache, time, up, warnings) -> list[DrawMesh]:
+    transforms = instancer.ComputeInstanceTransformsAtTime(time, time)
+    proto_index = np.asarray(instancer.GetProtoIndicesAttr().Get(time) or [], np.int64)
+    prototypes = instancer.GetPrototypesRel().GetForwardedTargets()
+    world = _matrix(xforms.GetLocalToWorldTransform(instancer.GetPrim()))
+    stage = instancer.GetPrim().GetStage()
+    draws = []
+    for p, proto_path in enumerate(prototypes):
+        instances = [up @ world @ _matrix(transforms[i]) for i in np.nonzero(proto_index == p)[0]]
+        if not instances:
+            continue
+        root = stage.GetPrimAtPath(proto_path)
+        for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+            if prim.IsA(UsdGeom.Mesh) and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
+                local = _matrix(xforms.ComputeRelativeTransform(prim, root)[0]) if prim != root else np.eye(4)
+                draws += _mesh_draws(UsdGeom.Mesh(prim), [pose @ local for pose in instances], cache, time, warnings)
+    return draws
+
+
+def _mesh_draws(mesh: UsdGeom.Mesh, poses, cache: TextureCache, time, warnings) -> list[DrawMesh]:
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
+    points = np.asarray(mesh.GetPointsAttr().Get(time) or [], np.float32)
+    if not len(counts) or not len(points) or counts.sum() != len(indices):
+        return []
+    left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
+    face_of_corner = np.repeat(np.arange(len(counts)), counts)
+    tris, tri_face = _triangulate(counts, left)
+    holes = np.asarray(mesh.GetHoleIndicesAttr().Get(time) or [], np.int64)
+    if len(holes):
+        keep = ~np.isin(tri_face, holes)
+        tris, tri_face = tris[keep], tri_face[keep]
+    positions = points[indices]
+    normals = _normals(mesh, points, indices, counts, face_of_corner, tris, time)
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    colors = _corner_primvar(primvars.GetPrimvar("displayColor"), indices, counts, time)
+    constant_colour = None
+    if colors is not None and np.allclose(colors, colors[:1]):
+        constant_colour, colors = colors[0], None
+
+    binding = UsdShade.MaterialBindingAPI(mesh.GetPrim())
+    groups = []  # (surface, triangle mask)
+    covered = np.zeros(len(tris), bool)
+    for subset in binding.GetMaterialBindSubsets():
+        faces = np.asarray(subset.GetIndicesAttr().Get(time) or [], np.int64)
+        mask = np.isin(tri_face, faces) & ~covered
+        covered |= mask
+        material = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
+        groups.append((surface_for(material, cache, constant_colour), mask))
+    if not covered.all():
+        material = binding.ComputeBoundMaterial()[0]
+        groups.append((surface_for(material, cache, constant_colour), ~covered))
+
+    draws = []
+    for surface, mask in groups:
+        if not mask.any():
+            continue
+        warnings += [w for w in surface.warnings if w not in warnings]
+        uvs = _corner_primvar(primvars.GetPrimvar(surface.varname), indices, counts, time)
+        if uvs is None and surface.varname != "st":
+            uvs = _corner_primvar(primvars.GetPrimvar("st"), indices, counts, time)
+        if uvs is not None:
+            uvs = uvs[:, :2]
+            if surface.st_transform is not None:
+                h = np.concatenate([uvs, np.ones((len(uvs), 1), np.float32)], axis=1) @ surface.st_transform.T
+                uvs = h[:, :2].astype(np.float32)
+        draws.append(DrawMesh(positions, normals, uvs, colors, tris[mask], surface, poses, str(mesh.GetPath())))
+    return draws
+
+
+def _triangulate(counts: np.ndarray, left_handed: bool):
+    """Fan triangulation over face corners -> ((T, 3) corner indices, (T,) face index)."""
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    fans = np.maximum(counts - 2, 0)
+    face = np.repeat(np.arange(len(counts)), fans)
+    k = np.arange(fans.sum()) - np.repeat(np.cumsum(fans) - fans, fans) + 1
+    base = offsets[face]
+    a, b, c = base, base + k, base + k + 1
+    tris = np.stack([a, c, b] if left_handed else [a, b, c], axis=1)
+    return tris, face
+
+
+def _corner_primvar(primvar, indices, counts, time):
+    """Any interpolation, expanded to one value per face corner: (N, C) float32."""
+    if not primvar or not primvar.HasValue():
+        return None
+    value = primvar.ComputeFlattened(time)
+    if value is None or len(value) == 0:
+        return None
+    data = np.asarray(value, np.float32).reshape(len(value), -1)
+    interp = primvar.GetInterpolation()
+    if interp == UsdGeom.Tokens.constant:
+        return np.repeat(data[:1], len(indices), axis=0)
+    if interp == UsdGeom.Tokens.uniform:
+        return data[np.repeat(np.arange(len(counts)), counts)] if len(data) >= len(counts) else None
+    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+        return data[indices] if len(data) > indices.max() else None
+    if interp == UsdGeom.Tokens.faceVarying:
+        return data if len(data) == len(indices) else None
+    return None
+
+
+def _normals(mesh, points, indices, counts, face_of_corner, tris, time):
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    authored = _corner_primvar(primvars.GetPrimvar("normals"), indices, counts, time)
+    if authored is None and mesh.GetNormalsAttr().HasValue():
+        data = np.asarray(mesh.GetNormalsAttr().Get(time), np.float32)
+        interp = mesh.GetNormalsInterpolation()
+        if interp == UsdGeom.Tokens.faceVarying and len(data) == len(indices):
+            authored = data
+        elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(data) == len(points):
+            authored = data[indices]
+        elif interp == UsdGeom.Tokens.uniform and len(data) == len(counts):
+            authored = data[face_of_corner]
+    if authored is not None:
+        return _unit(authored)
+    corner_pos = points[indices]
+    tri_normal = np.cross(corner_pos[tris[:, 1]] - corner_pos[tris[:, 0]], corner_pos[tris[:, 2]] - corner_pos[tris[:, 0]])
+    face_normal = np.zeros((len(counts), 3), np.float32)
+    np.add.at(face_normal, face_of_corner[tris[:, 0]], tri_normal)
+    if mesh.GetSubdivisionSchemeAttr().Get(time) == UsdGeom.Tokens.none:  # polygonal: faceted
+        return _unit(face_normal[face_of_corner])
+    point_normal = np.zeros((len(points), 3), np.float32)  # smooth: area-weighted per point
+    np.add.at(point_normal, indices, face_normal[face_of_corner])
+    return _unit(point_normal[indices])
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return (v / np.where(n > 1e-12, n, 1.0)).astype(np.float32)
