@@ -52,6 +52,20 @@ def _cmd_generate(args) -> int:
     return EXIT_FAILED if result.errors else EXIT_OK
 
 
+def _cmd_thumbnail(args) -> int:
+    from .preview.thumbnail import register_thumbnail, write_thumbnail
+    from .usd.scene import open_scene
+    from .usd.writer import is_output_layer
+
+    open_scene(args.scene)  # a clear error for a missing or broken scene
+    image = write_thumbnail(args.scene, args.out, size=args.size, camera=args.camera)
+    print(f"wrote {image}")
+    if is_output_layer(args.scene):
+        register_thumbnail(args.scene, image)
+        print(f"registered on the default prim of {args.scene}")
+    return EXIT_OK
+
+
 def _cmd_convert_checkpoint(args) -> int:
     from .model.checkpoint import convert_official_checkpoint, load_official_config
 
@@ -143,6 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--thumbnail-size", type=int, default=512)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_generate)
+
+    p = commands.add_parser("thumbnail", help="render a scene thumbnail (registered when SCENE is an output)")
+    p.add_argument("scene")
+    p.add_argument("--out", required=True, help="image file to write (.png)")
+    p.add_argument("--size", type=int, default=512, help="square size in pixels (16..4096)")
+    p.add_argument("--camera", help="camera prim path (default: automatic three-quarter view)")
+    p.set_defaults(run=_cmd_thumbnail)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
     p.add_argument("ckpt", metavar="CKPT", help="official Lightning .ckpt (read without running pickled code)")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +30,25 @@ class ThumbnailError(Exception):
     pass
 
 
-def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, max_size: int = MAX_SIZE):
-    """(size, size, 3) float32 sRGB image and the warnings met."""
+@dataclass
+class Frame:
+    image: np.ndarray  # (size, size, 3) float32 sRGB
+    camera_pose: np.ndarray  # (4, 4) camera to world (Y up)
+    yfov: float
+    warnings: list[str]
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3), Y up -> pixel (x, y) positions (N, 2), row 0 at the top."""
+        h = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ np.linalg.inv(self.camera_pose).T
+        f = 1.0 / np.tan(self.yfov / 2)
+        size = self.image.shape[0]
+        x = (h[:, 0] / -h[:, 2]) * f
+        y = (h[:, 1] / -h[:, 2]) * f
+        return np.stack([(x + 1) / 2 * size, (1 - y) / 2 * size], axis=1)
+
+
+def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, max_size: int = MAX_SIZE) -> Frame:
+    """Render the composed stage; warnings (unsupported shaders, unreadable textures) are logged and kept."""
     if not 16 <= size <= max_size:
         raise ThumbnailError(f"--size {size} is outside 16..{max_size}")
     meshes, warnings = stage_meshes(stage)
@@ -45,13 +64,26 @@ def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, m
     scene.add(cam, pose=pose)
     if not _add_usd_lights(scene, stage):
         _add_default_rig(scene, pose)
-    renderer = pyrender.OffscreenRenderer(size, size)
-    try:
-        flags = pyrender.RenderFlags.SHADOWS_DIRECTIONAL
-        color, _ = renderer.render(scene, flags=flags)
-    finally:
-        renderer.delete()
-    return color.astype(np.float32) / 255.0, warnings
+    color, _ = _renderer(size).render(scene, flags=pyrender.RenderFlags.SHADOWS_DIRECTIONAL)
+    return Frame(color.astype(np.float32) / 255.0, pose, float(cam.yfov), warnings)
+
+
+_RENDERERS: dict[int, pyrender.OffscreenRenderer] = {}
+
+
+def _renderer(size: int) -> pyrender.OffscreenRenderer:
+    """One GL context per size, kept: creating one costs more than a frame."""
+    if size not in _RENDERERS:
+        if not _RENDERERS:
+            atexit.register(_release_renderers)
+        _RENDERERS[size] = pyrender.OffscreenRenderer(size, size)
+    return _RENDERERS[size]
+
+
+def _release_renderers() -> None:
+    """Delete GL contexts before interpreter shutdown tears PyOpenGL down under them."""
+    while _RENDERERS:
+        _RENDERERS.popitem()[1].delete()
 
 
 def _u8(x: np.ndarray) -> np.ndarray:
@@ -211,8 +243,7 @@ def _rotation_y(a):
 # --- files and registration -----------------------------------------------------------------
 def write_thumbnail(scene: str | Path, out: str | Path, size: int = 512, camera: str | None = None) -> Path:
     stage = Usd.Stage.Open(str(scene), Usd.Stage.LoadAll)
-    image, _ = render_stage(stage, size, camera)
-    return write_image(out, image)
+    return write_image(out, render_stage(stage, size, camera).image)
 
 
 def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:

@@ -106,7 +106,14 @@ def _root_layer(sublayers: list[str], source_stage: Usd.Stage) -> Sdf.Layer:
         layer.defaultPrim = source_root.defaultPrim
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(source_stage))
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(source_stage))
+    layer.customLayerData = {"matfuse": {"version": __version__, "source": source_root.realPath}}
     return layer
+
+
+def is_output_layer(path: str | os.PathLike) -> bool:
+    """Whether a root layer was written by this package (and so may take our thumbnail)."""
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    return bool(layer) and "matfuse" in layer.customLayerData
 
 
 def _author_material(stage: Usd.Stage, path: Sdf.Path, stem: str, tileable: bool,

@@ -1,0 +1,183 @@
+"""`matfuse-usd eval`: the shipped model's figures on held-out procedural materials.
+
+- VQ round trip: per-map RMSE (in [0, 1] units) beside three references on the same inputs:
+  each image's mean colour (the trivial floor), and a 1 px and a 2 px Gaussian blur; render RMSE.
+- Palette adherence: mean CIE76 delta E between the requested palette and the palette extracted
+  from the generated diffuse, colours matched by the Hungarian assignment.
+- Sketch adherence: edge F1 (2 px tolerance) between the sketch and Canny edges of a render.
+- Text adherence: accuracy of a family classifier (trained here on procedural maps) on materials
+  generated from family prompts.
+Each conditional figure stands next to the same figure for unconditional samples.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from skimage.color import deltaE_cie76, rgb2lab
+
+from .conditions import extract_palette, extract_sketch
+from .data.families import FAMILIES
+from .data.procedural import FAMILY_NAMES, generate
+from .maps import MAP_NAMES, MaterialMaps
+from .render.svbrdf import preview_lighting, render
+from .request import MaterialRequest
+
+HELD_OUT_SEED = 1_000_000  # training uses seeds far below this
+
+
+def rmse(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
+
+
+def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur with wrap-around borders (the maps tile), via scipy."""
+    from scipy.ndimage import gaussian_filter
+    return gaussian_filter(img, sigma=(sigma, sigma, 0), mode="wrap")
+
+
+def _render(maps: MaterialMaps) -> np.ndarray:
+    light, view, power = preview_lighting()
+    return render(torch.from_numpy(maps.to_packed())[None], light, view, power, ambient=0.05)[0].permute(1, 2, 0).numpy()
+
+
+@torch.no_grad()
+def evaluate_vq(vq, count: int = 32, size: int = 256, seed: int = HELD_OUT_SEED) -> dict:
+    rows = {name: {"vq": [], "mean_colour": [], "blur_1px": [], "blur_2px": []} for name in MAP_NAMES}
+    renders = []
+    for s in range(seed, seed + count):
+        maps = generate(s, size).maps
+        packed = torch.from_numpy(maps.to_packed())[None]
+        recon = MaterialMaps.from_packed(vq(packed)[0][0].clamp(-1, 1))
+        for name in MAP_NAMES:
+            x, y = getattr(maps, name), getattr(recon, name)
+            rows[name]["vq"].append(rmse(x, y))
+            rows[name]["mean_colour"].append(rmse(x, x.mean(axis=(0, 1), keepdims=True)))
+            rows[name]["blur_1px"].append(rmse(x, _blur(x, 1.0)))
+            rows[name]["blur_2px"].append(rmse(x, _blur(x, 2.0)))
+        renders.append(rmse(_render(maps), _render(recon)))
+    out = {name: {k: float(np.mean(v)) for k, v in r.items()} for name, r in rows.items()}
+    out["render"] = float(np.mean(renders))
+    return out
+
+
+def palette_delta_e(target: np.ndarray, image: np.ndarray) -> float:
+    """Mean CIE76 delta E between `target` colours and the image's extracted palette (Hungarian matching)."""
+    found = extract_palette(image, colours=len(target))
+    if len(found) < len(target):
+        found = found[np.arange(len(target)) % len(found)]
+    cost = deltaE_cie76(rgb2lab(np.asarray(target, np.float32)[:, None])[:, None, 0],
+                        rgb2lab(found[None].astype(np.float32))[0][None])
+    r, c = linear_sum_assignment(cost)
+    return float(cost[r, c].mean())
+
+
+def edge_f1(sketch: np.ndarray, edges: np.ndarray, tolerance: int = 2) -> float:
+    """F1 of edge pixels, a match being within `tolerance` px."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tolerance + 1, 2 * tolerance + 1))
+    s, e = sketch > 0.5, edges > 0.5
+    if not s.any() or not e.any():
+        return 0.0
+    precision = (e & cv2.dilate(s.astype(np.uint8), kernel).astype(bool)).sum() / e.sum()
+    recall = (s & cv2.dilate(e.astype(np.uint8), kernel).astype(bool)).sum() / s.sum()
+    return float(2 * precision * recall / max(precision + recall, 1e-9))
+
+
+class FamilyClassifier:
+    """Logistic regression on structure (radial spectrum of the height-like normal map) and colour."""
+
+    def __init__(self, train_per_family: int = 24, size: int = 256, seed: int = HELD_OUT_SEED + 50_000):
+        from sklearn.linear_model import LogisticRegression
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+        x, y = [], []
+        for f, family in enumerate(FAMILY_NAMES):
+            for k in range(train_per_family):
+                x.append(self.features(generate(seed + f * 1000 + k, size, family=family).maps))
+                y.append(f)
+        self.model = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000, C=0.5)).fit(x, y)
+
+    @staticmethod
+    def features(maps: MaterialMaps) -> np.ndarray:
+        feats = []
+        for name in MAP_NAMES:
+            img = getattr(maps, name).mean(axis=2)
+            spec = np.abs(np.fft.fftshift(np.fft.fft2(img - img.mean())))
+            h, w = spec.shape
+            yy, xx = np.mgrid[0:h, 0:w]
+            r = np.hypot(yy - h / 2, xx - w / 2)
+            bins = np.histogram(r, bins=16, range=(1, h / 2), weights=spec)[0] / (np.histogram(r, 16, (1, h / 2))[0] + 1)
+            feats += [np.log1p(bins), [img.mean(), img.std()]]
+        feats.append(rgb2lab(maps.diffuse.reshape(1, -1, 3)).reshape(-1, 3).mean(0) / 50)
+        return np.concatenate([np.ravel(f) for f in feats])
+
+    def predict(self, maps: MaterialMaps) -> int:
+        return int(self.model.predict([self.features(maps)])[0])
+
+
+def family_prompt(family: str) -> str:
+    rng = np.random.default_rng(0)
+    return FAMILIES[family](rng, 32).noun
+
+
+def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float = 5.0, size: int = 256,
+                        seed: int = HELD_OUT_SEED + 10_000, per_family: int = 2) -> dict:
+    samples = [generate(s, size) for s in range(seed, seed + count)]
+
+    def run(requests):
+        return pipe(requests, progress=False)
+
+    base = dict(resolution=size, steps=steps, guidance_scale=guidance)
+    pal_req = [MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, **base) for i, s in enumerate(samples)]
+    unc_req = [MaterialRequest(seed=i, **base) for i in range(count)]
+    pal_out, unc_out = run(pal_req), run(unc_req)
+    palette = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, pal_out)]
+    palette_unc = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, unc_out)]
+
+    import tempfile
+    from .textures import write_image
+    with tempfile.TemporaryDirectory() as tmp:
+        sk_req = []
+        for i, s in enumerate(samples):
+            path = Path(tmp) / f"sketch_{i}.png"
+            write_image(path, s.sketch)
+            sk_req.append(MaterialRequest(sketch=str(path), seed=i, **base))
+        sk_out = run(sk_req)
+    sketch = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, sk_out)]
+    sketch_unc = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, unc_out)]
+
+    classifier = FamilyClassifier(size=size)
+    text_req, labels = [], []
+    for f, family in enumerate(FAMILY_NAMES):
+        for k in range(per_family):
+            text_req.append(MaterialRequest(prompt=family_prompt(family), seed=100 + k, **base))
+            labels.append(f)
+    text_out = run(text_req)
+    unc_text = run([MaterialRequest(seed=100 + k, **base) for k in range(per_family)])
+    text_acc = float(np.mean([classifier.predict(m) == y for m, y in zip(text_out, labels)]))
+    # Unconditional: the same unprompted samples scored against every family label.
+    text_unc = float(np.mean([classifier.predict(m) == y for m in unc_text for y in range(len(FAMILY_NAMES))]))
+    held = [generate(HELD_OUT_SEED + 90_000 + k, size) for k in range(len(FAMILY_NAMES) * 2)]
+    classifier_acc = float(np.mean([classifier.predict(h.maps) == FAMILY_NAMES.index(h.family) for h in held]))
+    return {"palette_delta_e": float(np.mean(palette)), "palette_delta_e_unconditional": float(np.mean(palette_unc)),
+            "sketch_edge_f1": float(np.mean(sketch)), "sketch_edge_f1_unconditional": float(np.mean(sketch_unc)),
+            "text_family_accuracy": text_acc, "text_family_accuracy_unconditional": text_unc,
+            "classifier_accuracy_on_procedural": classifier_acc, "samples": count, "steps": steps,
+            "guidance": guidance}
+
+
+def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
+             steps: int = 25, device: str = "auto") -> dict:
+    from .model.pipeline import MatFusePipeline
+    pipe = MatFusePipeline.from_pretrained(model_folder, device=device)
+    report = {"model": str(model_folder), "vq": evaluate_vq(pipe.model.vq.cpu().float(), vq_count)}
+    pipe.model.to(pipe.device)
+    report["generation"] = evaluate_generation(pipe, count=count, steps=steps)
+    if out:
+        Path(out).write_text(json.dumps(report, indent=2) + "\n")
+    return report
