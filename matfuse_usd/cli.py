@@ -66,6 +66,22 @@ def _cmd_thumbnail(args) -> int:
     return EXIT_OK
 
 
+def _cmd_preview(args) -> int:
+    from .preview.sheet import contact_sheet
+    print(f"wrote {contact_sheet(args.source, args.out)}")
+    return EXIT_OK
+
+
+def _cmd_eval(args) -> int:
+    import json
+
+    from .evaluate import evaluate
+    report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
+                      device=args.device)
+    print(json.dumps(report, indent=2))
+    return EXIT_OK
+
+
 def _cmd_convert_checkpoint(args) -> int:
     from .model.checkpoint import convert_official_checkpoint, load_official_config
 
@@ -164,6 +180,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, default=512, help="square size in pixels (16..4096)")
     p.add_argument("--camera", help="camera prim path (default: automatic three-quarter view)")
     p.set_defaults(run=_cmd_thumbnail)
+
+    p = commands.add_parser("preview", help="contact sheet of the generated materials (maps, tile, sphere)")
+    p.add_argument("source", metavar="SCENE_OR_MATERIAL_FOLDER")
+    p.add_argument("--out", required=True, help="image file to write (.png)")
+    p.set_defaults(run=_cmd_preview)
+
+    p = commands.add_parser("eval", help="evaluate a model on held-out procedural materials")
+    p.add_argument("--model", default="default", help="'default' or a model folder")
+    p.add_argument("--out", help="write the report as JSON here")
+    p.add_argument("--vq-samples", type=int, default=32, help="held-out materials for the VQ round trip")
+    p.add_argument("--samples", type=int, default=12, help="generated samples per conditional test")
+    p.add_argument("--steps", type=int, default=25, help="DDIM steps for the generated samples")
+    p.add_argument("--device", default="auto")
+    p.set_defaults(run=_cmd_eval)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
     p.add_argument("ckpt", metavar="CKPT", help="official Lightning .ckpt (read without running pickled code)")

@@ -59,7 +59,7 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
         for request, maps, seconds in _run(pipe, batch, progress, result.errors):
             provenance = {"requestHash": request.content_hash(), "model": pipe.model_id, "seed": request.seed,
                           "steps": request.steps, "guidanceScale": request.guidance_scale,
-                          "packageVersion": __version__}
+                          "packageVersion": __version__, "prim": request.prim_path, "prompt": request.prompt}
             generated.append(GeneratedMaterial(request, maps, provenance))
             result.lines.append((request.prim_path, seconds))
     if generated:

@@ -1,0 +1,115 @@
+"""Material contact sheets: per material its four maps, a flat tile under the SVBRDF renderer's
+light and a sphere under pyrender, labelled with the prim and the prompt (as the paper's figures)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import gl  # noqa: F401
+
+import pyrender  # noqa: E402
+import trimesh  # noqa: E402
+from PIL import Image, ImageDraw  # noqa: E402
+from pxr import Sdf, Usd, UsdShade  # noqa: E402
+
+from ..maps import MAP_NAMES, MaterialMaps  # noqa: E402
+from ..render.svbrdf import preview_lighting, render  # noqa: E402
+from ..textures import find_map_files, read_maps, write_image  # noqa: E402
+from .shading import TextureCache, surface_for  # noqa: E402
+from .thumbnail import _look_at, _material, _renderer  # noqa: E402
+
+CELL = 160
+LABEL = 34
+_INPUTS = {"diffuse": "diffuseColor", "normal": "normal", "roughness": "roughness", "specular": "specularColor"}
+
+
+@dataclass
+class SheetRow:
+    label: str
+    maps: MaterialMaps
+    material: UsdShade.Material | None = None
+
+
+def rows_from(path: str | Path) -> list[SheetRow]:
+    path = Path(path)
+    if path.is_dir():
+        return [SheetRow(path.name, read_maps(find_map_files(path)))]
+    stage = Usd.Stage.Open(str(path))
+    rows = []
+    for prim in stage.Traverse():
+        data = prim.GetCustomDataByKey("matfuse") if prim.IsA(UsdShade.Material) else None
+        if not data:
+            continue
+        material = UsdShade.Material(prim)
+        files = _texture_files(material)
+        if len(files) == 4:
+            label = f"{data.get('prim', prim.GetPath())}  \"{data.get('prompt', '')}\"  {data.get('model', '')}"
+            rows.append(SheetRow(label, read_maps(files), material))
+    return rows
+
+
+def _texture_files(material: UsdShade.Material) -> dict[str, str]:
+    shader = material.ComputeSurfaceSource()[0]
+    files = {}
+    for name, inp in _INPUTS.items():
+        sources = shader.GetInput(inp).GetConnectedSources()[0] if shader and shader.GetInput(inp) else []
+        for src in sources:
+            asset = UsdShade.Shader(src.source.GetPrim()).GetInput("file").Get()
+            if isinstance(asset, Sdf.AssetPath) and asset.resolvedPath:
+                files[name] = asset.resolvedPath
+    return files
+
+
+def _flat_tile(maps: MaterialMaps) -> np.ndarray:
+    light, view, power = preview_lighting()
+    packed = torch.from_numpy(maps.to_packed())[None]
+    return render(packed, light, view, power, ambient=0.05)[0].permute(1, 2, 0).numpy()
+
+
+def _sphere(maps: MaterialMaps, material: UsdShade.Material | None) -> np.ndarray:
+    if material is not None:
+        surface = surface_for(material, TextureCache())
+    else:  # a bare folder: the same conversion the thumbnails use, from the maps themselves
+        from .shading import Surface, Texture
+        from ..maps import srgb_to_linear
+        base, metallic, rough = maps.to_metallic_roughness()
+        surface = Surface(base_color=Texture(srgb_to_linear(base)), metallic=Texture(metallic),
+                          roughness=Texture(rough), normal=Texture(maps.normal * 2 - 1))
+    mesh = trimesh.creation.uv_sphere(radius=1.0, count=[48, 96])
+    v = mesh.vertices
+    uv = np.stack([0.5 + np.arctan2(v[:, 0], v[:, 2]) / (2 * np.pi) * 2, 0.5 + np.arcsin(np.clip(v[:, 1], -1, 1)) / np.pi],
+                  axis=1)  # the texture repeats twice around the equator
+    prim = pyrender.Primitive(positions=v.astype(np.float32), normals=mesh.vertex_normals.astype(np.float32),
+                              texcoord_0=uv.astype(np.float32), indices=mesh.faces.astype(np.uint32),
+                              material=_material(surface), mode=4)
+    scene = pyrender.Scene(bg_color=(0.22, 0.23, 0.25, 1.0), ambient_light=(0.15, 0.15, 0.15))
+    scene.add(pyrender.Mesh([prim]))
+    eye = np.array([0.0, 0.4, 3.2])
+    scene.add(pyrender.PerspectiveCamera(yfov=np.radians(40), aspectRatio=1.0), pose=_look_at(eye, np.zeros(3)))
+    scene.add(pyrender.DirectionalLight(intensity=3.5), pose=_look_at(np.array([-2.0, 2.5, 2.0]), np.zeros(3)))
+    color, _ = _renderer(CELL).render(scene)
+    return color.astype(np.float32) / 255
+
+
+def contact_sheet(path: str | Path, out: str | Path) -> Path:
+    rows = rows_from(path)
+    if not rows:
+        raise ValueError(f"{path}: no generated materials (Materials with customData['matfuse']) or maps found")
+    columns = [*MAP_NAMES, "flat render", "sphere"]
+    sheet = Image.new("RGB", (CELL * len(columns), (CELL + LABEL) * len(rows) + 20), (30, 31, 34))
+    draw = ImageDraw.Draw(sheet)
+    for c, name in enumerate(columns):
+        draw.text((c * CELL + 4, 4), name, fill=(220, 220, 220))
+    for r, row in enumerate(rows):
+        y = 20 + r * (CELL + LABEL)
+        draw.text((4, y + 4), row.label[:110], fill=(240, 240, 240))
+        m = row.maps
+        tiles = [m.diffuse, m.normal, np.repeat(m.roughness, 3, axis=2), m.specular, _flat_tile(m), _sphere(m, row.material)]
+        for c, tile in enumerate(tiles):
+            img = Image.fromarray((np.clip(tile, 0, 1) * 255 + 0.5).astype(np.uint8)).resize((CELL, CELL), Image.LANCZOS)
+            sheet.paste(img, (c * CELL, y + LABEL))
+    return write_image(out, np.asarray(sheet, np.float32) / 255)

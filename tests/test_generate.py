@@ -1,0 +1,62 @@
+"""`matfuse-usd generate` end to end, on a tiny (randomly initialised) model folder."""
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from pxr import Usd, UsdMedia, UsdShade
+
+from matfuse_usd.model.checkpoint import save_pretrained
+from matfuse_usd.model.config import tiny
+from matfuse_usd.model.matfuse import MatFuseModel
+
+from .conftest import REPO
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    torch.manual_seed(0)
+    return save_pretrained(MatFuseModel(tiny()), tmp_path_factory.mktemp("model") / "tiny")
+
+
+def generate(*args):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "generate", *map(str, args)],
+                          capture_output=True, text=True, cwd=REPO)
+
+
+def test_generate_example_scene(example_scene, tmp_path, tiny_model):
+    before = example_scene.read_bytes()
+    out = generate(example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "3", "--quiet",
+                   "--thumbnail-size", "64")
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [l for l in out.stdout.splitlines() if " -> " in l]
+    assert len(lines) == 5 and all(l.endswith(" s)") for l in lines)  # one line per request: prim, material, time
+    assert example_scene.read_bytes() == before
+    stage = Usd.Stage.Open(str(tmp_path / "out" / "scene.usda"))
+    for prim in ("/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Pillar"):
+        material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(prim)).ComputeBoundMaterial()
+        data = material.GetPrim().GetCustomDataByKey("matfuse")
+        assert material.GetPath().GetParentPath() == "/World/Looks" and data["steps"] == 3  # the flag won
+        assert data["seed"] == {"/World/Floor": 7, "/World/Crate": 1, "/World/Panel": 2, "/World/Plinth": 3,
+                                "/World/Pillar": 4}[prim]  # the attribute won over the default
+        assert len(data["requestHash"]) == 64 and data["guidanceScale"] == 5.0
+    assert len(list((tmp_path / "out" / "textures").glob("*.png"))) == 20
+    thumbs = UsdMedia.AssetPreviewsAPI(stage.GetDefaultPrim()).GetDefaultThumbnails()
+    assert thumbs.defaultImage.resolvedPath.endswith("thumbnail.png")
+
+
+def test_a_bad_request_does_not_stop_the_others(example_scene, tmp_path, tiny_model):
+    text = example_scene.read_text().replace("int matfuse:seed = 1", "int matfuse:seed = 1\n        int matfuse:resolution = 100")
+    example_scene.write_text(text)
+    out = generate(example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--quiet",
+                   "--no-thumbnail")
+    assert out.returncode == 1
+    assert "/World/Crate" in out.stderr and "matfuse:resolution" in out.stderr
+    assert len([l for l in out.stdout.splitlines() if " -> " in l]) == 4
+    assert not (tmp_path / "out" / "thumbnail.png").exists()
+
+
+def test_missing_model_is_a_clear_error(example_scene, tmp_path):
+    out = generate(example_scene, "--out", tmp_path / "out", "--model", tmp_path / "nope", "--no-thumbnail")
+    assert out.returncode == 1 and "not a model folder" in out.stderr and "Traceback" not in out.stderr
