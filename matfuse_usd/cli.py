@@ -82,6 +82,26 @@ def _cmd_eval(args) -> int:
     return EXIT_OK
 
 
+def _cmd_batch(args) -> int:
+    from .batch import BatchOptions, run_batch
+
+    options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, device=args.device,
+                           force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
+    reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
+    return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
+
+
+def _shard(text: str) -> tuple[int, int]:
+    index, _, count = text.partition("/")
+    try:
+        i, n = int(index), int(count)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard must be I/N, got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"--shard {text}: need 0 <= I < N")
+    return i, n
+
+
 def _cmd_convert_checkpoint(args) -> int:
     from .model.checkpoint import convert_official_checkpoint, load_official_config
 
@@ -194,6 +214,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=25, help="DDIM steps for the generated samples")
     p.add_argument("--device", default="auto")
     p.set_defaults(run=_cmd_eval)
+
+    p = commands.add_parser("batch", help="generate materials for many scenes (folders searched recursively)")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="scene files and folders")
+    p.add_argument("--out", required=True, help="output root; each scene's folder mirrors its relative path")
+    p.add_argument("--jobs", type=int, default=1, help="scenes in parallel processes (model loaded once each)")
+    p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: this task's share of the scenes")
+    p.add_argument("--report", help="write a JSON report here")
+    p.add_argument("--force", action="store_true", help="regenerate even what is cached or up to date")
+    p.add_argument("--no-thumbnail", action="store_true")
+    p.add_argument("--usdz", action="store_true", help="also package each output as .usdz")
+    p.add_argument("--model", help="wins over matfuse:model")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--guidance", type=float)
+    p.add_argument("--device", default="auto")
+    p.set_defaults(run=_cmd_batch)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
     p.add_argument("ckpt", metavar="CKPT", help="official Lightning .ckpt (read without running pickled code)")

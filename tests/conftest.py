@@ -22,3 +22,15 @@ def example_scene(tmp_path) -> Path:
     dst = tmp_path / "examples"
     shutil.copytree(EXAMPLES, dst, ignore=shutil.ignore_patterns("*.py", "__pycache__"))
     return dst / "scene.usda"
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory) -> Path:
+    """A randomly initialised `tiny` model folder: exercises every code path, generates noise."""
+    import torch
+
+    from matfuse_usd.model.checkpoint import save_pretrained
+    from matfuse_usd.model.config import tiny
+    from matfuse_usd.model.matfuse import MatFuseModel
+    torch.manual_seed(0)
+    return save_pretrained(MatFuseModel(tiny()), tmp_path_factory.mktemp("model") / "tiny")

@@ -3,21 +3,9 @@
 import subprocess
 import sys
 
-import pytest
-import torch
 from pxr import Usd, UsdMedia, UsdShade
 
-from matfuse_usd.model.checkpoint import save_pretrained
-from matfuse_usd.model.config import tiny
-from matfuse_usd.model.matfuse import MatFuseModel
-
 from .conftest import REPO
-
-
-@pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    torch.manual_seed(0)
-    return save_pretrained(MatFuseModel(tiny()), tmp_path_factory.mktemp("model") / "tiny")
 
 
 def generate(*args):

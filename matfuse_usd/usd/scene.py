@@ -21,8 +21,14 @@ def open_scene(path: str | os.PathLike) -> Usd.Stage:
     try:
         stage = Usd.Stage.Open(str(path.resolve()), Usd.Stage.LoadAll)
     except Tf.ErrorException as err:
-        reason = str(err).strip().splitlines()[-1].strip()
-        raise SceneError(f"{path}: not a USD scene ({reason})") from None
+        raise SceneError(f"{path}: not a USD scene ({_tf_reason(err)})") from None
     if stage is None:
         raise SceneError(f"{path}: not a USD scene")
     return stage
+
+
+def _tf_reason(err: Exception) -> str:
+    """The quoted message of USD's last error, without its C++ location."""
+    text = " ".join(str(err).split())
+    quoted = text.rsplit(" : '", 1)
+    return quoted[-1].rstrip("'") if len(quoted) == 2 else text

@@ -62,19 +62,30 @@ def output_paths(source: str | os.PathLike, out_dir: str | os.PathLike) -> tuple
 
 
 def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[GeneratedMaterial],
-                 texture_format: str = "png8") -> OutputPaths:
+                 texture_format: str = "png8", extra_layer_data: dict | None = None) -> OutputPaths:
     """Write textures, the materials layer and the root layer for `stage`'s root layer."""
     source = Path(stage.GetRootLayer().realPath).resolve()
     root_path, materials_path = output_paths(source, out_dir)
     if source in (root_path, materials_path):
         raise RequestError(f"the output folder {Path(out_dir)} would overwrite the source scene",
                            file=str(source))
-    texture_dir = root_path.parent / TEXTURE_DIR
+    materials_layer, textures, materials = author_materials(stage, generated, root_path.parent / TEXTURE_DIR,
+                                                            f"./{TEXTURE_DIR}", texture_format)
+    _export_atomic(materials_layer, materials_path)
+    root = _root_layer([f"./{materials_path.name}", str(source)], stage, extra_layer_data)
+    _export_atomic(root, root_path)  # last: a root layer on disk means everything it uses is complete
+    return OutputPaths(root_path, materials_path, textures, materials)
 
+
+def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], texture_dir: Path, texture_prefix: str,
+                     texture_format: str = "png8") -> tuple[Sdf.Layer, list[Path], dict[str, str]]:
+    """Textures on disk, and an anonymous layer holding the materials and bindings (`over`s) for `stage`.
+
+    `texture_prefix` is how the layer's asset paths begin (e.g. "./textures" for a layer saved
+    beside the folder)."""
     materials_layer = Sdf.Layer.CreateAnonymous(".usda")
-    authoring = Usd.Stage.Open(_root_layer([materials_layer.identifier, str(source)], stage))
+    authoring = Usd.Stage.Open(_root_layer([materials_layer.identifier, stage.GetRootLayer().identifier], stage))
     authoring.SetEditTarget(authoring.GetEditTargetForLocalLayer(materials_layer))
-
     names = _MaterialNames(stage)
     if not authoring.GetPrimAtPath(names.looks) and any(g.request.target == "geometry" for g in generated):
         UsdGeom.Scope.Define(authoring, names.looks)
@@ -85,19 +96,15 @@ def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[G
         stem = names.texture_stem(material_path)
         files = write_maps(item.maps, texture_dir, stem, texture_format)
         textures.extend(files.values())
-        material = _author_material(authoring, material_path, stem, req.tileable, texture_format)
+        material = _author_material(authoring, material_path, stem, req.tileable, texture_format, texture_prefix)
         material.GetPrim().SetCustomDataByKey("matfuse", {"version": __version__, **item.provenance})
         if req.target == "geometry":
             _bind(authoring, req.prim_path, material)
         materials[req.prim_path] = str(material_path)
-
-    _export_atomic(materials_layer, materials_path)
-    root = _root_layer([f"./{materials_path.name}", str(source)], stage)
-    _export_atomic(root, root_path)
-    return OutputPaths(root_path, materials_path, textures, materials)
+    return materials_layer, textures, materials
 
 
-def _root_layer(sublayers: list[str], source_stage: Usd.Stage) -> Sdf.Layer:
+def _root_layer(sublayers: list[str], source_stage: Usd.Stage, extra: dict | None = None) -> Sdf.Layer:
     """An anonymous layer with the source's stage metadata and the given sublayers."""
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.subLayerPaths = sublayers
@@ -106,7 +113,7 @@ def _root_layer(sublayers: list[str], source_stage: Usd.Stage) -> Sdf.Layer:
         layer.defaultPrim = source_root.defaultPrim
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(source_stage))
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(source_stage))
-    layer.customLayerData = {"matfuse": {"version": __version__, "source": source_root.realPath}}
+    layer.customLayerData = {"matfuse": {"version": __version__, "source": source_root.realPath, **(extra or {})}}
     return layer
 
 
@@ -116,8 +123,8 @@ def is_output_layer(path: str | os.PathLike) -> bool:
     return bool(layer) and "matfuse" in layer.customLayerData
 
 
-def _author_material(stage: Usd.Stage, path: Sdf.Path, stem: str, tileable: bool,
-                     texture_format: str) -> UsdShade.Material:
+def _author_material(stage: Usd.Stage, path: Sdf.Path, stem: str, tileable: bool, texture_format: str,
+                     texture_prefix: str = f"./{TEXTURE_DIR}") -> UsdShade.Material:
     material = UsdShade.Material.Define(stage, path)
 
     # One UsdPreviewSurface in the specular workflow, as MatFuse's maps describe it.
@@ -137,7 +144,7 @@ def _author_material(stage: Usd.Stage, path: Sdf.Path, stem: str, tileable: bool
         texture = UsdShade.Shader.Define(stage, path.AppendChild(f"{_SHADER_PREFIX}{map_name.title()}"))
         texture.CreateIdAttr("UsdUVTexture")
         texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(
-            f"./{TEXTURE_DIR}/{map_file_name(stem, map_name, texture_format)}")
+            f"{texture_prefix}/{map_file_name(stem, map_name, texture_format)}")
         texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_output)
         texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
         texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)

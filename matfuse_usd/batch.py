@@ -1,0 +1,264 @@
+"""`matfuse-usd batch`: many scenes, on one machine or a farm, never the same work twice.
+
+Generated maps are cached under OUT_ROOT/.cache by a content hash of (request, model weights,
+sampler settings, package version); a scene whose output already records the same hashes is
+skipped. Every file is written under a temporary name and renamed, cache entries are complete
+folders renamed into place under a file lock, so processes can share OUT_ROOT and a killed run
+leaves nothing partial: the next run picks up where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from filelock import FileLock
+
+from . import __version__
+
+SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
+CACHE_DIR = ".cache"
+
+
+@dataclass
+class SceneReport:
+    scene: str
+    status: str  # OK, SKIP, ERR
+    reason: str = ""
+    requests: int = 0
+    materials: int = 0
+    generated: int = 0
+    cached: int = 0
+    errors: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    outputs: list[str] = field(default_factory=list)
+
+    def line(self) -> str:
+        if self.status == "ERR":
+            return f"ERR  {self.scene}: {' '.join(self.reason.split())[:300]}"
+        detail = self.reason or f"{self.materials} materials, {self.generated} generated, {self.cached} cached"
+        return f"{self.status:<4} {self.scene} ({detail}, {self.seconds:.1f} s)"
+
+
+@dataclass
+class BatchOptions:
+    out_root: str
+    model: str | None = None
+    steps: int | None = None
+    guidance: float | None = None
+    device: str = "auto"
+    force: bool = False
+    thumbnail: bool = True
+    usdz: bool = False
+
+
+def discover(inputs: list[str]) -> list[tuple[Path, str]]:
+    """(scene file, relative path) for every input file and every scene found under input folders."""
+    found = {}
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            for scene in sorted(path.rglob("*")):
+                if scene.suffix.lower() in SCENE_EXTENSIONS and (scene.is_file() or scene.is_symlink()) \
+                        and CACHE_DIR not in scene.parts:  # a dangling link is reported, not skipped
+                    found.setdefault(scene.absolute(), scene.relative_to(path).as_posix())
+        else:
+            found.setdefault(path.resolve() if path.exists() else path, path.name)
+    return sorted(found.items(), key=lambda kv: kv[1])
+
+
+def in_shard(relative: str, shard: tuple[int, int]) -> bool:
+    """Deterministic: a hash of the relative path, so N farm tasks cover the set exactly once."""
+    index, count = shard
+    return int(hashlib.sha256(relative.encode()).hexdigest()[:12], 16) % count == index
+
+
+def output_dir(out_root: str | Path, relative: str) -> Path:
+    rel = Path(relative)
+    return Path(out_root) / rel.parent / rel.stem
+
+
+# --- one scene ------------------------------------------------------------------------------
+_PIPELINES: dict = {}  # per process: each model loaded once
+_WEIGHT_HASHES: dict = {}
+
+
+def weights_hash(model: str) -> str:
+    from .model.pipeline import DEFAULT_MODEL
+    folder = DEFAULT_MODEL if model == "default" else Path(model)
+    weights = folder / "model.safetensors"
+    key = str(weights)
+    if key not in _WEIGHT_HASHES:
+        digest = hashlib.sha256()
+        with weights.open("rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                digest.update(chunk)
+        _WEIGHT_HASHES[key] = digest.hexdigest()
+    return _WEIGHT_HASHES[key]
+
+
+def cache_key(request, model: str) -> str:
+    blob = json.dumps({"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
+                       "guidance": request.guidance_scale, "version": __version__}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneReport:
+    from .generate import Overrides
+    from .model.pipeline import MatFusePipeline
+    from .textures import read_maps, write_maps
+    from .usd.requests import read_requests
+    from .usd.scene import SceneError, open_scene
+    from .usd.writer import GeneratedMaterial, write_output
+
+    start = time.perf_counter()
+    report = SceneReport(relative, "OK")
+    out_dir = output_dir(options.out_root, relative)
+    try:
+        stage = open_scene(scene)
+    except SceneError as err:
+        return _done(report, "ERR", str(err), start)
+    scan = read_requests(stage)
+    report.errors = [str(e) for e in scan.errors]
+    report.requests = len(scan.requests) + len(scan.errors)
+    if not scan.requests:
+        if scan.errors:
+            return _done(report, "ERR", f"{len(scan.errors)} invalid request(s): {report.errors[0]}", start)
+        return _done(report, "SKIP", "no requests", start)
+    overrides = Overrides(options.model, options.steps, options.guidance)
+    requests = [overrides.apply(r) for r in scan.requests]
+    try:
+        keys = [cache_key(r, r.model) for r in requests]
+    except OSError as err:
+        return _done(report, "ERR", f"model weights unreadable: {err}", start)
+    root = out_dir / f"{Path(relative).stem}.usda"
+    if not options.force and not report.errors and _up_to_date(root, keys):
+        report.materials = len(keys)
+        report.outputs = [str(root)]
+        return _done(report, "SKIP", "up to date", start)
+
+    _remove_temporaries(out_dir)
+    cache = Path(options.out_root) / CACHE_DIR
+    generated = []
+    for request, key in zip(requests, keys):
+        entry = cache / key[:2] / key
+        with FileLock(str(entry) + ".lock"):
+            if options.force or not entry.is_dir():
+                try:
+                    if request.model not in _PIPELINES:
+                        _PIPELINES[request.model] = MatFusePipeline.from_pretrained(request.model, device=options.device)
+                    maps = _PIPELINES[request.model](request, progress=False)
+                except Exception as err:  # one failed request; the others go on
+                    report.errors.append(f"{request.prim_path}: {err}")
+                    continue
+                tmp = entry.with_name(f".{key}.{os.getpid()}.tmp")
+                shutil.rmtree(tmp, ignore_errors=True)
+                write_maps(maps, tmp, "map")
+                shutil.rmtree(entry, ignore_errors=True)
+                os.replace(tmp, entry)
+                report.generated += 1
+            else:
+                report.cached += 1
+            maps = read_maps({n: entry / f"map_{n}.png" for n in ("diffuse", "normal", "roughness", "specular")})
+        model_id = _PIPELINES[request.model].model_id if request.model in _PIPELINES else str(request.model)
+        generated.append(GeneratedMaterial(request, maps, {
+            "requestHash": request.content_hash(), "cacheKey": key, "model": model_id, "seed": request.seed,
+            "steps": request.steps, "guidanceScale": request.guidance_scale, "prim": request.prim_path,
+            "prompt": request.prompt}))
+    if not generated:
+        return _done(report, "ERR", report.errors[0] if report.errors else "nothing generated", start)
+    written = [g.provenance["cacheKey"] for g in generated]
+    complete = len(written) == len(keys)  # only a complete output can be found up to date later
+    output = write_output(stage, out_dir, generated,
+                          extra_layer_data={"cacheKeys": " ".join(sorted(written))} if complete else {})
+    report.materials = len(generated)
+    report.outputs = [str(output.root_layer), str(output.materials_layer)]
+    if options.thumbnail:
+        from .preview.thumbnail import thumbnail_for_output
+        try:
+            report.outputs.append(str(thumbnail_for_output(output, size=256)))
+        except Exception as err:
+            report.errors.append(f"thumbnail: {err}")
+    if options.usdz:
+        report.outputs.append(str(_usdz(output.root_layer)))
+    status = "ERR" if report.errors else "OK"
+    return _done(report, status, f"{len(report.errors)} failed: {report.errors[0]}" if report.errors else "", start)
+
+
+def _done(report: SceneReport, status: str, reason: str, start: float) -> SceneReport:
+    report.status, report.reason = status, " ".join(reason.split())
+    report.seconds = round(time.perf_counter() - start, 2)
+    return report
+
+
+def _up_to_date(root: Path, keys: list[str]) -> bool:
+    from pxr import Sdf
+    if not root.is_file():
+        return False
+    layer = Sdf.Layer.OpenAsAnonymous(str(root))
+    recorded = dict(layer.customLayerData.get("matfuse", {})) if layer else {}
+    return recorded.get("cacheKeys", "").split() == sorted(keys)
+
+
+def _remove_temporaries(folder: Path) -> None:
+    """Leftovers of a run killed mid-write (`.name.PID.tmp.ext`)."""
+    if folder.is_dir():
+        for tmp in folder.rglob(".*.tmp*"):
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+
+
+def _usdz(root_layer: Path) -> Path:
+    from pxr import UsdUtils
+    out = root_layer.with_suffix(".usdz")
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.usdz")
+    if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
+        raise RuntimeError(f"{root_layer}: usdz packaging failed")
+    os.replace(tmp, out)
+    return out
+
+
+# --- many scenes ----------------------------------------------------------------------------
+def _worker_run(args):
+    scene, relative, options = args
+    try:
+        return process_scene(Path(scene), relative, options)
+    except Exception as err:  # never lose the other scenes to one unexpected failure
+        return SceneReport(relative, "ERR", f"{type(err).__name__}: {err}")
+
+
+def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tuple[int, int] = (0, 1),
+              report_path: str | None = None, out=sys.stdout) -> list[SceneReport]:
+    scenes = [(s, rel) for s, rel in discover(inputs) if in_shard(rel, shard)]
+    from tqdm.auto import tqdm
+    reports = []
+    tasks = [(str(s), rel, options) for s, rel in scenes]
+    bar = tqdm(total=len(tasks), desc="scenes", unit="scene", disable=not out.isatty(), leave=False)
+    if jobs > 1:
+        import multiprocessing
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for report in pool.map(_worker_run, tasks):
+                reports.append(report)
+                bar.write(report.line()) if out.isatty() else print(report.line(), file=out, flush=True)
+                bar.update()
+    else:
+        for task in tasks:
+            report = _worker_run(task)
+            reports.append(report)
+            bar.write(report.line()) if out.isatty() else print(report.line(), file=out, flush=True)
+            bar.update()
+    bar.close()
+    counts = {s: sum(r.status == s for r in reports) for s in ("OK", "SKIP", "ERR")}
+    print(f"{len(reports)} scenes: {counts['OK']} OK, {counts['SKIP']} skipped, {counts['ERR']} failed", file=out)
+    if report_path:
+        tmp = Path(report_path).with_name(f".{Path(report_path).name}.tmp")
+        tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
+        os.replace(tmp, report_path)
+    return reports

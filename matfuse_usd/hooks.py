@@ -1,0 +1,159 @@
+"""The API that pipeline hooks call (Pyblish plug-ins, DCC callbacks, publish scripts).
+
+    problems = validate(stage)                       # [] when the stage is fit to publish
+    result = process(stage, layer, ProcessOptions())  # materials, bindings, thumbnail -> `layer` only
+
+`process` computes everything with the Usd API first (requests, maps, an authored layer in
+memory), then writes into the layer it is given with Sdf inside one `Sdf.ChangeBlock`. It never
+changes the stage's edit target and never touches any other layer: the host (e.g. the active
+layer of a Houdini Solaris Python LOP) decides where opinions go.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pxr import Sdf, Usd
+
+from .usd.requests import read_requests
+from .usd.writer import GeneratedMaterial, author_materials
+
+
+@dataclass
+class ProcessOptions:
+    model: str | None = None  # wins over matfuse:model when given
+    steps: int | None = None
+    guidance: float | None = None
+    device: str = "auto"
+    texture_dir: str | None = None  # default: textures/ beside the target layer's file
+    thumbnail: bool = True
+    thumbnail_size: int = 256
+    progress: bool = False
+
+
+@dataclass
+class ProcessResult:
+    materials: dict[str, str] = field(default_factory=dict)  # request prim -> material path
+    textures: list[Path] = field(default_factory=list)
+    thumbnail: Path | None = None
+    errors: list[str] = field(default_factory=list)
+
+
+def validate(stage: Usd.Stage) -> list[str]:
+    """One line per problem: invalid requests (missing files, bad values) and missing edit sources."""
+    scan = read_requests(stage)
+    problems = [str(e) for e in scan.errors]
+    for request in scan.requests:
+        for name, path in request.edit_source_maps.items():
+            if not Path(path).is_file():
+                problems.append(f"{request.prim_path}: matfuse:edit:source: {name} texture missing: {path}")
+    return problems
+
+
+def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
+            pipelines: dict | None = None) -> ProcessResult:
+    from .generate import Overrides, _run  # heavy imports (torch) only when processing
+    from .model.pipeline import MatFusePipeline
+
+    options = options or ProcessOptions()
+    result = ProcessResult()
+    scan = read_requests(stage)
+    result.errors += [str(e) for e in scan.errors]
+    overrides = Overrides(options.model, options.steps, options.guidance)
+    requests = [overrides.apply(r) for r in scan.requests]
+    pipelines = {} if pipelines is None else pipelines
+    generated = []
+    for name in dict.fromkeys(r.model for r in requests):
+        batch = [r for r in requests if r.model == name]
+        try:
+            pipe = pipelines.setdefault(name, None) or MatFusePipeline.from_pretrained(name, device=options.device)
+            pipelines[name] = pipe
+        except Exception as err:
+            result.errors += [f"{r.prim_path}: matfuse:model: {err}" for r in batch]
+            continue
+        for request, maps, _ in _run(pipe, batch, options.progress, result.errors):
+            generated.append(GeneratedMaterial(request, maps, {
+                "requestHash": request.content_hash(), "model": pipe.model_id, "seed": request.seed,
+                "steps": request.steps, "guidanceScale": request.guidance_scale, "prim": request.prim_path,
+                "prompt": request.prompt}))
+    if not generated:
+        return result
+
+    texture_dir, prefix = _texture_location(layer, options)
+    authored, result.textures, result.materials = author_materials(stage, generated, texture_dir, prefix)
+    thumbnail_asset = None
+    if options.thumbnail:
+        result.thumbnail, thumbnail_asset = _thumbnail(stage, authored, texture_dir, prefix, options)
+    with Sdf.ChangeBlock():
+        merge_layer(authored, layer)
+        if thumbnail_asset:
+            register_thumbnail_in_layer(layer, stage, thumbnail_asset)
+    return result
+
+
+def _texture_location(layer: Sdf.Layer, options: ProcessOptions) -> tuple[Path, str]:
+    if options.texture_dir:
+        folder = Path(options.texture_dir).resolve()
+        if layer.realPath:
+            rel = os.path.relpath(folder, Path(layer.realPath).parent)
+            return folder, f"./{Path(rel).as_posix()}"
+        return folder, folder.as_posix()
+    if not layer.realPath:
+        raise ValueError("an anonymous target layer needs ProcessOptions.texture_dir")
+    return Path(layer.realPath).parent / "textures", "./textures"
+
+
+def _thumbnail(stage, authored, texture_dir, prefix, options):
+    """Render the stage as it will compose (the new opinions in a session sublayer of a private copy)."""
+    from .preview.thumbnail import render_stage
+    from .textures import write_image
+    preview = Sdf.Layer.CreateAnonymous(".usda")
+    preview.subLayerPaths = [authored.identifier, stage.GetRootLayer().identifier]
+    image = write_image(texture_dir / "thumbnail.png", render_stage(Usd.Stage.Open(preview), options.thumbnail_size).image)
+    return image, f"{prefix}/thumbnail.png"
+
+
+def register_thumbnail_in_layer(layer: Sdf.Layer, stage: Usd.Stage, asset: str) -> None:
+    """AssetPreviewsAPI default thumbnail on the stage's default prim, authored in `layer` only."""
+    prim = stage.GetDefaultPrim()
+    if not prim:
+        return
+    spec = Sdf.CreatePrimInLayer(layer, prim.GetPath())
+    schemas = spec.GetInfo("apiSchemas")
+    items = list(schemas.prependedItems) if schemas else []
+    if "AssetPreviewsAPI" not in items:
+        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=items + ["AssetPreviewsAPI"]))
+    info = dict(spec.assetInfo) if spec.assetInfo else {}
+    info["previews"] = {"thumbnails": {"default": {"defaultImage": Sdf.AssetPath(asset)}}}
+    spec.assetInfo = info
+
+
+def merge_layer(source: Sdf.Layer, target: Sdf.Layer) -> None:
+    """Copy every prim and property opinion of `source` into `target`, keeping what `target` already
+    says elsewhere (a plain CopySpec of a prim would replace its whole subtree)."""
+    def visit(path: Sdf.Path):
+        if not path.IsPrimPath():
+            return
+        src = source.GetPrimAtPath(path)
+        dst = target.GetPrimAtPath(path)
+        if dst is None:
+            dst = Sdf.CreatePrimInLayer(target, path)
+            dst.specifier = src.specifier
+            if src.typeName:
+                dst.typeName = src.typeName
+        elif src.specifier == Sdf.SpecifierDef and dst.specifier == Sdf.SpecifierOver:
+            dst.specifier = Sdf.SpecifierDef
+            dst.typeName = src.typeName or dst.typeName
+        for key in ("customData", "kind"):
+            if src.HasInfo(key):
+                dst.SetInfo(key, src.GetInfo(key))
+        if src.HasInfo("apiSchemas"):
+            old = dst.GetInfo("apiSchemas") if dst.HasInfo("apiSchemas") else None
+            items = list(old.prependedItems) if old else []
+            items += [i for i in src.GetInfo("apiSchemas").GetAddedOrExplicitItems() if i not in items]
+            dst.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=items))
+        for prop in src.properties:
+            Sdf.CopySpec(source, prop.path, target, prop.path)
+    source.Traverse(Sdf.Path.absoluteRootPath, visit)

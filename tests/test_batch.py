@@ -1,0 +1,137 @@
+"""`matfuse-usd batch` on real files and real processes."""
+
+import hashlib
+import json
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from matfuse_usd.batch import discover, in_shard
+
+from .conftest import EXAMPLES, REPO
+
+
+def make_library(root):
+    """Good scenes, a scene with one bad request among good ones, a non-USD file, an unreadable one, an empty folder."""
+    (root / "empty").mkdir(parents=True)
+    for rel in ("props/crate.usda", "sets/yard.usda"):
+        dst = root / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(EXAMPLES / "scene.usda", dst)
+        for sub in ("requests", "materials"):
+            if not (dst.parent / sub).exists():
+                shutil.copytree(EXAMPLES / sub, dst.parent / sub)
+    (root / "sets" / "yard.usda").write_text((root / "sets" / "yard.usda").read_text().replace("seed = 7", "seed = 11"))
+    bad = (root / "props" / "crate.usda").read_text().replace("int matfuse:seed = 1", "int matfuse:seed = 1\n        int matfuse:resolution = 100")
+    (root / "props" / "mixed.usda").write_text(bad)
+    (root / "notes.usda").write_text("this is not USD\n")
+    (root / "gone.usda").symlink_to(root / "deleted-long-ago.usda")  # unreadable: its target is missing
+    return root
+
+
+def batch(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "batch", *map(str, args)],
+                          capture_output=True, text=True, cwd=REPO, **kw)
+
+
+def tree_digest(root):
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and ".cache" not in p.parts and p.suffix != ".json"}
+
+
+def statuses(stdout):
+    return {line.split()[1].rstrip(":"): line.split()[0] for line in stdout.splitlines()
+            if line[:4].strip() in ("OK", "SKIP", "ERR")}
+
+
+@pytest.fixture
+def library(tmp_path):
+    """The library folder."""
+    return make_library(tmp_path / "lib")
+
+
+def test_mixed_folder_statuses_report_and_rerun(library, tmp_path, tiny_model):
+    out = tmp_path / "out"
+    run = batch(library, "--out", out, "--model", tiny_model, "--steps", "2", "--report", tmp_path / "r.json")
+    assert run.returncode == 1, run.stderr[-2000:]
+    st = statuses(run.stdout)
+    assert st == {"props/crate.usda": "OK", "sets/yard.usda": "OK", "props/mixed.usda": "ERR", "notes.usda": "ERR",
+                  "gone.usda": "ERR"}
+    assert "5 scenes: 2 OK, 0 skipped, 3 failed" in run.stdout
+    report = {r["scene"]: r for r in json.loads((tmp_path / "r.json").read_text())}
+    assert report["props/mixed.usda"]["materials"] == 4 and len(report["props/mixed.usda"]["errors"]) == 1
+    assert "matfuse:resolution" in report["props/mixed.usda"]["errors"][0]
+    assert (out / "props" / "crate" / "crate.usda").is_file() and (out / "props" / "crate" / "thumbnail.png").is_file()
+    assert (out / "props" / "mixed" / "mixed.usda").is_file()  # its good requests were still written
+    first = tree_digest(out)
+
+    again = batch(library, "--out", out, "--model", tiny_model, "--steps", "2")
+    st = statuses(again.stdout)
+    assert st["props/crate.usda"] == "SKIP" and st["sets/yard.usda"] == "SKIP"
+    assert tree_digest(out) == first  # nothing new written
+
+    # Editing one request regenerates that request alone.
+    scene = library / "sets" / "yard.usda"
+    scene.write_text(scene.read_text().replace('"old wooden planks"', '"new oak planks"'))
+    edited = batch(library, "--out", out, "--model", tiny_model, "--steps", "2")
+    assert "yard.usda (5 materials, 1 generated, 4 cached" in edited.stdout
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert batch(tmp_path, "--out", tmp_path / "o", "--shard", "3/2").returncode == 2
+    assert batch("--out", tmp_path / "o").returncode == 2
+
+
+def test_shards_cover_every_scene_once(library):
+    scenes = [rel for _, rel in discover([str(library)])]
+    for n in (2, 3):
+        shares = [[rel for rel in scenes if in_shard(rel, (i, n))] for i in range(n)]
+        assert sorted(sum(shares, [])) == sorted(scenes)
+
+
+def test_killed_batches_end_identical_to_an_uninterrupted_run(tmp_path, tiny_model):
+    lib = tmp_path / "lib"
+    for i in range(3):
+        dst = lib / f"s{i}.usda"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(EXAMPLES / "scene.usda", dst)
+        dst.write_text(dst.read_text().replace("seed = 7", f"seed = {20 + i}"))
+    for sub in ("requests", "materials"):
+        shutil.copytree(EXAMPLES / sub, lib / sub)
+    args = ["--model", tiny_model, "--steps", "2"]
+    reference = tmp_path / "reference"
+    assert batch(lib, "--out", reference, *args).returncode == 0
+    rng = random.Random(0)
+    for trial in range(3):
+        out = tmp_path / f"killed{trial}"
+        proc = subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out), *map(str, args)],
+                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(2.0, 8.0))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert batch(lib, "--out", out, *args).returncode == 0
+        assert tree_digest(out) == tree_digest(reference), f"trial {trial}"
+
+
+def test_two_processes_share_one_output_root(tmp_path, tiny_model):
+    lib = tmp_path / "lib"
+    for i in range(2):
+        dst = lib / f"s{i}.usda"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(EXAMPLES / "scene.usda", dst)
+    for sub in ("requests", "materials"):
+        shutil.copytree(EXAMPLES / sub, lib / sub)
+    out = tmp_path / "shared"
+    cmd = [sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out), "--model", str(tiny_model),
+           "--steps", "2", "--no-thumbnail"]
+    procs = [subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [p.communicate() for p in procs]
+    assert all(p.returncode == 0 for p in procs), results
+    reference = tmp_path / "reference"
+    assert batch(lib, "--out", reference, "--model", tiny_model, "--steps", "2", "--no-thumbnail").returncode == 0
+    assert tree_digest(out) == tree_digest(reference)
