@@ -85,7 +85,7 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     authored, result.textures, result.materials = author_materials(stage, generated, texture_dir, prefix)
     thumbnail_asset = None
     if options.thumbnail:
-        result.thumbnail, thumbnail_asset = _thumbnail(stage, authored, texture_dir, prefix, options)
+        result.thumbnail, thumbnail_asset = _thumbnail(stage, authored, layer, texture_dir, prefix, options)
     with Sdf.ChangeBlock():
         merge_layer(authored, layer)
         if thumbnail_asset:
@@ -105,13 +105,21 @@ def _texture_location(layer: Sdf.Layer, options: ProcessOptions) -> tuple[Path, 
     return Path(layer.realPath).parent / "textures", "./textures"
 
 
-def _thumbnail(stage, authored, texture_dir, prefix, options):
-    """Render the stage as it will compose (the new opinions in a session sublayer of a private copy)."""
+def _thumbnail(stage, authored, layer, texture_dir, prefix, options):
+    """Render the stage as it will compose. The new opinions are saved for a moment beside the target
+    layer, so their relative texture paths resolve as they will there."""
     from .preview.thumbnail import render_stage
     from .textures import write_image
-    preview = Sdf.Layer.CreateAnonymous(".usda")
-    preview.subLayerPaths = [authored.identifier, stage.GetRootLayer().identifier]
-    image = write_image(texture_dir / "thumbnail.png", render_stage(Usd.Stage.Open(preview), options.thumbnail_size).image)
+    folder = Path(layer.realPath).parent if layer.realPath else texture_dir
+    tmp = folder / f".matfuse-preview.{os.getpid()}.tmp.usda"
+    try:
+        authored.Export(str(tmp))
+        preview = Sdf.Layer.CreateAnonymous(".usda")
+        preview.subLayerPaths = [str(tmp), stage.GetRootLayer().identifier]
+        frame = render_stage(Usd.Stage.Open(preview), options.thumbnail_size)
+    finally:
+        tmp.unlink(missing_ok=True)
+    image = write_image(texture_dir / "thumbnail.png", frame.image)
     return image, f"{prefix}/thumbnail.png"
 
 

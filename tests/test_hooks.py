@@ -1,0 +1,106 @@
+"""The hooks API and the Pyblish plug-ins, with real Pyblish."""
+
+import hashlib
+import subprocess
+import sys
+
+import pyblish.api
+import pyblish.util
+from pxr import Sdf, Usd, UsdMedia, UsdShade
+
+from matfuse_usd.hooks import ProcessOptions, process, validate
+
+from .conftest import EXAMPLES, REPO
+
+PLUGINS = REPO / "pipeline_hooks" / "pyblish"
+
+
+def digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_process_writes_only_into_the_given_layer(example_scene, tmp_path, tiny_model):
+    """A host's stage with a session layer and an active layer: only the active layer changes."""
+    source_files = {p: digest(p) for p in example_scene.parent.rglob("*") if p.is_file()}
+    shot = tmp_path / "shot.usda"
+    active = tmp_path / "lighting.usda"
+    Sdf.Layer.CreateNew(str(active)).Save()
+    root = Sdf.Layer.CreateNew(str(shot))
+    root.subLayerPaths = [str(active), str(example_scene)]
+    root.defaultPrim = "World"
+    root.Save()
+    stage = Usd.Stage.Open(str(shot))
+    layer = Sdf.Layer.FindOrOpen(str(active))
+    stage.GetSessionLayer().ImportFromString('#usda 1.0\nover "World"\n{\n    custom int hostNote = 1\n}\n')
+    session_before = stage.GetSessionLayer().ExportToString()
+    target_before = stage.GetEditTarget().GetLayer()
+    root_before = digest(shot)
+    result = process(stage, layer, ProcessOptions(model=str(tiny_model), steps=2, thumbnail_size=64))
+    assert not result.errors and len(result.materials) == 5
+    assert stage.GetEditTarget().GetLayer() == target_before  # the host's edit target is untouched
+    assert stage.GetSessionLayer().ExportToString() == session_before
+    layer.Save()
+    assert digest(shot) == root_before
+    assert {p: digest(p) for p in example_scene.parent.rglob("*") if p.is_file()} == source_files
+    composed = Usd.Stage.Open(str(shot))
+    material, _ = UsdShade.MaterialBindingAPI(composed.GetPrimAtPath("/World/Floor")).ComputeBoundMaterial()
+    assert material.GetPath() == "/World/Looks/Floor"
+    assert material.ComputeSurfaceSource()[0].GetInput("diffuseColor").GetConnectedSources()[0]
+    thumbs = UsdMedia.AssetPreviewsAPI(composed.GetDefaultPrim()).GetDefaultThumbnails()
+    assert thumbs.defaultImage.resolvedPath == str(tmp_path / "textures" / "thumbnail.png")
+    # The layer keeps what it already said, and the hook's binding is an `over`.
+    assert Sdf.Layer.FindOrOpen(str(active)).GetPrimAtPath("/World/Floor").specifier == Sdf.SpecifierOver
+
+
+def test_validate_lists_problems(tmp_path):
+    bad = tmp_path / "bad.usda"
+    bad.write_text('#usda 1.0\n\ndef Mesh "Box"\n{\n    asset matfuse:sketch = @./missing.png@\n}\n')
+    (problem,) = validate(Usd.Stage.Open(str(bad)))
+    assert "/Box" in problem and "matfuse:sketch" in problem and "missing.png" in problem
+    assert validate(Usd.Stage.Open(str(EXAMPLES / "scene.usda"))) == []
+
+
+def test_pre_publish_script(tmp_path):
+    bad = tmp_path / "bad.usda"
+    bad.write_text('#usda 1.0\n\ndef Mesh "Box"\n{\n    int matfuse:resolution = 9\n}\n')
+    script = REPO / "pipeline_hooks" / "pre_publish.py"
+    ok = subprocess.run([sys.executable, str(script), str(EXAMPLES / "scene.usda")], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    out = subprocess.run([sys.executable, str(script), str(bad)], capture_output=True, text=True)
+    assert out.returncode == 1 and "matfuse:resolution" in out.stderr
+
+
+def publish(scene, staging, model):
+    pyblish.api.deregister_all_paths()
+    pyblish.api.register_plugin_path(str(PLUGINS))
+    context = pyblish.api.Context()
+    context.data["currentFile"] = str(scene)
+    context.data["stagingDir"] = str(staging)
+    context.data["matfuseOptions"] = {"model": str(model), "steps": 2}
+    return pyblish.util.publish(context=context)
+
+
+def test_pyblish_publish_of_the_example(example_scene, tmp_path, tiny_model):
+    context = publish(example_scene, tmp_path / "publish", tiny_model)
+    errors = [r["error"] for r in context.data["results"] if r["error"]]
+    assert not errors, errors
+    assert {i.name for i in context} >= {"/World/Floor", "/World/Pillar"}
+    layer_path = tmp_path / "publish" / "scene.materials.usda"
+    layer = Sdf.Layer.FindOrOpen(str(layer_path))
+    assert layer.GetPrimAtPath("/World/Looks/Floor")
+    assert (tmp_path / "publish" / "thumbnail.png").is_file()
+    composed = Sdf.Layer.CreateAnonymous(".usda")
+    composed.subLayerPaths = [str(layer_path), str(example_scene)]
+    composed.defaultPrim = "World"
+    stage = Usd.Stage.Open(composed)
+    assert UsdMedia.AssetPreviewsAPI(stage.GetDefaultPrim()).GetDefaultThumbnails().defaultImage.resolvedPath
+
+
+def test_pyblish_fails_on_a_bad_request_with_the_validator_message(example_scene, tmp_path, tiny_model):
+    example_scene.write_text(example_scene.read_text().replace("int matfuse:seed = 1",
+                                                               "int matfuse:seed = 1\n        int matfuse:resolution = 100"))
+    context = publish(example_scene, tmp_path / "publish", tiny_model)
+    failed = [r for r in context.data["results"] if r["error"]]
+    assert failed and failed[0]["plugin"].__name__ == "ValidateMatFuseRequests"
+    assert "matfuse:resolution" in str(failed[0]["error"])
+    assert not (tmp_path / "publish" / "scene.materials.usda").exists()  # nothing extracted after a failed validation
