@@ -135,3 +135,18 @@ def test_two_processes_share_one_output_root(tmp_path, tiny_model):
     reference = tmp_path / "reference"
     assert batch(lib, "--out", reference, "--model", tiny_model, "--steps", "2", "--no-thumbnail").returncode == 0
     assert tree_digest(out) == tree_digest(reference)
+
+
+def test_usdz_delivery(tmp_path, tiny_model):
+    from pxr import Sdf, Usd, UsdShade
+    lib = tmp_path / "lib"
+    shutil.copytree(EXAMPLES, lib, ignore=shutil.ignore_patterns("*.py"))
+    run = batch(lib / "scene.usda", "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--usdz",
+                "--no-thumbnail")
+    assert run.returncode == 0, run.stderr[-2000:]
+    package = tmp_path / "out" / "scene" / "scene.usdz"
+    names = Sdf.ZipFile.Open(str(package)).GetFileNames()
+    assert any(n.endswith("Floor_diffuse.png") for n in names) and any(n.endswith(".materials.usda") for n in names)
+    stage = Usd.Stage.Open(str(package))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Floor")).ComputeBoundMaterial()
+    assert material.GetPath() == "/World/Looks/Floor"
