@@ -111,7 +111,7 @@ def cache_key(request, model: str) -> str:
 
 
 def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneReport:
-    from .generate import Overrides
+    from .generate import Overrides, provenance
     from .model.pipeline import MatFusePipeline
     from .textures import read_maps, write_maps
     from .usd.requests import read_requests
@@ -168,10 +168,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneRep
                 report.cached += 1
             maps = read_maps({n: entry / f"map_{n}.png" for n in ("diffuse", "normal", "roughness", "specular")})
         model_id = _PIPELINES[request.model].model_id if request.model in _PIPELINES else str(request.model)
-        generated.append(GeneratedMaterial(request, maps, {
-            "requestHash": request.content_hash(), "cacheKey": key, "model": model_id, "seed": request.seed,
-            "steps": request.steps, "guidanceScale": request.guidance_scale, "prim": request.prim_path,
-            "prompt": request.prompt}))
+        generated.append(GeneratedMaterial(request, maps, provenance(request, model_id, cacheKey=key)))
     if not generated:
         return _done(report, "ERR", report.errors[0] if report.errors else "nothing generated", start)
     written = [g.provenance["cacheKey"] for g in generated]

@@ -57,15 +57,19 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
             result.errors += [f"{stage.GetRootLayer().realPath}: {r.prim_path}: matfuse:model: {err}" for r in batch]
             continue
         for request, maps, seconds in _run(pipe, batch, progress, result.errors):
-            provenance = {"requestHash": request.content_hash(), "model": pipe.model_id, "seed": request.seed,
-                          "steps": request.steps, "guidanceScale": request.guidance_scale,
-                          "packageVersion": __version__, "prim": request.prim_path, "prompt": request.prompt}
-            generated.append(GeneratedMaterial(request, maps, provenance))
+            generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id)))
             result.lines.append((request.prim_path, seconds))
     if generated:
         result.output = write_output(stage, out_dir, generated)
         result.lines = [f"{prim} -> {result.output.materials[prim]} ({seconds:.1f} s)" for prim, seconds in result.lines]
     return result
+
+
+def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
+    """What the Material's customData["matfuse"] records of how it was made."""
+    return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps,
+            "guidanceScale": request.guidance_scale, "packageVersion": __version__, "prim": request.prim_path,
+            "prompt": request.prompt, **extra}
 
 
 def _run(pipe: MatFusePipeline, batch: list[MaterialRequest], progress: bool, errors: list[str]):

@@ -54,7 +54,7 @@ def validate(stage: Usd.Stage) -> list[str]:
 
 def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
             pipelines: dict | None = None) -> ProcessResult:
-    from .generate import Overrides, _run  # heavy imports (torch) only when processing
+    from .generate import Overrides, _run, provenance  # heavy imports (torch) only when processing
     from .model.pipeline import MatFusePipeline
 
     options = options or ProcessOptions()
@@ -74,10 +74,7 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
             result.errors += [f"{r.prim_path}: matfuse:model: {err}" for r in batch]
             continue
         for request, maps, _ in _run(pipe, batch, options.progress, result.errors):
-            generated.append(GeneratedMaterial(request, maps, {
-                "requestHash": request.content_hash(), "model": pipe.model_id, "seed": request.seed,
-                "steps": request.steps, "guidanceScale": request.guidance_scale, "prim": request.prim_path,
-                "prompt": request.prompt}))
+            generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id)))
     if not generated:
         return result
 

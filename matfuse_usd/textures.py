@@ -59,6 +59,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8") 
         pixels = pixels[..., None]
     if ext == "png":
         pixels = np.clip(pixels, 0.0, 1.0)
+    pixels = np.ascontiguousarray(pixels)
     height, width, channels = pixels.shape
     path.parent.mkdir(parents=True, exist_ok=True)
     # Keep the real extension last so OpenImageIO picks the right writer for the temp file.

@@ -182,7 +182,7 @@ def metal_plates(rng, size):
 
 
 def woven_fabric(rng, size):
-    threads = int(rng.choice([16, 32, 32, 64]))
+    threads = int(rng.choice([8, 12, 16, 16, 24]))  # threads of 10+ texels: weave a 256 px map can show
     y, x = np.mgrid[0:size, 0:size].astype(np.float32) / size
     u, v = x * threads, y * threads
     over = ((np.floor(u) + np.floor(v)) % 2).astype(np.float32)
