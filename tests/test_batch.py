@@ -150,3 +150,20 @@ def test_usdz_delivery(tmp_path, tiny_model):
     stage = Usd.Stage.Open(str(package))
     material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Floor")).ComputeBoundMaterial()
     assert material.GetPath() == "/World/Looks/Floor"
+
+
+def test_jobs_run_scenes_in_parallel_processes(tmp_path, tiny_model):
+    lib = tmp_path / "lib"
+    for i in range(2):
+        dst = lib / f"s{i}.usda"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(EXAMPLES / "scene.usda", dst)
+        dst.write_text(dst.read_text().replace("seed = 7", f"seed = {40 + i}"))
+    for sub in ("requests", "materials"):
+        shutil.copytree(EXAMPLES / sub, lib / sub)
+    args = ["--model", tiny_model, "--steps", "2", "--no-thumbnail"]
+    parallel = batch(lib, "--out", tmp_path / "parallel", "--jobs", "2", *args)
+    assert parallel.returncode == 0, parallel.stderr[-2000:]
+    assert statuses(parallel.stdout) == {"s0.usda": "OK", "s1.usda": "OK"}
+    assert batch(lib, "--out", tmp_path / "serial", *args).returncode == 0
+    assert tree_digest(tmp_path / "parallel") == tree_digest(tmp_path / "serial")
