@@ -205,17 +205,19 @@ def _up_to_date(root: Path, keys: list[str]) -> bool:
 
 
 def _remove_temporaries(folder: Path) -> None:
-    """Leftovers of a run killed mid-write (`.name.PID.tmp.ext`)."""
+    """Leftovers of a run killed mid-write; another live process's temporaries are left alone."""
+    from .textures import is_stale_temp
     if folder.is_dir():
         for tmp in folder.rglob(".*.tmp*"):
-            if tmp.is_file():
+            if tmp.is_file() and is_stale_temp(tmp):
                 tmp.unlink(missing_ok=True)
 
 
 def _usdz(root_layer: Path) -> Path:
     from pxr import UsdUtils
+    from .textures import temp_path
     out = root_layer.with_suffix(".usdz")
-    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.usdz")
+    tmp = temp_path(out)
     if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
         raise RuntimeError(f"{root_layer}: usdz packaging failed")
     os.replace(tmp, out)

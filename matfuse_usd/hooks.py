@@ -108,7 +108,8 @@ def _thumbnail(stage, authored, layer, texture_dir, prefix, options):
     from .preview.thumbnail import render_stage
     from .textures import write_image
     folder = Path(layer.realPath).parent if layer.realPath else texture_dir
-    tmp = folder / f".matfuse-preview.{os.getpid()}.tmp.usda"
+    from .textures import temp_path
+    tmp = temp_path(folder / "matfuse-preview.usda")
     try:
         authored.Export(str(tmp))
         preview = Sdf.Layer.CreateAnonymous(".usda")

@@ -7,6 +7,9 @@ decoding belongs to whoever interprets the map, as USD's `sourceColorSpace` says
 from __future__ import annotations
 
 import os
+import re
+import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +19,33 @@ from .maps import MAP_NAMES, MaterialMaps
 
 READ_EXTENSIONS = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".tga", ".bmp", ".hdr")
 WRITE_FORMATS = {"png8": ("png", "uint8"), "png16": ("png", "uint16"), "exr": ("exr", "half")}
+
+
+_HOST = socket.gethostname().replace(".", "_").replace("-", "_") or "host"
+_TEMP = re.compile(r"^\.(?P<stem>.*)\.(?P<host>[^.]+)-(?P<pid>\d+)\.tmp(?P<suffix>\.[^.]*)?$")
+
+
+def temp_path(path: str | os.PathLike) -> Path:
+    """A hidden sibling to write first and rename: the real extension stays last (OIIO and USD pick
+    their writer by it) and the name says which host and process writes it."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{_HOST}-{os.getpid()}.tmp{path.suffix}")
+
+
+def is_stale_temp(path: str | os.PathLike, max_age: float = 86400.0) -> bool:
+    """A temporary of a writer that is gone: a dead process on this host, or a day old elsewhere."""
+    found = _TEMP.match(Path(path).name)
+    if not found:
+        return False
+    if found["host"] != _HOST:
+        return time.time() - Path(path).stat().st_mtime > max_age
+    try:
+        os.kill(int(found["pid"]), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 class TextureError(Exception):
@@ -62,8 +92,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8") 
     pixels = np.ascontiguousarray(pixels)
     height, width, channels = pixels.shape
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Keep the real extension last so OpenImageIO picks the right writer for the temp file.
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    tmp = temp_path(path)
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
         raise TextureError(f"{path}: no writer: {oiio.geterror()}")

@@ -16,7 +16,7 @@ import pyrender  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdMedia  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
-from ..textures import write_image  # noqa: E402
+from ..textures import temp_path, write_image  # noqa: E402
 from .geometry import DrawMesh, _matrix, stage_meshes, z_up_to_y_up  # noqa: E402
 from .shading import Surface, Texture  # noqa: E402
 
@@ -257,7 +257,7 @@ def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
     rel = os.path.relpath(Path(image).resolve(), Path(root_layer_path).resolve().parent)
     previews = UsdMedia.AssetPreviewsAPI.Apply(prim)
     previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(f"./{rel}")))
-    tmp = Path(root_layer_path).with_name(f".{Path(root_layer_path).stem}.{os.getpid()}.tmp.usda")
+    tmp = temp_path(root_layer_path)
     layer.Export(str(tmp))
     os.replace(tmp, root_layer_path)
     layer.Reload()

@@ -25,7 +25,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade
 from .. import __version__
 from ..maps import MaterialMaps
 from ..request import MaterialRequest, RequestError
-from ..textures import map_file_name, write_maps
+from ..textures import map_file_name, temp_path, write_maps
 
 TEXTURE_DIR = "textures"
 
@@ -224,7 +224,7 @@ def _identifier(text: str) -> str:
 
 def _export_atomic(layer: Sdf.Layer, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    tmp = temp_path(path)
     try:
         if not layer.Export(str(tmp)):
             raise OSError(f"{path}: cannot write layer")
