@@ -32,6 +32,7 @@ class SheetRow:
     label: str
     maps: MaterialMaps
     material: UsdShade.Material | None = None
+    stage: Usd.Stage | None = None  # keeps the material's stage alive
 
 
 def rows_from(path: str | Path) -> list[SheetRow]:
@@ -48,7 +49,7 @@ def rows_from(path: str | Path) -> list[SheetRow]:
         files = _texture_files(material)
         if len(files) == 4:
             label = f"{data.get('prim', prim.GetPath())}  \"{data.get('prompt', '')}\"  {data.get('model', '')}"
-            rows.append(SheetRow(label, read_maps(files), material))
+            rows.append(SheetRow(label, read_maps(files), material, stage))
     return rows
 
 

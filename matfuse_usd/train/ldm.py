@@ -59,8 +59,14 @@ def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
 @torch.no_grad()
 def precompute(model: MatFuseModel, dataset, flip_copies: bool, device) -> dict:
     """Everything the UNet's training needs, computed once."""
-    latents, sketches, images, palettes, captions = [], [], [], [], []
+    latents, sketches, images, palettes, captions, pending = [], [], [], [], [], []
     size = model.config.conditions.image_size
+
+    def flush():  # encode in batches: far faster than one material at a time
+        if pending:
+            latents.extend(model.vq.encode(torch.stack(pending).to(device)).cpu())
+            pending.clear()
+
     for i in range(len(dataset)):
         item = dataset.load(i)
         variants = [item]
@@ -70,11 +76,14 @@ def precompute(model: MatFuseModel, dataset, flip_copies: bool, device) -> dict:
             flipped["maps"][3] = -flipped["maps"][3]  # a mirrored surface's normals point the other way in x
             variants.append(flipped)
         for v in variants:
-            latents.append(model.vq.encode(v["maps"][None].to(device))[0].cpu())
+            pending.append(v["maps"])
             sketches.append(v["sketch"] > 0.5)
             images.append(F.interpolate(v["image"][None], size=(size, size), mode="bilinear", antialias=True)[0])
             palettes.append(v["palette"])
             captions.append(v["caption"])
+        if len(pending) >= 16:
+            flush()
+    flush()
     text = model.prompts.sentence_embeddings(captions + [""])
     return {"latents": torch.stack(latents), "sketches": torch.stack(sketches), "images": torch.stack(images),
             "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float()}
