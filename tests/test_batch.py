@@ -34,6 +34,19 @@ def make_library(root):
     return root
 
 
+def copies_of_example(lib, count, first_seed=None):
+    """`count` copies of the example scene (s0.usda, ...) sharing its request files; optional distinct seeds."""
+    for i in range(count):
+        dst = lib / f"s{i}.usda"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(EXAMPLES / "scene.usda", dst)
+        if first_seed is not None:
+            dst.write_text(dst.read_text().replace("seed = 7", f"seed = {first_seed + i}"))
+    for sub in ("requests", "materials"):
+        shutil.copytree(EXAMPLES / sub, lib / sub)
+    return lib
+
+
 def batch(*args, **kw):
     return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "batch", *map(str, args)],
                           capture_output=True, text=True, cwd=REPO, **kw)
@@ -95,14 +108,7 @@ def test_shards_cover_every_scene_once(library):
 
 
 def test_killed_batches_end_identical_to_an_uninterrupted_run(tmp_path, tiny_model):
-    lib = tmp_path / "lib"
-    for i in range(3):
-        dst = lib / f"s{i}.usda"
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(EXAMPLES / "scene.usda", dst)
-        dst.write_text(dst.read_text().replace("seed = 7", f"seed = {20 + i}"))
-    for sub in ("requests", "materials"):
-        shutil.copytree(EXAMPLES / sub, lib / sub)
+    lib = copies_of_example(tmp_path / "lib", 3, first_seed=20)
     args = ["--model", tiny_model, "--steps", "2"]
     reference = tmp_path / "reference"
     assert batch(lib, "--out", reference, *args).returncode == 0
@@ -119,13 +125,7 @@ def test_killed_batches_end_identical_to_an_uninterrupted_run(tmp_path, tiny_mod
 
 
 def test_two_processes_share_one_output_root(tmp_path, tiny_model):
-    lib = tmp_path / "lib"
-    for i in range(2):
-        dst = lib / f"s{i}.usda"
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(EXAMPLES / "scene.usda", dst)
-    for sub in ("requests", "materials"):
-        shutil.copytree(EXAMPLES / sub, lib / sub)
+    lib = copies_of_example(tmp_path / "lib", 2)
     out = tmp_path / "shared"
     cmd = [sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out), "--model", str(tiny_model),
            "--steps", "2", "--no-thumbnail"]
@@ -153,14 +153,7 @@ def test_usdz_delivery(tmp_path, tiny_model):
 
 
 def test_jobs_run_scenes_in_parallel_processes(tmp_path, tiny_model):
-    lib = tmp_path / "lib"
-    for i in range(2):
-        dst = lib / f"s{i}.usda"
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(EXAMPLES / "scene.usda", dst)
-        dst.write_text(dst.read_text().replace("seed = 7", f"seed = {40 + i}"))
-    for sub in ("requests", "materials"):
-        shutil.copytree(EXAMPLES / sub, lib / sub)
+    lib = copies_of_example(tmp_path / "lib", 2, first_seed=40)
     args = ["--model", tiny_model, "--steps", "2", "--no-thumbnail"]
     parallel = batch(lib, "--out", tmp_path / "parallel", "--jobs", "2", *args)
     assert parallel.returncode == 0, parallel.stderr[-2000:]
