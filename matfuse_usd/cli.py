@@ -142,6 +142,9 @@ def _add_train_parser(commands) -> None:
         t.add_argument("--save-every", type=int, default=100)
         t.add_argument("--config", default="small", help="model preset or config.json (ldm: the VQ part comes "
                                                          "from --vq)")
+        t.add_argument("--init", help=f"start a new run from the {'VQ' if stage == 'vq' else 'UNet and condition'}"
+                                      " weights of a run or model folder (fine-tuning; tensors whose name or "
+                                      "shape differ start fresh)")
         if stage == "vq":
             t.add_argument("--crop", type=int, default=64, help="random crop size")
             t.add_argument("--render-weight", type=float, default=1.0)

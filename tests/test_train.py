@@ -20,12 +20,7 @@ COMMON = ["--train-seeds", "0:8", "--size", "64", "--batch", "2", "--log-every",
 def torchrun(tmp_path, *args):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
     cmd = [*TORCHRUN, str(REPO / "tests" / "ddp_worker.py"), str(tmp_path / "w"), "train", *args]
-    try:
-        out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
-    except subprocess.TimeoutExpired:
-        # Seen once in three clean CI runs: the two-rank run hung (cause not found yet; see the
-        # issue note). One retry keeps CI honest about real failures while that is investigated.
-        out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert out.returncode == 0, out.stderr[-3000:]
     return [load_file(str(tmp_path / f"w.rank{r}.safetensors")) for r in (0, 1)]
 
@@ -66,3 +61,16 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
     assert load_file(str(model_dir / "model.safetensors"))["unet.conv_in.weight"].dtype == torch.float16
     assert load_file(str(model_dir / "model.safetensors"))["alphas_cumprod"].dtype == torch.float32
     assert (tmp_path / "ldm" / "latents.pt").is_file()  # latents computed once, reused on resume
+
+
+def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
+    """--init copies a finished run's VQ into a new run: with lr 0 one step leaves it unchanged."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    base = [sys.executable, "-m", "matfuse_usd.cli", "train", "vq", "--steps", "1", "--crop", "32", *COMMON]
+    subprocess.run([*base, "--out", str(tmp_path / "a")], check=True, capture_output=True, env=env)
+    out = subprocess.run([*base, "--out", str(tmp_path / "b"), "--init", str(tmp_path / "a"), "--lr", "0"],
+                         capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "0 tensors kept their fresh initialisation" in out.stdout
+    a, b = (torch.load(tmp_path / run / "state.pt", weights_only=True)["vq"] for run in ("a", "b"))
+    assert_identical(a, b)

@@ -23,6 +23,12 @@ class VQConfig:
     n_embed: int = 4096  # codebook size per map
     in_channels: int = 3  # per encoder
     out_ch: int = 12  # the shared decoder outputs all four maps
+    # Self-attention in the encoders' and decoder's mid-blocks (the official model has it). Without
+    # it the VQ is fully convolutional: trained on small crops, it behaves the same on 256² maps.
+    mid_attention: bool = True
+    # "zeros" (the official model) or "replicate": with zero padding, GroupNorm statistics of a
+    # near-constant map come from its borders, so a VQ trained on crops fails on full maps.
+    padding: str = "zeros"
 
     @property
     def block_out_channels(self) -> list[int]:
@@ -176,7 +182,8 @@ def tiny() -> MatFuseConfig:
 def small() -> MatFuseConfig:
     """The package's shipped model: MatFuse's design at a width two CPU cores can train."""
     return MatFuseConfig(
-        vq=VQConfig(ch=32, ch_mult=(1, 2, 2, 4), num_res_blocks=1, z_channels=64, n_embed=512),
+        vq=VQConfig(ch=32, ch_mult=(1, 2, 2, 4), num_res_blocks=1, z_channels=64, n_embed=512,
+                    mid_attention=False, padding="replicate"),
         unet=UNetConfig(model_channels=64, channel_mult=(1, 2, 3), num_res_blocks=1, attention_resolutions=(2, 4),
                         num_head_channels=32, context_dim=256),
         conditions=ConditionConfig(prompt_encoder="offline", image_channels=32),

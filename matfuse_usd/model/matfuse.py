@@ -79,11 +79,11 @@ def circular_padding(*modules: nn.Module):
     changed = []
     for module in modules:
         for conv in module.modules():
-            if isinstance(conv, nn.Conv2d) and conv.padding_mode == "zeros" and any(p > 0 for p in conv.padding):
+            if isinstance(conv, nn.Conv2d) and conv.padding_mode != "circular" and any(p > 0 for p in conv.padding):
+                changed.append((conv, conv.padding_mode))
                 conv.padding_mode = "circular"
-                changed.append(conv)
     try:
         yield
     finally:
-        for conv in changed:
-            conv.padding_mode = "zeros"
+        for conv, mode in changed:
+            conv.padding_mode = mode

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from diffusers.models.autoencoders.vae import Decoder, Encoder
+from diffusers.models.downsampling import Downsample2D
 from torch import nn
 
 from .config import MAPS, VQConfig
@@ -41,6 +42,17 @@ class Codebook(nn.Module):
         return z + (zq - z).detach(), loss, idx
 
 
+def replicate_borders(module: nn.Module) -> None:
+    """Pad every 3x3 convolution by repeating the border, not with zeros: a constant map then gives
+    constant features, so GroupNorm statistics, and the result, do not depend on the map's size."""
+    for m in module.modules():
+        if isinstance(m, Downsample2D) and m.padding == 0:  # its zero pad is right/bottom only
+            c = m.conv
+            m.conv, m.padding = nn.Conv2d(c.in_channels, c.out_channels, 3, stride=2, padding=1), 1
+        if isinstance(m, nn.Conv2d) and m.padding != (0, 0):
+            m.padding_mode = "replicate"
+
+
 class MultiEncoderVQ(nn.Module):
     def __init__(self, config: VQConfig):
         super().__init__()
@@ -49,14 +61,20 @@ class MultiEncoderVQ(nn.Module):
         self.encoders = nn.ModuleList(
             Encoder(in_channels=config.in_channels, out_channels=config.z_channels,
                     down_block_types=("DownEncoderBlock2D",) * len(blocks), block_out_channels=blocks,
-                    layers_per_block=config.num_res_blocks, double_z=False)
+                    layers_per_block=config.num_res_blocks, double_z=False,
+                    mid_block_add_attention=config.mid_attention)
             for _ in range(MAPS))
         self.quant_convs = nn.ModuleList(nn.Conv2d(config.z_channels, config.embed_dim, 1) for _ in range(MAPS))
         self.codebooks = nn.ModuleList(Codebook(config.n_embed, config.embed_dim) for _ in range(MAPS))
         self.post_quant_conv = nn.Conv2d(config.latent_channels, config.z_channels, 1)
         self.decoder = Decoder(in_channels=config.z_channels, out_channels=config.out_ch,
                                up_block_types=("UpDecoderBlock2D",) * len(blocks), block_out_channels=blocks,
-                               layers_per_block=config.num_res_blocks)
+                               layers_per_block=config.num_res_blocks,
+                               mid_block_add_attention=config.mid_attention)
+        if config.padding == "replicate":
+            replicate_borders(self)
+        elif config.padding != "zeros":
+            raise ValueError(f"VQ padding must be 'zeros' or 'replicate', got {config.padding!r}")
 
     def pre_quant(self, maps: torch.Tensor) -> torch.Tensor:
         """maps (B, 12, H, W) in [-1, 1] -> h (B, 4*embed_dim, H/8, W/8), one slice per map."""

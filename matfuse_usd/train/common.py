@@ -42,8 +42,31 @@ def setup_distributed(device: str = "auto") -> Dist:
     return Dist(rank, world, dev)
 
 
+def read_vq(path: str | Path):
+    """(VQConfig, VQ state dict) of a VQ run folder (its state.pt) or a model folder."""
+    from ..model.checkpoint import from_pretrained
+    from ..model.config import MatFuseConfig
+    path = Path(path)
+    if (path / "state.pt").is_file():
+        state = load_state(path / "state.pt")
+        return MatFuseConfig.from_dict(state["config"]).vq, state["vq"]
+    trained = from_pretrained(path)
+    return trained.config.vq, trained.vq.state_dict()
+
+
+def warm_start(module: torch.nn.Module, weights: dict) -> list[str]:
+    """Copy the entries of `weights` whose names and shapes match; -> the module's keys left as initialised."""
+    own = module.state_dict()
+    match = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
+    module.load_state_dict(match, strict=False)
+    return sorted(set(own) - set(match))
+
+
 def cleanup_distributed():
+    """Call after the DDP wrappers are gone: a group torn down while one rank is still talking to it,
+    or with a wrapper still holding it, can leave a rank blocked on exit."""
     if dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
 
 

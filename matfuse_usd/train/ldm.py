@@ -23,7 +23,8 @@ from ..model.checkpoint import from_pretrained, save_pretrained
 from ..model.config import MatFuseConfig
 from ..model.matfuse import MatFuseModel
 from .vq import load_model_config
-from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed, sync_buffers
+from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
+                     sync_buffers, warm_start)
 from .data import build_dataset
 
 CONDITIONS = ("image", "text", "palette", "sketch")
@@ -42,15 +43,17 @@ class Denoiser(nn.Module):
         return m.eps(x_t, t, m.sketch_encoder(sketch), context)
 
 
-def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
-    """A new model of `config` whose VQ (weights and sizes) comes from a VQ run folder or a model folder."""
+def read_model(path: str | Path) -> dict:
+    """The full model state of an LDM run folder (its EMA weights) or of a model folder."""
     path = Path(path)
     if (path / "state.pt").is_file():
-        state = load_state(path / "state.pt")
-        vq_config, vq_state = MatFuseConfig.from_dict(state["config"]).vq, state["vq"]
-    else:
-        trained = from_pretrained(path)
-        vq_config, vq_state = trained.config.vq, trained.vq.state_dict()
+        return load_state(path / "state.pt")["ema"]
+    return from_pretrained(path).state_dict()
+
+
+def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
+    """A new model of `config` whose VQ (weights and sizes) comes from a VQ run folder or a model folder."""
+    vq_config, vq_state = read_vq(path)
     model = MatFuseModel(dataclasses.replace(config, vq=vq_config))
     model.vq.load_state_dict(vq_state)
     return model
@@ -118,6 +121,11 @@ def train_ldm(args) -> torch.nn.Module:
     denoiser = Denoiser(model)
     trainable = [p for n, p in denoiser.named_parameters() if not n.startswith("model.vq.")]
     opt = torch.optim.AdamW(trainable, lr=args.lr, weight_decay=0.01)
+    if not state and args.init:
+        weights = {k: v for k, v in read_model(args.init).items() if not k.startswith("vq.")}
+        fresh = [k for k in warm_start(model, weights) if not k.startswith("vq.")]
+        if env.main:
+            print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
     ema = copy.deepcopy(model).requires_grad_(False)
     step = 0
     if state:
@@ -176,5 +184,6 @@ def train_ldm(args) -> torch.nn.Module:
         print(f"wrote {args.model_out}")
     for module in (model, ema,):
         sync_buffers(module)
+    del net  # before the process group goes (see cleanup_distributed)
     cleanup_distributed()
     return model

@@ -18,7 +18,8 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from ..model.config import MatFuseConfig, VQConfig
 from ..model.vq import MultiEncoderVQ
-from .common import LossLog, cleanup_distributed, load_state, lr_at, save_state, setup_distributed, sync_buffers
+from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
+                     sync_buffers, warm_start)
 from .data import build_dataset, collate
 from .losses import PatchDiscriminator, VGGPerceptual, hinge_d_loss, per_map_l1, rendering_loss
 
@@ -45,6 +46,10 @@ def train_vq(args) -> torch.nn.Module:
         step = state["step"]
         if env.main:
             print(f"resuming {run} at step {step}")
+    elif args.init:
+        fresh = warm_start(vq, read_vq(args.init)[1])
+        if env.main:
+            print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
     vq_ddp = DDP(vq) if env.world > 1 else vq
     disc_ddp = DDP(disc) if env.world > 1 else disc
     perceptual = VGGPerceptual(args.perceptual_weights).to(env.device) if args.perceptual_weights else None
@@ -116,6 +121,7 @@ def train_vq(args) -> torch.nn.Module:
         epoch += 1
     for module in (vq, disc,):
         sync_buffers(module)
+    del vq_ddp, disc_ddp  # before the process group goes (see cleanup_distributed)
     cleanup_distributed()
     return vq
 
