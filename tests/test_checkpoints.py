@@ -86,19 +86,6 @@ def test_unknown_config_keys_are_an_error(tmp_path):
         from_pretrained(tmp_path / "m")
 
 
-def test_vq_mid_attention_is_a_config_choice():
-    """The shipped preset's VQ is fully convolutional; configs written before the flag keep attention."""
-    from matfuse_usd.model.config import small
-    from matfuse_usd.model.vq import MultiEncoderVQ
-    old = tiny().to_dict()
-    del old["vq"]["mid_attention"]
-    assert MatFuseConfig.from_dict(old).vq.mid_attention
-    with_attention = MultiEncoderVQ(tiny().vq).state_dict()
-    without = MultiEncoderVQ(small().vq).state_dict()
-    assert any(".mid_block.attentions." in k for k in with_attention)
-    assert not any(".mid_block.attentions." in k for k in without)
-
-
 def test_convert_checkpoint_cli(tmp_path):
     out = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "convert-checkpoint",
                           str(OFFICIAL / "tiny-official.ckpt"), "--config", str(OFFICIAL / "tiny-config.json"),

@@ -1,0 +1,33 @@
+"""Architecture choices of the shipped preset's VQ: no mid-block attention, replicate padding."""
+
+import dataclasses
+
+import torch
+
+from matfuse_usd.model.config import MatFuseConfig, small, tiny
+from matfuse_usd.model.vq import MultiEncoderVQ
+
+
+def test_mid_attention_is_a_config_choice():
+    """The shipped preset's VQ is fully convolutional; configs written before the flag keep attention."""
+    old = tiny().to_dict()
+    del old["vq"]["mid_attention"], old["vq"]["padding"]
+    config = MatFuseConfig.from_dict(old).vq
+    assert config.mid_attention and config.padding == "zeros"
+    assert any(".mid_block.attentions." in k for k in MultiEncoderVQ(tiny().vq).state_dict())
+    assert not any(".mid_block.attentions." in k for k in MultiEncoderVQ(small().vq).state_dict())
+
+
+@torch.no_grad()
+def test_replicate_padding_makes_a_constant_map_independent_of_size():
+    """With zero padding a constant map's GroupNorm statistics come from its borders, so the same
+    material reconstructs differently at 32² and 96²; with replicate padding it does not."""
+    def spread(padding):
+        torch.manual_seed(0)
+        vq = MultiEncoderVQ(dataclasses.replace(small().vq, padding=padding)).eval()
+        colour = torch.tensor([0.3, -0.2, 0.5] * 4).view(1, 12, 1, 1)
+        centre = [vq.decode(vq.pre_quant(colour.expand(1, 12, n, n)))[0, :, n // 2, n // 2] for n in (32, 96)]
+        return float((centre[0] - centre[1]).abs().max())
+
+    assert spread("replicate") < 1e-3
+    assert spread("zeros") > 1e-2
