@@ -31,3 +31,15 @@ def test_replicate_padding_makes_a_constant_map_independent_of_size():
 
     assert spread("replicate") < 1e-3
     assert spread("zeros") > 1e-2
+
+
+def test_tiling_wraps_replicate_convolutions_and_restores_them():
+    from torch import nn
+
+    from matfuse_usd.model.matfuse import circular_padding
+    vq = MultiEncoderVQ(small().vq)
+    modes = lambda: {c.padding_mode for c in vq.decoder.modules() if isinstance(c, nn.Conv2d) and c.padding != (0, 0)}
+    assert modes() == {"replicate"}
+    with circular_padding(vq.decoder):
+        assert modes() == {"circular"}
+    assert modes() == {"replicate"}

@@ -29,6 +29,9 @@ class VQConfig:
     # "zeros" (the official model) or "replicate": with zero padding, GroupNorm statistics of a
     # near-constant map come from its borders, so a VQ trained on crops fails on full maps.
     padding: str = "zeros"
+    # GroupNorm groups. At 32 groups a 32-channel level is an instance norm, which erases each
+    # channel's per-image mean: a narrow decoder then cannot say "this map is one constant colour".
+    norm_groups: int = 32
 
     @property
     def block_out_channels(self) -> list[int]:
@@ -183,7 +186,7 @@ def small() -> MatFuseConfig:
     """The package's shipped model: MatFuse's design at a width two CPU cores can train."""
     return MatFuseConfig(
         vq=VQConfig(ch=32, ch_mult=(1, 2, 2, 4), num_res_blocks=1, z_channels=64, n_embed=512,
-                    mid_attention=False, padding="replicate"),
+                    mid_attention=False, padding="replicate", norm_groups=8),
         unet=UNetConfig(model_channels=64, channel_mult=(1, 2, 3), num_res_blocks=1, attention_resolutions=(2, 4),
                         num_head_channels=32, context_dim=256),
         conditions=ConditionConfig(prompt_encoder="offline", image_channels=32),

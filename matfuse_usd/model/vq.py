@@ -61,7 +61,7 @@ class MultiEncoderVQ(nn.Module):
         self.encoders = nn.ModuleList(
             Encoder(in_channels=config.in_channels, out_channels=config.z_channels,
                     down_block_types=("DownEncoderBlock2D",) * len(blocks), block_out_channels=blocks,
-                    layers_per_block=config.num_res_blocks, double_z=False,
+                    layers_per_block=config.num_res_blocks, double_z=False, norm_num_groups=config.norm_groups,
                     mid_block_add_attention=config.mid_attention)
             for _ in range(MAPS))
         self.quant_convs = nn.ModuleList(nn.Conv2d(config.z_channels, config.embed_dim, 1) for _ in range(MAPS))
@@ -69,7 +69,7 @@ class MultiEncoderVQ(nn.Module):
         self.post_quant_conv = nn.Conv2d(config.latent_channels, config.z_channels, 1)
         self.decoder = Decoder(in_channels=config.z_channels, out_channels=config.out_ch,
                                up_block_types=("UpDecoderBlock2D",) * len(blocks), block_out_channels=blocks,
-                               layers_per_block=config.num_res_blocks,
+                               layers_per_block=config.num_res_blocks, norm_num_groups=config.norm_groups,
                                mid_block_add_attention=config.mid_attention)
         if config.padding == "replicate":
             replicate_borders(self)
