@@ -156,6 +156,8 @@ def _add_train_parser(commands) -> None:
         else:
             t.add_argument("--vq", required=True, help="VQ run folder (its state.pt) or a model folder")
             t.add_argument("--ema", type=float, default=0.999, help="EMA decay of the saved weights")
+            t.add_argument("--scale-factor", default="auto",
+                           help="latent scale for the diffusion model; 'auto' = 1 / std of the latents (LDM)")
             t.add_argument("--flip-copies", action="store_true", help="also encode flipped copies once")
             t.add_argument("--model-out", help="write the finished model folder here")
             t.add_argument("--fp16-weights", action="store_true", help="store the model folder's weights in fp16")

@@ -61,6 +61,9 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
     assert load_file(str(model_dir / "model.safetensors"))["unet.conv_in.weight"].dtype == torch.float16
     assert load_file(str(model_dir / "model.safetensors"))["alphas_cumprod"].dtype == torch.float32
     assert (tmp_path / "ldm" / "latents.pt").is_file()  # latents computed once, reused on resume
+    # LDM's scale_by_std: the model diffuses unit-variance latents and records the factor it used.
+    latents = torch.load(tmp_path / "ldm" / "latents.pt", weights_only=True)["latents"].float()
+    assert abs(model.config.schedule.scale_factor * latents.std().item() - 1) < 1e-4
 
 
 def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):

@@ -63,6 +63,14 @@ class MatFuseModel(nn.Module):
         scheduler.final_alpha_cumprod = scheduler.alphas_cumprod[0]
         return scheduler
 
+    def to_latent(self, maps: torch.Tensor) -> torch.Tensor:
+        """maps (B, 12, H, W) -> the diffusion latent: the quantized VQ latent times scale_factor (LDM's
+        scale_by_std: unit variance, so the noise schedule means what it says)."""
+        return self.vq.encode(maps) * self.config.schedule.scale_factor
+
+    def from_latent(self, latent: torch.Tensor) -> torch.Tensor:
+        return self.vq.decode(latent / self.config.schedule.scale_factor)
+
     def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor) -> torch.Tensor:
         """-> (B, 3, D): [image, text, palette]."""
         return torch.stack([image_tokens, text_tokens, self.palette_encoder(palette)], dim=1)

@@ -109,7 +109,7 @@ class MatFusePipeline:
         with padding:
             with self._autocast():
                 x0 = ddim_sample(model, x_t, cond, uncond, steps, guidance, inpaint=inpaint, progress=progress)
-            decoded = model.vq.decode(x0.float()).clamp(-1, 1).cpu()
+            decoded = model.from_latent(x0.float()).clamp(-1, 1).cpu()
         out = []
         for r, packed, source in zip(batch, decoded, sources):
             maps = _normalise_normals(MaterialMaps.from_packed(packed))
@@ -153,7 +153,7 @@ class MatFusePipeline:
                 keep.append(torch.zeros(c_lat, latent, latent))
                 continue
             packed = torch.from_numpy(source.to_packed())[None].to(dev)
-            x0.append(model.vq.encode(packed)[0].cpu())
+            x0.append(model.to_latent(packed)[0].cpu())
             regen = torch.ones(1, latent, latent)
             if r.edit_mask:  # a latent cell is regenerated if any of its pixels is
                 pixel = torch.from_numpy(_read_mask(r.edit_mask, size))[None, None]

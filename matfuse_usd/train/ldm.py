@@ -118,6 +118,13 @@ def train_ldm(args) -> torch.nn.Module:
         cache = precompute(model, build_dataset(args, crop=None), args.flip_copies, env.device)
         if env.main:
             save_state(cache_file, cache)
+    if not state:  # LDM's scale_by_std: diffuse unit-variance latents
+        std = float(cache["latents"].float().std())
+        scale = 1.0 / std if args.scale_factor == "auto" else float(args.scale_factor)
+        model.config.schedule.scale_factor = scale
+        if env.main:
+            print(f"latent std {std:.4f}; scale_factor {scale:.4f}", flush=True)
+    scale = model.config.schedule.scale_factor
     denoiser = Denoiser(model)
     trainable = [p for n, p in denoiser.named_parameters() if not n.startswith("model.vq.")]
     opt = torch.optim.AdamW(trainable, lr=args.lr, weight_decay=0.01)
@@ -145,7 +152,7 @@ def train_ldm(args) -> torch.nn.Module:
     while step < args.steps:
         gen = torch.Generator().manual_seed(hash((args.seed, env.rank, step)) % 2 ** 62)
         idx = torch.randint(n, (args.batch,), generator=gen)
-        x0 = cache["latents"][idx].to(dev)
+        x0 = cache["latents"][idx].to(dev) * scale
         keep = drop_conditions(args.batch, gen)
         sketch = (cache["sketches"][idx].float() * keep["sketch"].view(-1, 1, 1, 1)).to(dev)
         image = (cache["images"][idx] * keep["image"].view(-1, 1, 1, 1)).to(dev)
