@@ -153,6 +153,8 @@ def _add_train_parser(commands) -> None:
             t.add_argument("--perceptual-weights", help="local VGG16 state dict (torchvision layout)")
             t.add_argument("--perceptual-weight", type=float, default=1.0)
             t.add_argument("--restart-every", type=int, default=200, help="re-seed unused codes every N steps")
+            t.add_argument("--legacy-commitment", action="store_true",
+                           help="beta on the codebook term, as the official checkpoint was trained")
         else:
             t.add_argument("--vq", required=True, help="VQ run folder (its state.pt) or a model folder")
             t.add_argument("--ema", type=float, default=0.999, help="EMA decay of the saved weights")

@@ -77,3 +77,5 @@ def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
     assert "0 tensors kept their fresh initialisation" in out.stdout
     a, b = (torch.load(tmp_path / run / "state.pt", weights_only=True)["vq"] for run in ("a", "b"))
     assert_identical(a, b)
+    # A fresh run seeds its codebooks from encoder outputs, not the tiny initial ball (|e| <= 1/n_embed).
+    assert a["codebooks.0.embedding.weight"].abs().max() > 10 / 64

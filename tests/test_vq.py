@@ -43,3 +43,16 @@ def test_tiling_wraps_replicate_convolutions_and_restores_them():
     with circular_padding(vq.decoder):
         assert modes() == {"circular"}
     assert modes() == {"replicate"}
+
+
+def test_commitment_forms():
+    """Legacy (the official training) weights the codebook term by beta; the VQ-VAE form the commitment."""
+    from matfuse_usd.model.vq import Codebook
+    for legacy, z_weight in ((True, 1.0), (False, 0.25)):
+        torch.manual_seed(0)
+        codebook = Codebook(8, 3, legacy=legacy)
+        z = torch.randn(1, 3, 2, 2, requires_grad=True)
+        zq, loss, _ = codebook(z)
+        loss.backward()
+        expected = z_weight * 2 * (z - zq).detach() / z.numel()
+        assert torch.allclose(z.grad, expected, atol=1e-7)

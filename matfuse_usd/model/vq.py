@@ -17,11 +17,15 @@ from .config import MAPS, VQConfig
 
 
 class Codebook(nn.Module):
-    """Nearest-neighbour vector quantizer (the taming-transformers "legacy" VQ, beta 0.25)."""
+    """Nearest-neighbour vector quantizer (taming-transformers' VQ, beta 0.25).
 
-    def __init__(self, n_embed: int, dim: int, beta: float = 0.25):
+    `legacy` puts beta on the codebook term, as the official checkpoint was trained; the VQ-VAE
+    paper's form (legacy False) puts it on the commitment term, so the codes follow the encoder
+    rather than the encoder collapsing onto a few codes. Only training sees the difference."""
+
+    def __init__(self, n_embed: int, dim: int, beta: float = 0.25, legacy: bool = True):
         super().__init__()
-        self.beta = beta
+        self.beta, self.legacy = beta, legacy
         self.embedding = nn.Embedding(n_embed, dim)
         nn.init.uniform_(self.embedding.weight, -1.0 / n_embed, 1.0 / n_embed)
 
@@ -37,8 +41,8 @@ class Codebook(nn.Module):
         idx = self.indices(z)
         b, c, h, w = z.shape
         zq = self.embedding(idx).view(b, h, w, c).permute(0, 3, 1, 2)
-        # legacy form: beta weights the codebook term, as the official checkpoint was trained
-        loss = F.mse_loss(zq.detach(), z) + self.beta * F.mse_loss(zq, z.detach())
+        commitment, codebook = F.mse_loss(zq.detach(), z), F.mse_loss(zq, z.detach())
+        loss = commitment + self.beta * codebook if self.legacy else codebook + self.beta * commitment
         return z + (zq - z).detach(), loss, idx
 
 

@@ -50,6 +50,9 @@ def train_vq(args) -> torch.nn.Module:
         fresh = warm_start(vq, read_vq(args.init)[1])
         if env.main:
             print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
+    for codebook in vq.codebooks:
+        codebook.legacy = args.legacy_commitment
+    fresh_codebooks = not state and not args.init  # seeded from the first batch's encoder outputs
     vq_ddp = DDP(vq) if env.world > 1 else vq
     disc_ddp = DDP(disc) if env.world > 1 else disc
     perceptual = VGGPerceptual(args.perceptual_weights).to(env.device) if args.perceptual_weights else None
@@ -73,6 +76,9 @@ def train_vq(args) -> torch.nn.Module:
             if step >= args.steps:
                 break
             maps = batch["maps"].to(env.device)
+            if fresh_codebooks:  # codes spread over what the encoder outputs, not a tiny ball at 0
+                _restart_dead_codes(vq, maps, torch.zeros_like(usage), env)
+                fresh_codebooks = False
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, args.lr, args.warmup)
             with autocast():
