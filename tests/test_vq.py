@@ -56,3 +56,21 @@ def test_commitment_forms():
         loss.backward()
         expected = z_weight * 2 * (z - zq).detach() / z.numel()
         assert torch.allclose(z.grad, expected, atol=1e-7)
+
+
+@torch.no_grad()
+def test_eight_groups_keep_a_colour_shift_through_the_encoder():
+    """With 32 groups on 32 channels (an instance norm) a new encoder nearly erases a colour shift of
+    the diffuse map before the latent; with the preset's 8 groups the shift survives."""
+    from matfuse_usd.data.procedural import generate
+
+    def colour_signal(groups):
+        torch.manual_seed(0)
+        encoder = MultiEncoderVQ(dataclasses.replace(small().vq, norm_groups=groups)).encoders[0].eval()
+        diffuse = torch.from_numpy(generate(1_000_000, 64).maps.to_packed()[:3])[None]
+        shifted = (diffuse + torch.tensor([0.5, 0.0, -0.5]).view(1, 3, 1, 1)).clamp(-1, 1)
+        a, b = encoder(diffuse), encoder(shifted)
+        return float((b - a).mean((2, 3)).pow(2).mean().sqrt() / a.std((2, 3)).mean())
+
+    eight, thirty_two = colour_signal(8), colour_signal(32)
+    assert eight > 0.5 and eight > 5 * thirty_two
