@@ -60,14 +60,15 @@ def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
 
 
 @torch.no_grad()
-def precompute(model: MatFuseModel, dataset, flip_copies: bool, device) -> dict:
-    """Everything the UNet's training needs, computed once."""
+def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast=contextlib.nullcontext) -> dict:
+    """Everything the UNet's training needs, computed once (the latents unscaled: see scale_factor)."""
     latents, sketches, images, palettes, captions, pending = [], [], [], [], [], []
     size = model.config.conditions.image_size
 
     def flush():  # encode in batches: far faster than one material at a time
         if pending:
-            latents.extend(model.vq.encode(torch.stack(pending).to(device)).cpu())
+            with autocast():
+                latents.extend(model.vq.encode(torch.stack(pending).to(device)).float().cpu())
             pending.clear()
 
     for i in range(len(dataset)):
@@ -110,12 +111,13 @@ def train_ldm(args) -> torch.nn.Module:
     config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
     model = load_vq_model(args.vq, config).to(env.device)
     model.vq.requires_grad_(False).eval()
+    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
     cache_file = run / "latents.pt"
     cache = load_state(cache_file)
     if cache is None:
         if env.main:
             print("encoding the dataset once ...", flush=True)
-        cache = precompute(model, build_dataset(args, crop=None), args.flip_copies, env.device)
+        cache = precompute(model, build_dataset(args, crop=None), args.flip_copies, env.device, autocast)
         if env.main:
             save_state(cache_file, cache)
     if not state:  # LDM's scale_by_std: diffuse unit-variance latents
@@ -145,7 +147,6 @@ def train_ldm(args) -> torch.nn.Module:
     net = DDP(denoiser) if env.world > 1 else denoiser
     alphas = model.alphas_cumprod.to(env.device)
     losses = LossLog(run, enabled=env.main, start_step=step)
-    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
     n = len(cache["latents"])
     dev = env.device
 
