@@ -139,7 +139,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneRep
     except OSError as err:
         return _done(report, "ERR", f"model weights unreadable: {err}", start)
     root = out_dir / f"{Path(relative).stem}.usda"
-    if not options.force and not report.errors and _up_to_date(root, keys):
+    if not options.force and not report.errors and _up_to_date(root, keys, options):
         report.materials = len(keys)
         report.outputs = [str(root)]
         return _done(report, "SKIP", "up to date", start)
@@ -195,13 +195,27 @@ def _done(report: SceneReport, status: str, reason: str, start: float) -> SceneR
     return report
 
 
-def _up_to_date(root: Path, keys: list[str]) -> bool:
+def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
+    """Whether a past run left every output this run would write: the same cache keys in the root
+    layer, and the thumbnail and usdz when asked for (a run killed after the root layer but before
+    those must not be taken as complete)."""
     from pxr import Sdf
     if not root.is_file():
         return False
     layer = Sdf.Layer.OpenAsAnonymous(str(root))
     recorded = dict(layer.customLayerData.get("matfuse", {})) if layer else {}
-    return recorded.get("cacheKeys", "").split() == sorted(keys)
+    if recorded.get("cacheKeys", "").split() != sorted(keys):
+        return False
+    if options.thumbnail:
+        prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) if layer.defaultPrim else None
+        registered = bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {})
+        if not (registered and root.with_name("thumbnail.png").is_file()):
+            return False
+    if options.usdz:
+        usdz = root.with_suffix(".usdz")
+        if not usdz.is_file() or usdz.stat().st_mtime_ns < root.stat().st_mtime_ns:
+            return False
+    return True
 
 
 def _remove_temporaries(folder: Path) -> None:

@@ -52,9 +52,9 @@ def batch(*args, **kw):
                           capture_output=True, text=True, cwd=REPO, **kw)
 
 
-def tree_digest(root):
+def tree_digest(root, skip=".json"):
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and ".cache" not in p.parts and p.suffix != ".json"}
+            for p in sorted(root.rglob("*")) if p.is_file() and ".cache" not in p.parts and p.suffix not in (".json", skip)}
 
 
 def statuses(stdout):
@@ -122,6 +122,26 @@ def test_killed_batches_end_identical_to_an_uninterrupted_run(tmp_path, tiny_mod
         proc.wait()
         assert batch(lib, "--out", out, *args).returncode == 0
         assert tree_digest(out) == tree_digest(reference), f"trial {trial}"
+
+
+def test_run_killed_before_its_thumbnail_or_usdz_is_not_up_to_date(tmp_path, tiny_model):
+    from pxr import Sdf
+    # The state a kill leaves between the root layer and the thumbnail: a batch without thumbnails
+    # wrote root layers with complete cache keys; a batch asking for thumbnails and usdz must finish them.
+    lib = copies_of_example(tmp_path / "lib", 1, first_seed=60)
+    args = ["--model", tiny_model, "--steps", "2"]
+    reference = tmp_path / "reference"
+    assert batch(lib, "--out", reference, *args, "--usdz").returncode == 0
+    out = tmp_path / "resumed"
+    assert batch(lib, "--out", out, *args, "--no-thumbnail").returncode == 0
+    assert not (out / "s0" / "thumbnail.png").exists()
+    resumed = batch(lib, "--out", out, *args, "--usdz")
+    assert resumed.returncode == 0 and statuses(resumed.stdout) == {"s0.usda": "OK"}
+    usdz_files = lambda root: sorted(Sdf.ZipFile.Open(str(root / "s0" / "s0.usdz")).GetFileNames())
+    assert tree_digest(out, skip=".usdz") == tree_digest(reference, skip=".usdz")  # zip entries carry times
+    assert usdz_files(out) == usdz_files(reference)
+    again = batch(lib, "--out", out, *args, "--usdz")
+    assert statuses(again.stdout) == {"s0.usda": "SKIP"}
 
 
 def test_two_processes_share_one_output_root(tmp_path, tiny_model):
