@@ -40,9 +40,16 @@ def save_pretrained(model: MatFuseModel, folder: str | os.PathLike, dtype: torch
     tmp_weights, tmp_config = folder / f".{WEIGHTS_NAME}.tmp", folder / f".{CONFIG_NAME}.tmp"
     save_file(state, str(tmp_weights), metadata={"format": "pt", "name": model.config.name})
     model.config.save(tmp_config)
+    os.chmod(tmp_weights, 0o666 & ~_umask())  # safetensors creates its file 0600; a shared model must be readable
     os.replace(tmp_weights, folder / WEIGHTS_NAME)
     os.replace(tmp_config, folder / CONFIG_NAME)
     return folder
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
