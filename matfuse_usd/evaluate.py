@@ -2,8 +2,10 @@
 
 - VQ round trip: per-map RMSE (in [0, 1] units) beside three references on the same inputs:
   each image's mean colour (the trivial floor), and a 1 px and a 2 px Gaussian blur; render RMSE.
-- Palette adherence: mean CIE76 delta E between the requested palette and the palette extracted
-  from the generated diffuse, colours matched by the Hungarian assignment.
+- Palette adherence: mean CIE76 delta E between the requested palette (a held-out material's diffuse
+  colours) and the palette extracted from the generated diffuse, colours matched by the Hungarian
+  assignment; beside it, the same figure for the held-out material itself (what a perfect model gets:
+  the extractor's own spread).
 - Sketch adherence: edge F1 (2 px tolerance) between the sketch and Canny edges of a render.
 - Text adherence: accuracy of a family classifier (trained here on procedural maps) on materials
   generated from family prompts.
@@ -138,6 +140,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     pal_out, unc_out = run(pal_req), run(unc_req)
     palette = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, pal_out)]
     palette_unc = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, unc_out)]
+    palette_truth = [palette_delta_e(s.palette, s.maps.diffuse) for s in samples]
 
     import tempfile
     from .textures import write_image
@@ -165,6 +168,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     held = [generate(HELD_OUT_SEED + 90_000 + k, size) for k in range(len(FAMILY_NAMES) * 2)]
     classifier_acc = float(np.mean([classifier.predict(h.maps) == FAMILY_NAMES.index(h.family) for h in held]))
     return {"palette_delta_e": float(np.mean(palette)), "palette_delta_e_unconditional": float(np.mean(palette_unc)),
+            "palette_delta_e_ground_truth": float(np.mean(palette_truth)),
             "sketch_edge_f1": float(np.mean(sketch)), "sketch_edge_f1_unconditional": float(np.mean(sketch_unc)),
             "text_family_accuracy": text_acc, "text_family_accuracy_unconditional": text_unc,
             "classifier_accuracy_on_procedural": classifier_acc, "samples": count, "steps": steps,

@@ -129,7 +129,7 @@ class FolderDataset(_Augmented):
         sketch_file = folder / "sketch.png"
         sketch = (read_image(sketch_file)[..., 0] > 0.5).astype(np.float32) if sketch_file.is_file() \
             else extract_sketch(image)
-        palette = meta.get("palette") or extract_palette(image)
+        palette = meta.get("palette") or extract_palette(maps.diffuse)
         caption = meta.get("caption") or " ".join(meta.get("tags", []))
         return _item(maps, caption, palette, sketch, image)
 

@@ -34,7 +34,7 @@ class ProceduralSample:
     height: np.ndarray  # (H, W)
     family: str
     caption: str
-    palette: np.ndarray  # (5, 3) sRGB, from a render
+    palette: np.ndarray  # (5, 3) sRGB, the diffuse map's colours
     sketch: np.ndarray  # (H, W) binary, Canny on a diffuse-lit render
     renders: np.ndarray  # (N, H, W, 3) sRGB: diffuse then specular configurations
     seed: int
@@ -57,7 +57,7 @@ def generate(seed: int, size: int = 256, family: str | None = None, renders: int
         images.append(render(packed, light, view, power, ambient=0.05)[0].permute(1, 2, 0).numpy())
     images = np.stack(images)
     return ProceduralSample(maps=maps, height=height, family=family, caption=caption(surface, maps),
-                            palette=pad_palette(extract_palette(images[0])), sketch=extract_sketch(images[0]),
+                            palette=pad_palette(extract_palette(maps.diffuse)), sketch=extract_sketch(images[0]),
                             renders=images, seed=seed)
 
 

@@ -1,0 +1,29 @@
+"""The evaluation's measures on procedural materials, where the right answer is known."""
+
+import numpy as np
+
+from matfuse_usd.data.procedural import FAMILY_NAMES, generate
+from matfuse_usd.evaluate import FamilyClassifier, edge_f1, palette_delta_e
+
+
+def test_palette_delta_e_separates_a_material_from_another():
+    bricks, marble = generate(3, 128, family="bricks"), generate(4, 128, family="marble")
+    assert palette_delta_e(bricks.palette, bricks.maps.diffuse) < 3.0  # the palette is the diffuse map's colours
+    assert palette_delta_e(bricks.palette, marble.maps.diffuse) > 10.0
+    flat_grey = np.full((64, 64, 3), 0.5, np.float32)
+    assert palette_delta_e(bricks.palette, flat_grey) > palette_delta_e(bricks.palette, bricks.maps.diffuse)
+
+
+def test_edge_f1_tolerates_two_pixels_and_no_more():
+    sketch = generate(5, 128, family="bricks").sketch
+    assert edge_f1(sketch, sketch) == 1.0
+    assert edge_f1(sketch, np.roll(sketch, 2, axis=1)) > 0.95
+    assert edge_f1(sketch, np.roll(sketch, 6, axis=0)) < 0.7
+    assert edge_f1(sketch, np.zeros_like(sketch)) == 0.0
+
+
+def test_family_classifier_recognises_held_out_procedural_families():
+    classifier = FamilyClassifier(train_per_family=6, size=96)
+    held = [generate(7_000_000 + k, 96, family=family) for k, family in enumerate(FAMILY_NAMES)]
+    accuracy = np.mean([classifier.predict(h.maps) == FAMILY_NAMES.index(h.family) for h in held])
+    assert accuracy >= 0.7  # chance is 1/11
