@@ -43,9 +43,22 @@ def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
     return gaussian_filter(img, sigma=(sigma, sigma, 0), mode="wrap")
 
 
+def _blur_maps(maps: MaterialMaps, sigma: float) -> MaterialMaps:
+    if sigma == 0:
+        return maps
+    return MaterialMaps(**{name: _blur(getattr(maps, name), sigma) for name in MAP_NAMES})
+
+
 def _render(maps: MaterialMaps) -> np.ndarray:
     light, view, power = preview_lighting()
     return render(torch.from_numpy(maps.to_packed())[None], light, view, power, ambient=0.05)[0].permute(1, 2, 0).numpy()
+
+
+@torch.no_grad()
+def _round_trip(vq, maps: MaterialMaps) -> MaterialMaps:
+    param = next(vq.parameters())
+    packed = torch.from_numpy(maps.to_packed())[None].to(param)
+    return MaterialMaps.from_packed(vq(packed)[0][0].clamp(-1, 1).float().cpu())
 
 
 @torch.no_grad()
@@ -54,8 +67,7 @@ def evaluate_vq(vq, count: int = 32, size: int = 256, seed: int = HELD_OUT_SEED)
     renders = []
     for s in range(seed, seed + count):
         maps = generate(s, size).maps
-        packed = torch.from_numpy(maps.to_packed())[None]
-        recon = MaterialMaps.from_packed(vq(packed)[0][0].clamp(-1, 1))
+        recon = _round_trip(vq, maps)
         for name in MAP_NAMES:
             x, y = getattr(maps, name), getattr(recon, name)
             rows[name]["vq"].append(rmse(x, y))
@@ -91,17 +103,24 @@ def edge_f1(sketch: np.ndarray, edges: np.ndarray, tolerance: int = 2) -> float:
 
 
 class FamilyClassifier:
-    """Logistic regression on structure (radial spectrum of the height-like normal map) and colour."""
+    """Logistic regression on structure (radial spectrum of each map) and colour.
 
-    def __init__(self, train_per_family: int = 24, size: int = 256, seed: int = HELD_OUT_SEED + 50_000):
+    Trained on each procedural material and on 1, 2 and 3 px blurs of it: any f = 8 autoencoder
+    loses the finest detail, and a classifier trained on sharp maps alone recognised only 27 % of
+    VQ round trips of held-out materials (100 % of the materials themselves)."""
+
+    def __init__(self, train_per_family: int = 24, size: int = 256, seed: int = HELD_OUT_SEED + 50_000,
+                 blur_sigmas: tuple[float, ...] = (0, 1, 2, 3)):
         from sklearn.linear_model import LogisticRegression
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
         x, y = [], []
         for f, family in enumerate(FAMILY_NAMES):
             for k in range(train_per_family):
-                x.append(self.features(generate(seed + f * 1000 + k, size, family=family).maps))
-                y.append(f)
+                maps = generate(seed + f * 1000 + k, size, family=family).maps
+                for sigma in blur_sigmas:
+                    x.append(self.features(_blur_maps(maps, sigma)))
+                    y.append(f)
         self.model = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000, C=0.5)).fit(x, y)
 
     @staticmethod
@@ -166,12 +185,17 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     # Unconditional: the same unprompted samples scored against every family label.
     text_unc = float(np.mean([classifier.predict(m) == y for m in unc_text for y in range(len(FAMILY_NAMES))]))
     held = [generate(HELD_OUT_SEED + 90_000 + k, size) for k in range(len(FAMILY_NAMES) * 2)]
-    classifier_acc = float(np.mean([classifier.predict(h.maps) == FAMILY_NAMES.index(h.family) for h in held]))
+    held_labels = [FAMILY_NAMES.index(h.family) for h in held]
+    classifier_acc = float(np.mean([classifier.predict(h.maps) == y for h, y in zip(held, held_labels)]))
+    # About the most a diffusion model can score through this VQ: the classifier on its round trips.
+    round_trips = [_round_trip(pipe.model.vq, h.maps) for h in held]
+    classifier_vq_acc = float(np.mean([classifier.predict(m) == y for m, y in zip(round_trips, held_labels)]))
     return {"palette_delta_e": float(np.mean(palette)), "palette_delta_e_unconditional": float(np.mean(palette_unc)),
             "palette_delta_e_ground_truth": float(np.mean(palette_truth)),
             "sketch_edge_f1": float(np.mean(sketch)), "sketch_edge_f1_unconditional": float(np.mean(sketch_unc)),
             "text_family_accuracy": text_acc, "text_family_accuracy_unconditional": text_unc,
-            "classifier_accuracy_on_procedural": classifier_acc, "samples": count, "steps": steps,
+            "classifier_accuracy_on_procedural": classifier_acc,
+            "classifier_accuracy_on_vq_round_trip": classifier_vq_acc, "samples": count, "steps": steps,
             "guidance": guidance}
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 
 from matfuse_usd.data.procedural import FAMILY_NAMES, generate
-from matfuse_usd.evaluate import FamilyClassifier, edge_f1, palette_delta_e
+from matfuse_usd.evaluate import FamilyClassifier, _blur_maps, edge_f1, palette_delta_e
 
 
 def test_palette_delta_e_separates_a_material_from_another():
@@ -22,8 +22,9 @@ def test_edge_f1_tolerates_two_pixels_and_no_more():
     assert edge_f1(sketch, np.zeros_like(sketch)) == 0.0
 
 
-def test_family_classifier_recognises_held_out_procedural_families():
+def test_family_classifier_recognises_held_out_families_sharp_and_blurred():
     classifier = FamilyClassifier(train_per_family=6, size=96)
     held = [generate(7_000_000 + k, 96, family=family) for k, family in enumerate(FAMILY_NAMES)]
-    accuracy = np.mean([classifier.predict(h.maps) == FAMILY_NAMES.index(h.family) for h in held])
-    assert accuracy >= 0.7  # chance is 1/11
+    for sigma in (0, 2):  # an autoencoder's output is a blurred input, at best
+        accuracy = np.mean([classifier.predict(_blur_maps(h.maps, sigma)) == FAMILY_NAMES.index(h.family) for h in held])
+        assert accuracy >= 0.7, sigma  # chance is 1/11
