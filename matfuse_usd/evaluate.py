@@ -6,10 +6,12 @@
   colours) and the palette extracted from the generated diffuse, colours matched by the Hungarian
   assignment; beside it, the same figure for the held-out material itself (what a perfect model gets:
   the extractor's own spread).
-- Sketch adherence: edge F1 (2 px tolerance) between the sketch and Canny edges of a render.
-- Text adherence: accuracy of a family classifier (trained here on procedural maps) on materials
+- Sketch adherence: edge F1 (2 px tolerance) between the sketch and Canny edges of a render;
+  beside it, the held-out material's own figure (the sketch came from a render under other light).
+- Text adherence: accuracy of a family classifier (trained here on procedural maps and blurs) on materials
   generated from family prompts.
-Each conditional figure stands next to the same figure for unconditional samples.
+Each conditional figure stands next to the same figure for unconditional samples, and the text
+figure next to the classifier's accuracy on held-out materials and on their VQ round trips.
 """
 
 from __future__ import annotations
@@ -172,6 +174,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
         sk_out = run(sk_req)
     sketch = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, sk_out)]
     sketch_unc = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, unc_out)]
+    sketch_truth = [edge_f1(s.sketch, extract_sketch(_render(s.maps))) for s in samples]
 
     classifier = FamilyClassifier(size=size)
     text_req, labels = [], []
@@ -193,6 +196,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     return {"palette_delta_e": float(np.mean(palette)), "palette_delta_e_unconditional": float(np.mean(palette_unc)),
             "palette_delta_e_ground_truth": float(np.mean(palette_truth)),
             "sketch_edge_f1": float(np.mean(sketch)), "sketch_edge_f1_unconditional": float(np.mean(sketch_unc)),
+            "sketch_edge_f1_ground_truth": float(np.mean(sketch_truth)),
             "text_family_accuracy": text_acc, "text_family_accuracy_unconditional": text_unc,
             "classifier_accuracy_on_procedural": classifier_acc,
             "classifier_accuracy_on_vq_round_trip": classifier_vq_acc, "samples": count, "steps": steps,
