@@ -4,8 +4,8 @@
   each image's mean colour (the trivial floor), and a 1 px and a 2 px Gaussian blur; render RMSE.
 - Palette adherence: mean CIE76 delta E between the requested palette (a held-out material's diffuse
   colours) and the palette extracted from the generated diffuse, colours matched by the Hungarian
-  assignment; beside it, the same figure for the held-out material itself (what a perfect model gets:
-  the extractor's own spread).
+  assignment; beside it, the same figure for the held-out material itself (the extractor's own
+  spread) and for its VQ round trip (about the best a diffusion model can do through this VQ).
 - Sketch adherence: edge F1 (2 px tolerance) between the sketch and Canny edges of a render;
   beside it, the held-out material's own figure (the sketch came from a render under other light).
 - Text adherence: accuracy of a family classifier (trained here on procedural maps and blurs) on materials
@@ -162,6 +162,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     palette = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, pal_out)]
     palette_unc = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, unc_out)]
     palette_truth = [palette_delta_e(s.palette, s.maps.diffuse) for s in samples]
+    palette_vq = [palette_delta_e(s.palette, _round_trip(pipe.model.vq, s.maps).diffuse) for s in samples]
 
     import tempfile
     from .textures import write_image
@@ -195,6 +196,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     classifier_vq_acc = float(np.mean([classifier.predict(m) == y for m, y in zip(round_trips, held_labels)]))
     return {"palette_delta_e": float(np.mean(palette)), "palette_delta_e_unconditional": float(np.mean(palette_unc)),
             "palette_delta_e_ground_truth": float(np.mean(palette_truth)),
+            "palette_delta_e_vq_round_trip": float(np.mean(palette_vq)),
             "sketch_edge_f1": float(np.mean(sketch)), "sketch_edge_f1_unconditional": float(np.mean(sketch_unc)),
             "sketch_edge_f1_ground_truth": float(np.mean(sketch_truth)),
             "text_family_accuracy": text_acc, "text_family_accuracy_unconditional": text_unc,
