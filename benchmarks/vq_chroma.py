@@ -1,0 +1,44 @@
+"""How much of a diffuse map's colour a model's VQ keeps, and whether the codebooks or the
+encoder/decoder lose it: mean Lab chroma and diffuse RMSE of the truth, of the decoded quantised
+latent and of the decoded unquantised latent, and codes used per map, on held-out materials.
+
+    python benchmarks/vq_chroma.py [--model default|FOLDER] [--count 24]
+"""
+
+import argparse
+
+import numpy as np
+import torch
+from skimage.color import rgb2lab
+
+from matfuse_usd.data.procedural import generate
+from matfuse_usd.evaluate import HELD_OUT_SEED
+from matfuse_usd.maps import MAP_NAMES, MaterialMaps
+from matfuse_usd.model.pipeline import MatFusePipeline
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--model", default="default")
+parser.add_argument("--count", type=int, default=24)
+args = parser.parse_args()
+
+vq = MatFusePipeline.from_pretrained(args.model, device="cpu").model.vq.float().eval()
+samples = [generate(s, 256) for s in range(HELD_OUT_SEED + 10_000, HELD_OUT_SEED + 10_000 + args.count)]
+truth = torch.stack([torch.from_numpy(s.maps.to_packed()) for s in samples])  # (N, 12, 256, 256)
+with torch.no_grad():
+    h = vq.pre_quant(truth)
+    quantised, _, indices = vq.quantize(h)
+    decoded = {"truth": truth, "decode(quantised)": vq.decode(quantised).clamp(-1, 1),
+               "decode(unquantised)": vq.decode(h).clamp(-1, 1)}
+
+
+def chroma(rgb: np.ndarray) -> float:
+    lab = rgb2lab(np.clip(rgb, 0, 1))
+    return float(np.hypot(lab[..., 1], lab[..., 2]).mean())
+
+
+for name, maps in decoded.items():
+    diffuse = [MaterialMaps.from_packed(m).diffuse for m in maps]
+    rmse = np.sqrt(np.mean([(d - s.maps.diffuse) ** 2 for d, s in zip(diffuse, samples)]))
+    print(f"{name:20s} mean Lab chroma {np.mean([chroma(d) for d in diffuse]):5.1f}   diffuse RMSE {rmse:.3f}")
+for i, name in enumerate(MAP_NAMES):
+    print(f"{name:10s} codes used: {len(torch.unique(indices[i]))} of {vq.config.n_embed}")
