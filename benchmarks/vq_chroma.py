@@ -2,7 +2,7 @@
 encoder/decoder lose it: mean Lab chroma and diffuse RMSE of the truth, of the decoded quantised
 latent and of the decoded unquantised latent, and codes used per map, on held-out materials.
 
-    python benchmarks/vq_chroma.py [--model default|FOLDER] [--count 24]
+    python benchmarks/vq_chroma.py [--vq default|MODEL_FOLDER|VQ_RUN_FOLDER] [--count 24]
 """
 
 import argparse
@@ -14,14 +14,19 @@ from skimage.color import rgb2lab
 from matfuse_usd.data.procedural import generate
 from matfuse_usd.evaluate import HELD_OUT_SEED
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
-from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.model.pipeline import DEFAULT_MODEL
+from matfuse_usd.model.vq import MultiEncoderVQ
+from matfuse_usd.train.common import read_vq
 
 parser = argparse.ArgumentParser()
-parser.add_argument("--model", default="default")
+parser.add_argument("--vq", default="default", help="a model folder or a `train vq` run folder")
 parser.add_argument("--count", type=int, default=24)
 args = parser.parse_args()
 
-vq = MatFusePipeline.from_pretrained(args.model, device="cpu").model.vq.float().eval()
+config, weights = read_vq(DEFAULT_MODEL if args.vq == "default" else args.vq)
+vq = MultiEncoderVQ(config)
+vq.load_state_dict(weights)
+vq = vq.float().eval()
 samples = [generate(s, 256) for s in range(HELD_OUT_SEED + 10_000, HELD_OUT_SEED + 10_000 + args.count)]
 truth = torch.stack([torch.from_numpy(s.maps.to_packed()) for s in samples])  # (N, 12, 256, 256)
 with torch.no_grad():
