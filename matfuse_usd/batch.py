@@ -207,9 +207,8 @@ def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
     if recorded.get("cacheKeys", "").split() != sorted(keys):
         return False
     if options.thumbnail:
-        prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) if layer.defaultPrim else None
-        registered = bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {})
-        if not (registered and root.with_name("thumbnail.png").is_file()):
+        from .preview.thumbnail import has_registered_thumbnail
+        if not (root.with_name("thumbnail.png").is_file() and has_registered_thumbnail(root)):
             return False
     if options.usdz:
         usdz = root.with_suffix(".usdz")

@@ -52,7 +52,7 @@ def batch(*args, **kw):
                           capture_output=True, text=True, cwd=REPO, **kw)
 
 
-def tree_digest(root, skip=".json"):
+def tree_digest(root, skip=None):
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file() and ".cache" not in p.parts and p.suffix not in (".json", skip)}
 

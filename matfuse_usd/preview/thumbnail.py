@@ -263,6 +263,14 @@ def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
     layer.Reload()
 
 
+def has_registered_thumbnail(root_layer_path: str | Path) -> bool:
+    """Whether the layer file, as on disk now, gives its default prim a default thumbnail."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(root_layer_path))
+    prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) \
+        if layer and layer.defaultPrim else None
+    return bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {})
+
+
 def thumbnail_for_output(output, size: int = 512, camera: str | None = None) -> Path:
     """Render the composed output and register the picture in its root layer (never the source)."""
     image = Path(output.root_layer).with_name("thumbnail.png")
@@ -271,4 +279,5 @@ def thumbnail_for_output(output, size: int = 512, camera: str | None = None) -> 
     return image
 
 
-__all__ = ["render_stage", "write_thumbnail", "register_thumbnail", "thumbnail_for_output", "Gf"]
+__all__ = ["render_stage", "write_thumbnail", "register_thumbnail", "has_registered_thumbnail", "thumbnail_for_output",
+           "Gf"]
