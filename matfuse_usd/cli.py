@@ -148,6 +148,8 @@ def _add_train_parser(commands) -> None:
         if stage == "vq":
             t.add_argument("--crop", type=int, default=64, help="random crop size")
             t.add_argument("--render-weight", type=float, default=1.0)
+            t.add_argument("--colour-weight", type=float, default=0.0,
+                           help="weight of the L1 between 8x8-block mean colours of the diffuse maps")
             t.add_argument("--disc-start", type=int, default=50001, help="step the PatchGAN switches on")
             t.add_argument("--disc-weight", type=float, default=0.5)
             t.add_argument("--perceptual-weights", help="local VGG16 state dict (torchvision layout)")

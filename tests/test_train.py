@@ -34,10 +34,11 @@ def assert_identical(a, b):
 def test_vq_two_processes_identical_and_resumable(tmp_path):
     run = tmp_path / "vq"
     r0, r1 = torchrun(tmp_path, "vq", "--out", str(run), "--steps", "3", "--crop", "32", "--disc-start", "2",
-                      "--restart-every", "2", *COMMON)
+                      "--restart-every", "2", "--colour-weight", "1", *COMMON)
     assert_identical(r0, r1)
     rows = list(csv.DictReader((run / "losses.csv").open()))
     assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(float(r["l1"]) > 0 for r in rows)
+    assert all(float(r["colour"]) > 0 for r in rows)
     assert "d" in rows[-1] and rows[-1]["d"]  # the discriminator switched on at step 2
     assert (run / "losses.png").is_file()
     # Resume: a second call continues from step 3 to 4 instead of starting over.

@@ -1,4 +1,4 @@
-"""VQ training losses: per-map L1, rendering loss, PatchGAN (hinge), optional VGG perceptual loss."""
+"""VQ training losses: per-map L1, block colour L1, rendering loss, PatchGAN (hinge), optional VGG perceptual loss."""
 
 from __future__ import annotations
 
@@ -14,6 +14,15 @@ from ..render.svbrdf import render, sample_lighting
 def per_map_l1(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean L1 of each map, summed over the four maps: (B, 12, H, W) -> scalar."""
     return sum((recon[:, 3 * i:3 * i + 3] - target[:, 3 * i:3 * i + 3]).abs().mean() for i in range(4))
+
+
+def colour_l1(recon: torch.Tensor, target: torch.Tensor, cell: int = 8) -> torch.Tensor:
+    """L1 between the diffuse maps averaged over cell x cell blocks (one latent cell at f = 8).
+
+    Per-pixel L1 pulls a blurry reconstruction's colour only weakly (the signs of its pixel errors
+    cancel around unreproduced detail), and the VQ learned to desaturate; this term sees the block
+    colours alone."""
+    return (F.avg_pool2d(recon[:, :3], cell) - F.avg_pool2d(target[:, :3], cell)).abs().mean()
 
 
 def rendering_loss(recon: torch.Tensor, target: torch.Tensor, generator: torch.Generator, count: int = 2):

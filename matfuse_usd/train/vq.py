@@ -1,6 +1,6 @@
 """`matfuse-usd train vq`: the multi-encoder VQ-GAN.
 
-Loss: per-map L1 + codebook/commitment + rendering MSE (+ hinge PatchGAN after --disc-start,
+Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of the diffuse) (+ hinge PatchGAN after --disc-start,
 + VGG perceptual when --perceptual-weights is given). Unused codebook rows are re-seeded from
 encoder outputs every --restart-every steps. Resumes from RUN/state.pt.
 """
@@ -21,7 +21,7 @@ from ..model.vq import MultiEncoderVQ
 from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
                      sync_buffers, warm_start)
 from .data import build_dataset, collate
-from .losses import PatchDiscriminator, VGGPerceptual, hinge_d_loss, per_map_l1, rendering_loss
+from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,10 @@ def train_vq(args) -> torch.nn.Module:
             rend = rendering_loss(recon, maps, render_gen)
             loss = l1 + codebook_loss.float() + args.render_weight * rend
             terms = {"l1": l1.item(), "codebook": codebook_loss.item(), "render": rend.item()}
+            if args.colour_weight:
+                colour = colour_l1(recon, maps)
+                loss = loss + args.colour_weight * colour
+                terms["colour"] = colour.item()
             if perceptual is not None:
                 p = perceptual(recon, maps)
                 loss = loss + args.perceptual_weight * p

@@ -1,0 +1,19 @@
+"""VQ training losses."""
+
+import torch
+
+from matfuse_usd.train.losses import colour_l1, per_map_l1
+
+
+def test_colour_l1_sees_block_colours_not_detail():
+    target = torch.rand(2, 12, 32, 32) * 2 - 1
+    # a +-0.3 checkerboard keeps every 8x8 block's mean colour: large per-pixel L1, no colour error
+    checker = 0.3 * (torch.arange(32)[:, None] + torch.arange(32)[None]).remainder(2).mul(2).sub(1).float()
+    detail = target + checker
+    assert per_map_l1(detail, target) > 0.07 and colour_l1(detail, target) < 1e-6
+    bluer = target.clone()
+    bluer[:, 2] += 0.2  # the diffuse map's blue channel
+    assert abs(colour_l1(bluer, target).item() - 0.2 / 3) < 1e-5
+    redder_normal = target.clone()
+    redder_normal[:, 3] += 0.2  # other maps do not count
+    assert colour_l1(redder_normal, target) == 0
