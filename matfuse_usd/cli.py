@@ -163,6 +163,11 @@ def _add_train_parser(commands) -> None:
             t.add_argument("--scale-factor", default="auto",
                            help="latent scale for the diffusion model; 'auto' = 1 / std of the latents (LDM)")
             t.add_argument("--flip-copies", action="store_true", help="also encode flipped copies once")
+            t.add_argument("--high-noise-weight", type=float, default=1.0,
+                           help="cap of the 1/alpha_t loss weight (1 = the paper's plain noise MSE)")
+            t.add_argument("--tileable", action="store_true",
+                           help="train the UNet with wrap-around padding, as tileable sampling runs it "
+                                "(for seamless training materials)")
             t.add_argument("--model-out", help="write the finished model folder here")
             t.add_argument("--fp16-weights", action="store_true", help="store the model folder's weights in fp16")
     p.set_defaults(run=_cmd_train)

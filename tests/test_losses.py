@@ -2,6 +2,9 @@
 
 import torch
 
+from matfuse_usd.model.config import PRESETS
+from matfuse_usd.model.matfuse import MatFuseModel
+from matfuse_usd.train.ldm import loss_weights
 from matfuse_usd.train.losses import colour_l1, per_map_l1
 
 
@@ -17,3 +20,12 @@ def test_colour_l1_sees_block_colours_not_detail():
     redder_normal = target.clone()
     redder_normal[:, 3] += 0.2  # other maps do not count
     assert colour_l1(redder_normal, target) == 0
+
+
+def test_ldm_loss_weights_favour_high_noise_up_to_the_cap():
+    alphas = MatFuseModel(PRESETS["tiny"]()).alphas_cumprod
+    assert torch.equal(loss_weights(alphas, 1.0), torch.ones(len(alphas)))  # the paper's plain loss
+    w = loss_weights(alphas, 20.0)
+    assert abs(w.mean().item() - 1) < 1e-5
+    assert torch.all(w[1:] >= w[:-1])  # more noise, more weight
+    assert abs((w[-1] / w[0]).item() - 20 * alphas[0].item()) < 1e-3  # capped at 20 x the t = 0 weight 1/a_0

@@ -55,8 +55,11 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
                     "--crop", "32", *COMMON], check=True, capture_output=True, env=env)
     model_dir = tmp_path / "model"
     r0, r1 = torchrun(tmp_path, "ldm", "--vq", str(vq_run), "--out", str(tmp_path / "ldm"), "--steps", "3",
-                      "--model-out", str(model_dir), "--fp16-weights", *COMMON)
+                      "--model-out", str(model_dir), "--fp16-weights", "--high-noise-weight", "20", "--tileable",
+                      *COMMON)
     assert_identical(r0, r1)
+    rows = list(csv.DictReader((tmp_path / "ldm" / "losses.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(float(r["weighted"]) > 0 for r in rows)
     model = from_pretrained(model_dir)
     assert model.config.name == "matfuse-tiny"
     assert load_file(str(model_dir / "model.safetensors"))["unet.conv_in.weight"].dtype == torch.float16

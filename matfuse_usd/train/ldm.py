@@ -3,7 +3,9 @@
 Latents, text features, sketches, palettes and image prompts are computed once and cached in
 RUN/latents.pt. Condition dropout as the paper: per sample 10 % drop all, 10 % keep all, else
 each condition dropped with p = 0.5. AdamW with linear warm-up; an EMA of the trained weights
-is what the finished model folder holds.
+is what the finished model folder holds. Two options the paper does not have: `--high-noise-weight`
+(see `loss_weights`) and `--tileable` (the UNet trained with the wrap-around padding that
+tileable sampling uses).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 
 from ..model.checkpoint import from_pretrained, save_pretrained
 from ..model.config import MatFuseConfig
-from ..model.matfuse import MatFuseModel
+from ..model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
 from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
                      sync_buffers, warm_start)
@@ -102,6 +104,19 @@ def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tenso
     return {name: keep[:, i] for i, name in enumerate(CONDITIONS)}
 
 
+def loss_weights(alphas_cumprod: torch.Tensor, cap: float) -> torch.Tensor:
+    """(T,) weights of the per-sample noise MSE, mean 1 over t: min(1 / a_t, cap).
+
+    1 / a_t = 1 + 1/SNR is the weight under which the noise MSE equals v-prediction's loss
+    (Salimans & Ho 2022), i.e. an x0 error at high noise; capping it is min-SNR's remedy for
+    its extremes (Hang et al. 2023). Why: with the plain loss (cap 1, the paper's) a small model
+    learns the high-noise steps, where a material's global colour is decided, last: the default
+    model trained with it (5,400 steps in all) estimated x0 at t = 900 worse than predicting zero.
+    """
+    w = torch.clamp(1.0 / alphas_cumprod.double(), max=max(cap, 1.0))
+    return (w / w.mean()).float()
+
+
 def train_ldm(args) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
     env = setup_distributed(args.device)
@@ -146,6 +161,8 @@ def train_ldm(args) -> torch.nn.Module:
             print(f"resuming {run} at step {step}")
     net = DDP(denoiser) if env.world > 1 else denoiser
     alphas = model.alphas_cumprod.to(env.device)
+    weights = loss_weights(model.alphas_cumprod, args.high_noise_weight).to(env.device)
+    padding = (lambda: circular_padding(model.unet)) if args.tileable else contextlib.nullcontext
     losses = LossLog(run, enabled=env.main, start_step=step)
     n = len(cache["latents"])
     dev = env.device
@@ -165,9 +182,10 @@ def train_ldm(args) -> torch.nn.Module:
         x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
         for group in opt.param_groups:
             group["lr"] = lr_at(step, args.lr, args.warmup)
-        with autocast():
+        with autocast(), padding():
             eps = net(x_t, t, sketch, image, text, palette)
-        loss = F.mse_loss(eps.float(), noise)
+        mse = ((eps.float() - noise) ** 2).mean((1, 2, 3))  # (B,)
+        loss = (mse * weights[t]).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, 1.0)
@@ -180,9 +198,10 @@ def train_ldm(args) -> torch.nn.Module:
             for e, b in zip(ema.buffers(), model.buffers()):
                 e.copy_(b)
         if step % args.log_every == 0 or step == args.steps:
-            losses.write(step, {"mse": loss.item()})
+            logged = {"mse": mse.mean().item(), **({"weighted": loss.item()} if args.high_noise_weight > 1 else {})}
+            losses.write(step, logged)
             if env.main:
-                print(f"ldm step {step}: mse {loss.item():.4f}", flush=True)
+                print(f"ldm step {step}: " + ", ".join(f"{k} {v:.4f}" for k, v in logged.items()), flush=True)
         if env.main and (step % args.save_every == 0 or step == args.steps):
             save_state(run / "state.pt", {"model": model.state_dict(), "ema": ema.state_dict(),
                                           "opt": opt.state_dict(), "step": step, "config": model.config.to_dict()})
