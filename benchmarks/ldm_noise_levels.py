@@ -18,7 +18,6 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.data.datasets import ProceduralDataset
 from matfuse_usd.data.procedural import generate
 from matfuse_usd.evaluate import HELD_OUT_SEED, palette_delta_e
 from matfuse_usd.model.config import MatFuseConfig
@@ -42,14 +41,13 @@ else:
     pipe = MatFusePipeline.from_pretrained(args.model, device="cpu")
 m = pipe.model
 
-dataset = ProceduralDataset(range(HELD_OUT_SEED + 10_000, HELD_OUT_SEED + 10_000 + args.count), size=256)
-items = [dataset.load(i) for i in range(args.count)]
-n = len(items)
+samples = [generate(HELD_OUT_SEED + 10_000 + i, 256) for i in range(args.count)]
+n = len(samples)
 with torch.no_grad(), circular_padding(m.unet):
-    x0 = m.to_latent(torch.stack([it["maps"] for it in items]))  # (N, 12, 32, 32)
+    x0 = m.to_latent(torch.stack([torch.from_numpy(s.maps.to_packed()) for s in samples]))  # (N, 12, 32, 32)
     null = dict(image=m.prompts.encode_image(torch.zeros(n, 3, 256, 256)), text=m.prompts.encode_text([""] * n))
     sketch = m.sketch_encoder(torch.zeros(n, 1, 256, 256))
-    palettes = {"unconditional": torch.zeros(n, 5, 3), "palette": torch.stack([it["palette"] for it in items])}
+    palettes = {"unconditional": torch.zeros(n, 5, 3), "palette": torch.from_numpy(np.stack([s.palette for s in samples])).float()}
     noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(0))
     print(f"x0 MSE of predicting zero: {(x0 ** 2).mean().item():.3f}")
     for t in (100, 300, 500, 700, 900, 980):
@@ -67,7 +65,6 @@ def mean_lab(rgb: np.ndarray) -> np.ndarray:
     return rgb2lab(np.clip(rgb, 0, 1).reshape(1, -1, 3).astype(np.float32)).reshape(-1, 3).mean(0)
 
 
-samples = [generate(HELD_OUT_SEED + 10_000 + i, 256) for i in range(args.count)]
 out = pipe([MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, resolution=256, steps=25, guidance_scale=5.0)
             for i, s in enumerate(samples)], progress=False)
 want = np.array([mean_lab(s.maps.diffuse) for s in samples])
