@@ -53,10 +53,11 @@ with torch.no_grad(), circular_padding(m.unet):
     for t in (100, 300, 500, 700, 900, 980):
         a = m.alphas_cumprod[t]
         x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
+        ts = torch.full((n,), t)
         row = []
         for name, palette in palettes.items():
-            eps = m.eps(x_t, torch.full((n,), t), sketch, m.context(null["image"], null["text"], palette))
-            x0_hat = (x_t - (1 - a).sqrt() * eps) / a.sqrt()
+            out = m.denoise(x_t, ts, sketch, m.context(null["image"], null["text"], palette))
+            x0_hat = m.predicted_x0(x_t, ts, out)
             row.append(f"{name} {((x0_hat - x0) ** 2).mean().item():.3f}")
         print(f"t {t:4d}: x0 MSE " + ", ".join(row))
 

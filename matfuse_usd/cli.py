@@ -163,6 +163,9 @@ def _add_train_parser(commands) -> None:
             t.add_argument("--scale-factor", default="auto",
                            help="latent scale for the diffusion model; 'auto' = 1 / std of the latents (LDM)")
             t.add_argument("--flip-copies", action="store_true", help="also encode flipped copies once")
+            t.add_argument("--prediction", choices=("epsilon", "v_prediction"), default="epsilon",
+                           help="what the UNet learns to output, for a new run: the noise (the paper's) "
+                                "or the velocity v")
             t.add_argument("--high-noise-weight", type=float, default=1.0,
                            help="cap of the 1/alpha_t loss weight (1 = the paper's plain noise MSE)")
             t.add_argument("--tileable", action="store_true",

@@ -1,5 +1,8 @@
-"""VQ training losses."""
+"""Training losses and the diffusion model's training targets."""
 
+import dataclasses
+
+import pytest
 import torch
 
 from matfuse_usd.model.config import PRESETS
@@ -29,3 +32,33 @@ def test_ldm_loss_weights_favour_high_noise_up_to_the_cap():
     assert abs(w.mean().item() - 1) < 1e-5
     assert torch.all(w[1:] >= w[:-1])  # more noise, more weight
     assert abs((w[-1] / w[0]).item() - 20 * alphas[0].item()) < 1e-3  # capped at 20 x the t = 0 weight 1/a_0
+
+
+@pytest.mark.parametrize("prediction", ["epsilon", "v_prediction"])
+def test_training_target_is_what_diffusers_ddim_reads(prediction):
+    """A UNet that outputs its training target exactly gives back x0, in our x0 estimate and in DDIM's."""
+    config = PRESETS["tiny"]()
+    model = MatFuseModel(dataclasses.replace(config, schedule=dataclasses.replace(config.schedule,
+                                                                                  prediction_type=prediction)))
+    scheduler = model.scheduler()
+    scheduler.set_timesteps(10)
+    gen = torch.Generator().manual_seed(0)
+    x0, noise = torch.randn(2, 12, 8, 8, generator=gen), torch.randn(2, 12, 8, 8, generator=gen)
+    for t in (1, 501, 901):
+        ts = torch.full((2,), t)
+        a = model.alphas_cumprod[t]
+        x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
+        target = model.training_target(x0, noise, ts)
+        if prediction == "v_prediction":
+            assert torch.allclose(target, scheduler.get_velocity(x0, noise, ts), atol=1e-5)
+        else:
+            assert torch.equal(target, noise)
+        assert torch.allclose(model.predicted_x0(x_t, ts, target), x0, atol=1e-3)
+        assert torch.allclose(scheduler.step(target, t, x_t).pred_original_sample, x0, atol=1e-3)
+
+
+def test_unknown_prediction_type_is_refused():
+    config = PRESETS["tiny"]()
+    config.schedule.prediction_type = "sample"
+    with pytest.raises(ValueError, match="prediction_type"):
+        MatFuseModel(config)

@@ -63,7 +63,7 @@ def test_vq_round_trip(official):
 def test_unet_noise_prediction(official):
     model, ref, _ = official
     x, c = ref["unet_x"], model.config.vq.latent_channels
-    eps = model.eps(x[:, :c], ref["unet_t"], x[:, c:], ref["unet_ctx"])
+    eps = model.denoise(x[:, :c], ref["unet_t"], x[:, c:], ref["unet_ctx"])
     assert max_abs(eps, ref["unet_out"]) <= FORWARD_TOL
     assert max_abs(eps, ref["unet_apply_out"]) <= FORWARD_TOL
 
@@ -115,8 +115,8 @@ def test_ddim_step_by_step(official):
     for i, t in enumerate(scheduler.timesteps):
         x = ref["ddim_step_x_in"][i]
         tt = torch.full((x.shape[0],), int(t))
-        e_u = model.eps(x, tt, uncond.sketch_feat, uncond.context)
-        e_c = model.eps(x, tt, cond.sketch_feat, cond.context)
+        e_u = model.denoise(x, tt, uncond.sketch_feat, uncond.context)
+        e_c = model.denoise(x, tt, cond.sketch_feat, cond.context)
         assert max_abs(e_u, ref["ddim_step_eps_uncond"][i]) <= FORWARD_TOL
         assert max_abs(e_c, ref["ddim_step_eps_cond"][i]) <= FORWARD_TOL
         e = ref["ddim_step_eps_uncond"][i] + s * (ref["ddim_step_eps_cond"][i] - ref["ddim_step_eps_uncond"][i])

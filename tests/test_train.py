@@ -5,10 +5,13 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import torch
 from safetensors.torch import load_file
 
 from matfuse_usd.model.checkpoint import from_pretrained
+from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.request import MaterialRequest
 
 from .conftest import REPO
 
@@ -83,3 +86,25 @@ def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
     assert_identical(a, b)
     # A fresh run seeds its codebooks from encoder outputs, not the tiny initial ball (|e| <= 1/n_embed).
     assert a["codebooks.0.embedding.weight"].abs().max() > 10 / 64
+
+
+def test_ldm_v_prediction_trains_and_samples(tmp_path):
+    """`--prediction v_prediction` is recorded in the model folder and sampled as such."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    train = [sys.executable, "-m", "matfuse_usd.cli", "train"]
+    vq_run, model_dir = tmp_path / "vq", tmp_path / "model"
+    subprocess.run([*train, "vq", "--out", str(vq_run), "--steps", "1", "--crop", "32", *COMMON],
+                   check=True, capture_output=True, env=env)
+    ldm = [*train, "ldm", "--vq", str(vq_run), "--prediction", "v_prediction", "--steps", "2", *COMMON]
+    refused = subprocess.run([*ldm, "--out", str(tmp_path / "refused"), "--high-noise-weight", "20"],
+                             capture_output=True, text=True, env=env)
+    assert refused.returncode == 1 and "--high-noise-weight is for epsilon" in refused.stderr
+    assert not (tmp_path / "refused" / "state.pt").exists()
+    out = subprocess.run([*ldm, "--out", str(tmp_path / "ldm"), "--model-out", str(model_dir)],
+                         capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    pipe = MatFusePipeline.from_pretrained(str(model_dir), device="cpu")
+    assert pipe.model.config.schedule.prediction_type == "v_prediction"
+    assert pipe.model.scheduler().config.prediction_type == "v_prediction"
+    maps = pipe(MaterialRequest(prompt="red bricks", seed=1, resolution=64, steps=3), progress=False)
+    assert maps.diffuse.shape == (64, 64, 3) and np.isfinite(maps.diffuse).all()

@@ -91,6 +91,10 @@ class ScheduleConfig:
     linear_start: float = 0.0015
     linear_end: float = 0.0195
     scale_factor: float = 1.0
+    # What the UNet outputs, in diffusers' names: "epsilon" (the noise; the official model) or
+    # "v_prediction" (v = sqrt(a_t) noise - sqrt(1 - a_t) x0, Salimans & Ho 2022), which is
+    # nearly -x0 at high noise, where an epsilon model's x0 estimate divides its error by sqrt(a_t).
+    prediction_type: str = "epsilon"
 
 
 @dataclass
@@ -162,10 +166,18 @@ def from_official(config: dict) -> MatFuseConfig:
         conditions=ConditionConfig(palette_hidden=palette.get("hid_ch", 64),
                                    sketch_channels=sketch.get("out_channels", 4), prompt_encoder="clip"),
         schedule=ScheduleConfig(timesteps=params.get("timesteps", 1000), linear_start=params["linear_start"],
-                                linear_end=params["linear_end"], scale_factor=float(params.get("scale_factor", 1.0))),
+                                linear_end=params["linear_end"], scale_factor=float(params.get("scale_factor", 1.0)),
+                                prediction_type=_official_prediction(params.get("parameterization", "eps"))),
         resolution=dd["resolution"],
         name="matfuse-official",
     )
+
+
+def _official_prediction(parameterization: str) -> str:
+    names = {"eps": "epsilon", "v": "v_prediction"}
+    if parameterization not in names:
+        raise ValueError(f"parameterization {parameterization!r} is not supported (expected 'eps' or 'v')")
+    return names[parameterization]
 
 
 def official() -> MatFuseConfig:

@@ -33,6 +33,9 @@ def official_betas(schedule) -> torch.Tensor:
                           dtype=torch.float64) ** 2
 
 
+PREDICTION_TYPES = ("epsilon", "v_prediction")
+
+
 class MatFuseModel(nn.Module):
     def __init__(self, config: MatFuseConfig, clip_dir=None):
         super().__init__()
@@ -48,6 +51,9 @@ class MatFuseModel(nn.Module):
             self.prompts = ClipPromptTowers(clip_dir)
         else:
             raise ValueError(f"unknown prompt_encoder {c.prompt_encoder!r} (expected 'offline' or 'clip')")
+        if config.schedule.prediction_type not in PREDICTION_TYPES:
+            raise ValueError(f"prediction_type must be one of {', '.join(PREDICTION_TYPES)}, "
+                             f"not {config.schedule.prediction_type!r}")
         alphas = torch.cumprod(1.0 - official_betas(config.schedule), dim=0)
         self.register_buffer("alphas_cumprod", alphas.float())  # float64 cumprod stored float32, as official
 
@@ -57,7 +63,7 @@ class MatFuseModel(nn.Module):
         scheduler = DDIMScheduler(num_train_timesteps=s.timesteps, beta_start=s.linear_start,
                                   beta_end=s.linear_end, beta_schedule="scaled_linear", clip_sample=False,
                                   set_alpha_to_one=False, steps_offset=1, timestep_spacing="leading",
-                                  prediction_type="epsilon")
+                                  prediction_type=s.prediction_type)
         # Bit-exact steps: use the checkpoint's own float32 alphas rather than diffusers' float32 cumprod.
         scheduler.alphas_cumprod = self.alphas_cumprod.detach().cpu().float().clone()
         scheduler.final_alpha_cumprod = scheduler.alphas_cumprod[0]
@@ -75,10 +81,25 @@ class MatFuseModel(nn.Module):
         """-> (B, 3, D): [image, text, palette]."""
         return torch.stack([image_tokens, text_tokens, self.palette_encoder(palette)], dim=1)
 
-    def eps(self, latent: torch.Tensor, t: torch.Tensor, sketch_feat: torch.Tensor,
-            context: torch.Tensor) -> torch.Tensor:
-        """Noise prediction; the sketch features are concatenated after the 12 latent channels."""
+    def denoise(self, latent: torch.Tensor, t: torch.Tensor, sketch_feat: torch.Tensor,
+                context: torch.Tensor) -> torch.Tensor:
+        """The UNet's output (noise or velocity: `config.schedule.prediction_type`); the sketch
+        features are concatenated after the 12 latent channels."""
         return self.unet(torch.cat([latent, sketch_feat], dim=1), t, encoder_hidden_states=context).sample
+
+    def training_target(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """What `denoise` learns to output for x_t = sqrt(a_t) x0 + sqrt(1 - a_t) noise; t (B,)."""
+        if self.config.schedule.prediction_type == "epsilon":
+            return noise
+        a = self.alphas_cumprod.to(x0.device)[t].view(-1, 1, 1, 1)
+        return a.sqrt() * noise - (1 - a).sqrt() * x0
+
+    def predicted_x0(self, x_t: torch.Tensor, t: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
+        """The x0 estimate implied by `denoise`'s output at x_t; t (B,)."""
+        a = self.alphas_cumprod.to(x_t.device)[t].view(-1, 1, 1, 1)
+        if self.config.schedule.prediction_type == "epsilon":
+            return (x_t - (1 - a).sqrt() * output) / a.sqrt()
+        return a.sqrt() * x_t - (1 - a).sqrt() * output
 
 
 @contextmanager

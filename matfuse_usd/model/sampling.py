@@ -44,14 +44,15 @@ def ddim_sample(model: MatFuseModel, x_t: torch.Tensor, cond: Conditioning, unco
         if inpaint is not None:
             x = _q_sample(scheduler, inpaint.x0, t, inpaint.noise(i)) * inpaint.mask + (1 - inpaint.mask) * x
         t_batch = torch.full((x.shape[0],), int(t), device=x.device, dtype=torch.long)
+        # Guidance mixes the UNet's outputs, noise or velocity alike (both are affine in x0 given x_t).
         if guided:  # one UNet call for [uncond; cond]
-            eps_u, eps_c = model.eps(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
+            out_u, out_c = model.denoise(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
                                      torch.cat([uncond.sketch_feat, cond.sketch_feat]),
                                      torch.cat([uncond.context, cond.context])).chunk(2)
-            eps = eps_u + guidance * (eps_c - eps_u)
+            out = out_u + guidance * (out_c - out_u)
         else:
-            eps = model.eps(x, t_batch, cond.sketch_feat, cond.context)
-        x = scheduler.step(eps, t, x, eta=0.0).prev_sample
+            out = model.denoise(x, t_batch, cond.sketch_feat, cond.context)
+        x = scheduler.step(out, t, x, eta=0.0).prev_sample
     return x
 
 

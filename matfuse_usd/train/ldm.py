@@ -3,9 +3,10 @@
 Latents, text features, sketches, palettes and image prompts are computed once and cached in
 RUN/latents.pt. Condition dropout as the paper: per sample 10 % drop all, 10 % keep all, else
 each condition dropped with p = 0.5. AdamW with linear warm-up; an EMA of the trained weights
-is what the finished model folder holds. Two options the paper does not have: `--high-noise-weight`
-(see `loss_weights`) and `--tileable` (the UNet trained with the wrap-around padding that
-tileable sampling uses).
+is what the finished model folder holds. Three options the paper does not have: `--prediction
+v_prediction` (the UNet learns the velocity, not the noise), `--high-noise-weight` (see
+`loss_weights`) and `--tileable` (the UNet trained with the wrap-around padding that tileable
+sampling uses).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class Denoiser(nn.Module):
     def forward(self, x_t, t, sketch, image, text_feats, palette):
         m = self.model
         context = m.context(m.prompts.encode_image(image), m.prompts.text_proj(text_feats), palette)
-        return m.eps(x_t, t, m.sketch_encoder(sketch), context)
+        return m.denoise(x_t, t, m.sketch_encoder(sketch), context)
 
 
 def read_model(path: str | Path) -> dict:
@@ -124,6 +125,11 @@ def train_ldm(args) -> torch.nn.Module:
     torch.manual_seed(args.seed)
     state = load_state(run / "state.pt")
     config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
+    if not state:
+        config.schedule.prediction_type = args.prediction
+    if config.schedule.prediction_type == "v_prediction" and args.high_noise_weight > 1:
+        raise ValueError("--high-noise-weight is for epsilon prediction: v-prediction's own loss "
+                         "already weights the noise error by 1 / a_t")
     model = load_vq_model(args.vq, config).to(env.device)
     model.vq.requires_grad_(False).eval()
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
@@ -183,8 +189,8 @@ def train_ldm(args) -> torch.nn.Module:
         for group in opt.param_groups:
             group["lr"] = lr_at(step, args.lr, args.warmup)
         with autocast(), padding():
-            eps = net(x_t, t, sketch, image, text, palette)
-        mse = ((eps.float() - noise) ** 2).mean((1, 2, 3))  # (B,)
+            out = net(x_t, t, sketch, image, text, palette)
+        mse = ((out.float() - model.training_target(x0, noise, t)) ** 2).mean((1, 2, 3))  # (B,)
         loss = (mse * weights[t]).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
