@@ -47,8 +47,8 @@ def ddim_sample(model: MatFuseModel, x_t: torch.Tensor, cond: Conditioning, unco
         # Guidance mixes the UNet's outputs, noise or velocity alike (both are affine in x0 given x_t).
         if guided:  # one UNet call for [uncond; cond]
             out_u, out_c = model.denoise(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
-                                     torch.cat([uncond.sketch_feat, cond.sketch_feat]),
-                                     torch.cat([uncond.context, cond.context])).chunk(2)
+                                         torch.cat([uncond.sketch_feat, cond.sketch_feat]),
+                                         torch.cat([uncond.context, cond.context])).chunk(2)
             out = out_u + guidance * (out_c - out_u)
         else:
             out = model.denoise(x, t_batch, cond.sketch_feat, cond.context)
