@@ -157,6 +157,8 @@ def _add_train_parser(commands) -> None:
             t.add_argument("--restart-every", type=int, default=200, help="re-seed unused codes every N steps")
             t.add_argument("--legacy-commitment", action="store_true",
                            help="beta on the codebook term, as the official checkpoint was trained")
+            t.add_argument("--train", choices=("all", "decoder"), default="all",
+                           help="'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)")
         else:
             t.add_argument("--vq", required=True, help="VQ run folder (its state.pt) or a model folder")
             t.add_argument("--ema", type=float, default=0.999, help="EMA decay of the saved weights")
@@ -171,8 +173,9 @@ def _add_train_parser(commands) -> None:
             t.add_argument("--tileable", action="store_true",
                            help="train the UNet with wrap-around padding, as tileable sampling runs it "
                                 "(for seamless training materials)")
-            t.add_argument("--model-out", help="write the finished model folder here")
-            t.add_argument("--fp16-weights", action="store_true", help="store the model folder's weights in fp16")
+        t.add_argument("--model-out", help="write the finished model folder here (vq: with --train decoder, "
+                                           "the --init model folder with the new decoder)")
+        t.add_argument("--fp16-weights", action="store_true", help="store the model folder's weights in fp16")
     p.set_defaults(run=_cmd_train)
 
 

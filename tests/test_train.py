@@ -108,3 +108,25 @@ def test_ldm_v_prediction_trains_and_samples(tmp_path):
     assert pipe.model.scheduler().config.prediction_type == "v_prediction"
     maps = pipe(MaterialRequest(prompt="red bricks", seed=1, resolution=64, steps=3), progress=False)
     assert maps.diffuse.shape == (64, 64, 3) and np.isfinite(maps.diffuse).all()
+
+
+def test_vq_decoder_fine_tune_keeps_the_latent_space(tmp_path):
+    """`--train decoder` changes the decoder only, so --model-out can pair it with the init model's UNet."""
+    from matfuse_usd.model.checkpoint import save_pretrained
+    init, model_dir = tmp_path / "init", tmp_path / "model"
+    save_pretrained(MatFusePipeline.from_pretrained("tiny", device="cpu").model, init)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    vq = [sys.executable, "-m", "matfuse_usd.cli", "train", "vq", "--steps", "2", "--crop", "32", *COMMON]
+    refused = subprocess.run([*vq, "--out", str(tmp_path / "all"), "--init", str(init), "--model-out",
+                              str(model_dir)], capture_output=True, text=True, env=env)
+    assert refused.returncode == 1 and "--model-out needs --train decoder" in refused.stderr
+    assert not (tmp_path / "all" / "state.pt").exists() and not model_dir.exists()
+    out = subprocess.run([*vq, "--out", str(tmp_path / "dec"), "--init", str(init), "--train", "decoder",
+                          "--model-out", str(model_dir), "--restart-every", "1"], capture_output=True, text=True,
+                         env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, after = load_file(str(init / "model.safetensors")), load_file(str(model_dir / "model.safetensors"))
+    assert before.keys() == after.keys()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed and all(k.startswith(("vq.decoder.", "vq.post_quant_conv.")) for k in changed), changed
+    assert any(k.startswith("vq.decoder.") for k in changed)

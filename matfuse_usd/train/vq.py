@@ -3,6 +3,11 @@
 Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of the diffuse) (+ hinge PatchGAN after --disc-start,
 + VGG perceptual when --perceptual-weights is given). Unused codebook rows are re-seeded from
 encoder outputs every --restart-every steps. Resumes from RUN/state.pt.
+
+`--train decoder` freezes the encoders, 1x1 convolutions and codebooks and trains the decoder
+alone (as Stable Diffusion's fine-tuned VAE decoders were made): the latent space stays the same,
+so the diffusion model of the --init model folder still applies, and --model-out writes that model
+with the new decoder.
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ log = logging.getLogger(__name__)
 
 def train_vq(args) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
+    if args.model_out and (args.train != "decoder" or not args.init or not (Path(args.init) / "config.json").is_file()):
+        raise ValueError("train vq --model-out needs --train decoder and --init MODEL_FOLDER: a retrained "
+                         "encoder changes the latents the model's diffusion UNet was trained on")
     env = setup_distributed(args.device)
     run = Path(args.out)
     torch.manual_seed(args.seed)
@@ -35,13 +43,11 @@ def train_vq(args) -> torch.nn.Module:
     config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
     vq = MultiEncoderVQ(config.vq).to(env.device)
     disc = PatchDiscriminator().to(env.device)
-    opt = torch.optim.AdamW(vq.parameters(), lr=args.lr, betas=(0.5, 0.9), weight_decay=0.0)
     opt_d = torch.optim.AdamW(disc.parameters(), lr=args.lr, betas=(0.5, 0.9), weight_decay=0.0)
     step = 0
     if state:
         vq.load_state_dict(state["vq"])
         disc.load_state_dict(state["disc"])
-        opt.load_state_dict(state["opt"])
         opt_d.load_state_dict(state["opt_d"])
         step = state["step"]
         if env.main:
@@ -50,6 +56,17 @@ def train_vq(args) -> torch.nn.Module:
         fresh = warm_start(vq, read_vq(args.init)[1])
         if env.main:
             print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
+    part = state.get("train", "all") if state else args.train
+    if part == "decoder" and not (state or args.init):
+        raise ValueError("train vq --train decoder needs --init: a fresh encoder has no latent space to keep")
+    if part == "decoder":
+        for frozen in (vq.encoders, vq.quant_convs, vq.codebooks):
+            frozen.requires_grad_(False)
+    opt = torch.optim.AdamW([p for p in vq.parameters() if p.requires_grad], lr=args.lr, betas=(0.5, 0.9),
+                            weight_decay=0.0)
+    if state:
+        opt.load_state_dict(state["opt"])
+    restart_every = args.restart_every if part == "all" else 0  # frozen codebooks keep their codes
     for codebook in vq.codebooks:
         codebook.legacy = args.legacy_commitment
     fresh_codebooks = not state and not args.init  # seeded from the first batch's encoder outputs
@@ -116,7 +133,7 @@ def train_vq(args) -> torch.nn.Module:
             for i in range(4):
                 usage[i] += torch.bincount(indices[i].cpu(), minlength=config.vq.n_embed)
             step += 1
-            if args.restart_every and step % args.restart_every == 0:
+            if restart_every and step % restart_every == 0:
                 _restart_dead_codes(vq, maps, usage, env)
                 usage.zero_()
             if step % args.log_every == 0 or step == args.steps:
@@ -126,14 +143,26 @@ def train_vq(args) -> torch.nn.Module:
                     print(f"vq step {step}: " + " ".join(f"{k} {v:.4f}" for k, v in terms.items()), flush=True)
             if env.main and (step % args.save_every == 0 or step == args.steps):
                 save_state(run / "state.pt", {"vq": vq.state_dict(), "disc": disc.state_dict(), "opt": opt.state_dict(),
-                                              "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict()})
+                                              "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict(),
+                                              "train": part})
                 losses.plot()
         epoch += 1
     for module in (vq, disc,):
         sync_buffers(module)
     del vq_ddp, disc_ddp  # before the process group goes (see cleanup_distributed)
     cleanup_distributed()
+    if env.main and args.model_out:
+        _write_model(vq, args)
     return vq
+
+
+def _write_model(vq: MultiEncoderVQ, args) -> None:
+    """The --init model folder with this run's VQ (valid because only the decoder trained)."""
+    from ..model.checkpoint import from_pretrained, save_pretrained
+    model = from_pretrained(args.init)
+    model.vq.load_state_dict(vq.state_dict())
+    save_pretrained(model, args.model_out, dtype=torch.float16 if args.fp16_weights else None)
+    print(f"wrote {args.model_out}")
 
 
 @torch.no_grad()
