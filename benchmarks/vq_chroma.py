@@ -1,6 +1,8 @@
 """How much of a diffuse map's colour a model's VQ keeps, and whether the codebooks or the
 encoder/decoder lose it: mean Lab chroma and diffuse RMSE of the truth, of the decoded quantised
-latent and of the decoded unquantised latent, and codes used per map, on held-out materials.
+latent and of the decoded unquantised latent, the palette delta E of the quantised round trip (what
+`matfuse-usd eval` reports as palette_delta_e_vq_round_trip, on its first 12 materials), and codes
+used per map, on held-out materials.
 
     python benchmarks/vq_chroma.py [--vq default|MODEL_FOLDER|VQ_RUN_FOLDER] [--count 24]
 """
@@ -12,7 +14,7 @@ import torch
 from skimage.color import rgb2lab
 
 from matfuse_usd.data.procedural import generate
-from matfuse_usd.evaluate import HELD_OUT_SEED
+from matfuse_usd.evaluate import HELD_OUT_SEED, palette_delta_e
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.pipeline import DEFAULT_MODEL
 from matfuse_usd.model.vq import MultiEncoderVQ
@@ -45,5 +47,8 @@ for name, maps in decoded.items():
     diffuse = [MaterialMaps.from_packed(m).diffuse for m in maps]
     rmse = np.sqrt(np.mean([(d - s.maps.diffuse) ** 2 for d, s in zip(diffuse, samples)]))
     print(f"{name:20s} mean Lab chroma {np.mean([chroma(d) for d in diffuse]):5.1f}   diffuse RMSE {rmse:.3f}")
+round_trips = [MaterialMaps.from_packed(m).diffuse for m in decoded["decode(quantised)"]]
+palette = [palette_delta_e(s.palette, d) for s, d in zip(samples, round_trips)]
+print(f"palette delta E of the round trip: {np.mean(palette):.1f} (first 12: {np.mean(palette[:12]):.1f})")
 for i, name in enumerate(MAP_NAMES):
     print(f"{name:10s} codes used: {len(torch.unique(indices[i]))} of {vq.config.n_embed}")
