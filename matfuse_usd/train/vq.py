@@ -1,8 +1,9 @@
 """`matfuse-usd train vq`: the multi-encoder VQ-GAN.
 
-Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of the diffuse) (+ hinge PatchGAN after --disc-start,
-+ VGG perceptual when --perceptual-weights is given). Unused codebook rows are re-seeded from
-encoder outputs every --restart-every steps. Resumes from RUN/state.pt.
+Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of
+the diffuse) (+ hinge PatchGAN after --disc-start, + VGG perceptual when --perceptual-weights is
+given). Unused codebook rows are re-seeded from encoder outputs every --restart-every steps.
+Resumes from RUN/state.pt.
 
 `--train decoder` freezes the encoders, 1x1 convolutions and codebooks and trains the decoder
 alone (as Stable Diffusion's fine-tuned VAE decoders were made): the latent space stays the same,
@@ -33,9 +34,6 @@ log = logging.getLogger(__name__)
 
 def train_vq(args) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
-    if args.model_out and (args.train != "decoder" or not args.init or not (Path(args.init) / "config.json").is_file()):
-        raise ValueError("train vq --model-out needs --train decoder and --init MODEL_FOLDER: a retrained "
-                         "encoder changes the latents the model's diffusion UNet was trained on")
     env = setup_distributed(args.device)
     run = Path(args.out)
     torch.manual_seed(args.seed)
@@ -59,6 +57,9 @@ def train_vq(args) -> torch.nn.Module:
     part = state.get("train", "all") if state else args.train
     if part == "decoder" and not (state or args.init):
         raise ValueError("train vq --train decoder needs --init: a fresh encoder has no latent space to keep")
+    if args.model_out and (part != "decoder" or not args.init or not (Path(args.init) / "config.json").is_file()):
+        raise ValueError("train vq --model-out needs --train decoder and --init MODEL_FOLDER: a retrained "
+                         "encoder changes the latents the model's diffusion UNet was trained on")
     if part == "decoder":
         for frozen in (vq.encoders, vq.quant_convs, vq.codebooks):
             frozen.requires_grad_(False)
