@@ -18,12 +18,10 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.data.procedural import generate
-from matfuse_usd.evaluate import HELD_OUT_SEED, palette_delta_e
+from matfuse_usd.evaluate import held_out_materials, palette_delta_e, palette_requests
 from matfuse_usd.model.config import MatFuseConfig
 from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.request import MaterialRequest
 from matfuse_usd.train.common import load_state
 
 parser = argparse.ArgumentParser()
@@ -41,7 +39,7 @@ else:
     pipe = MatFusePipeline.from_pretrained(args.model, device="cpu")
 m = pipe.model
 
-samples = [generate(HELD_OUT_SEED + 10_000 + i, 256) for i in range(args.count)]
+samples = held_out_materials(args.count)
 n = len(samples)
 with torch.no_grad(), circular_padding(m.unet):
     x0 = m.to_latent(torch.stack([torch.from_numpy(s.maps.to_packed()) for s in samples]))  # (N, 12, 32, 32)
@@ -66,8 +64,7 @@ def mean_lab(rgb: np.ndarray) -> np.ndarray:
     return rgb2lab(np.clip(rgb, 0, 1).reshape(1, -1, 3).astype(np.float32)).reshape(-1, 3).mean(0)
 
 
-out = pipe([MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, resolution=256, steps=25, guidance_scale=5.0)
-            for i, s in enumerate(samples)], progress=False)
+out = pipe(palette_requests(samples, resolution=256, steps=25, guidance_scale=5.0), progress=False)
 want = np.array([mean_lab(s.maps.diffuse) for s in samples])
 got = np.array([mean_lab(o.diffuse) for o in out])
 r = [np.corrcoef(want[:, k], got[:, k])[0, 1] for k in range(3)]

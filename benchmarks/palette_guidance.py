@@ -9,10 +9,8 @@ import argparse
 
 import numpy as np
 
-from matfuse_usd.data.procedural import generate
-from matfuse_usd.evaluate import HELD_OUT_SEED, palette_delta_e
+from matfuse_usd.evaluate import held_out_materials, palette_delta_e, palette_requests
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.request import MaterialRequest
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--model", default="default")
@@ -21,10 +19,9 @@ parser.add_argument("--device", default="auto")
 args = parser.parse_args()
 
 pipe = MatFusePipeline.from_pretrained(args.model, device=args.device)
-samples = [generate(s, 256) for s in range(HELD_OUT_SEED + 10_000, HELD_OUT_SEED + 10_012)]
+samples = held_out_materials(12)
 for guidance in args.guidance:
-    requests = [MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, resolution=256, steps=25,
-                                guidance_scale=guidance) for i, s in enumerate(samples)]
+    requests = palette_requests(samples, resolution=256, steps=25, guidance_scale=guidance)
     scores = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, pipe(requests, progress=False))]
     print(f"guidance {guidance:5.1f}: palette delta E {np.mean(scores):5.1f}  (per material: "
           + " ".join(f"{x:.0f}" for x in scores) + ")", flush=True)

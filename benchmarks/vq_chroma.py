@@ -13,8 +13,7 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.data.procedural import generate
-from matfuse_usd.evaluate import HELD_OUT_SEED, palette_delta_e
+from matfuse_usd.evaluate import held_out_materials, palette_delta_e
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.pipeline import DEFAULT_MODEL
 from matfuse_usd.model.vq import MultiEncoderVQ
@@ -29,7 +28,7 @@ config, weights = read_vq(DEFAULT_MODEL if args.vq == "default" else args.vq)
 vq = MultiEncoderVQ(config)
 vq.load_state_dict(weights)
 vq = vq.float().eval()
-samples = [generate(s, 256) for s in range(HELD_OUT_SEED + 10_000, HELD_OUT_SEED + 10_000 + args.count)]
+samples = held_out_materials(args.count)
 truth = torch.stack([torch.from_numpy(s.maps.to_packed()) for s in samples])  # (N, 12, 256, 256)
 with torch.no_grad():
     h = vq.pre_quant(truth)

@@ -33,6 +33,17 @@ from .render.svbrdf import preview_lighting, render
 from .request import MaterialRequest
 
 HELD_OUT_SEED = 1_000_000  # training uses seeds far below this
+GENERATION_SEED = HELD_OUT_SEED + 10_000  # the materials whose palettes and sketches the generation figures request
+
+
+def held_out_materials(count: int, size: int = 256, seed: int = GENERATION_SEED) -> list:
+    """The eval's held-out procedural samples (benchmarks use the same ones)."""
+    return [generate(s, size) for s in range(seed, seed + count)]
+
+
+def palette_requests(samples, **settings) -> list[MaterialRequest]:
+    """One request per sample for its own palette, seeded by its index."""
+    return [MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, **settings) for i, s in enumerate(samples)]
 
 
 def rmse(a: np.ndarray, b: np.ndarray) -> float:
@@ -149,14 +160,14 @@ def family_prompt(family: str) -> str:
 
 
 def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float = 5.0, size: int = 256,
-                        seed: int = HELD_OUT_SEED + 10_000, per_family: int = 2) -> dict:
-    samples = [generate(s, size) for s in range(seed, seed + count)]
+                        seed: int = GENERATION_SEED, per_family: int = 2) -> dict:
+    samples = held_out_materials(count, size, seed)
 
     def run(requests):
         return pipe(requests, progress=False)
 
     base = dict(resolution=size, steps=steps, guidance_scale=guidance)
-    pal_req = [MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, **base) for i, s in enumerate(samples)]
+    pal_req = palette_requests(samples, **base)
     unc_req = [MaterialRequest(seed=i, **base) for i in range(count)]
     pal_out, unc_out = run(pal_req), run(unc_req)
     palette = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, pal_out)]
