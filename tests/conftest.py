@@ -34,3 +34,13 @@ def tiny_model(tmp_path_factory) -> Path:
     from matfuse_usd.model.matfuse import MatFuseModel
     torch.manual_seed(0)
     return save_pretrained(MatFuseModel(tiny()), tmp_path_factory.mktemp("model") / "tiny")
+
+
+def uneven_tiny_config(embed_dim=(4, 3, 2, 1)):
+    """tiny() with one latent width per map; the UNet's channels follow the latent's."""
+    from matfuse_usd.model.config import MatFuseConfig, tiny
+    config = tiny().to_dict()
+    latent = sum(embed_dim)
+    config["vq"]["embed_dim"] = list(embed_dim)
+    config["unet"].update(in_channels=latent + config["conditions"]["sketch_channels"], out_channels=latent)
+    return MatFuseConfig.from_dict(config)

@@ -5,12 +5,13 @@ import pytest
 import torch
 
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
+from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest, RequestError
 from matfuse_usd.textures import read_maps, write_image, write_maps
 
-from .conftest import EXAMPLES
+from .conftest import EXAMPLES, uneven_tiny_config
 
 RES, STEPS = 64, 6
 
@@ -102,6 +103,21 @@ def test_masked_edit_keeps_region_and_blends_without_seam(pipe, edit_setup):
     inside = np.abs(np.diff(out.diffuse[half + FEATHER_PX:], axis=0)).mean()
     print("edit border step", border, "interior step", inside)
     assert border <= inside
+
+
+def test_per_map_latent_widths_generate_and_edit(edit_setup):
+    """A model whose maps have latents of different widths samples and edits one map (the edit's
+    keep mask is built from each map's own latent channels)."""
+    torch.manual_seed(0)
+    uneven = MatFusePipeline(MatFuseModel(uneven_tiny_config()), device="cpu")
+    source, files, mask = edit_setup
+    assert uneven(request(prompt="moss"), progress=False).resolution == (RES, RES)
+    out = uneven(request(prompt="moss", edit_maps=("roughness",), edit_mask=mask, edit_source_maps=files),
+                 progress=False)
+    for name in ("diffuse", "normal", "specular"):
+        assert np.array_equal(getattr(out, name), getattr(source, name)), name
+    assert np.array_equal(out.roughness[:RES // 2], source.roughness[:RES // 2])
+    assert not np.array_equal(out.roughness, source.roughness)
 
 
 def test_bad_input_is_a_clear_error(pipe, tmp_path):

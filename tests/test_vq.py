@@ -2,10 +2,13 @@
 
 import dataclasses
 
+import pytest
 import torch
 
 from matfuse_usd.model.config import MatFuseConfig, small, tiny
 from matfuse_usd.model.vq import MultiEncoderVQ
+
+from .conftest import uneven_tiny_config
 
 
 def test_mid_attention_is_a_config_choice():
@@ -74,3 +77,32 @@ def test_eight_groups_keep_a_colour_shift_through_the_encoder():
 
     eight, thirty_two = colour_signal(8), colour_signal(32)
     assert eight > 0.5 and eight > 5 * thirty_two
+
+
+
+@torch.no_grad()
+def test_per_map_latent_widths():
+    """Each map's encoder writes its own slice of the latent, whatever its width."""
+    config = uneven_tiny_config()
+    assert config.vq.latent_channels == 10
+    assert [(s.start, s.stop) for s in config.vq.latent_slices] == [(0, 4), (4, 7), (7, 9), (9, 10)]
+    assert MatFuseConfig.from_dict(config.to_dict()) == config  # the JSON form round-trips
+    torch.manual_seed(0)
+    vq = MultiEncoderVQ(config.vq).eval()
+    assert [c.embedding.weight.shape[1] for c in vq.codebooks] == [4, 3, 2, 1]
+    maps = torch.rand(1, 12, 32, 32) * 2 - 1
+    latent = vq.encode(maps)
+    assert latent.shape == (1, 10, 4, 4) and vq.decode(latent).shape == (1, 12, 32, 32)
+    changed = maps.clone()
+    changed[:, 6:9] = -changed[:, 6:9]  # the roughness map only
+    moved = (vq.encode(changed) - latent).abs().amax(dim=(0, 2, 3))
+    assert (moved[7:9] > 0).all() and (moved[:7] == 0).all() and (moved[9:] == 0).all()
+
+
+def test_latent_widths_must_fit_the_unet():
+    with pytest.raises(ValueError, match="one value per map"):
+        uneven_tiny_config(embed_dim=(4, 4))
+    broken = uneven_tiny_config().to_dict()
+    broken["unet"]["out_channels"] = 12
+    with pytest.raises(ValueError, match="UNet's in/out channels must be 14/10"):
+        MatFuseConfig.from_dict(broken)

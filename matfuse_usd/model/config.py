@@ -19,7 +19,10 @@ class VQConfig:
     ch_mult: tuple[int, ...] = (1, 1, 2, 4)  # 4 levels: f = 8
     num_res_blocks: int = 2
     z_channels: int = 256
-    embed_dim: int = 3  # latent channels per map
+    # Latent channels per map: one value for all four (the official model: 3), or one per map
+    # (diffuse, normal, roughness, specular), so a narrow model can spend its channels where the
+    # information is (a constant specular map needs fewer than a coloured, textured diffuse map).
+    embed_dim: int | tuple[int, ...] = 3
     n_embed: int = 4096  # codebook size per map
     in_channels: int = 3  # per encoder
     out_ch: int = 12  # the shared decoder outputs all four maps
@@ -37,9 +40,23 @@ class VQConfig:
     def block_out_channels(self) -> list[int]:
         return [self.ch * m for m in self.ch_mult]
 
+    def __post_init__(self):
+        if isinstance(self.embed_dim, tuple) and len(self.embed_dim) != MAPS:
+            raise ValueError(f"VQ embed_dim needs one value per map ({MAPS}), got {list(self.embed_dim)}")
+
+    @property
+    def embed_dims(self) -> tuple[int, ...]:
+        return self.embed_dim if isinstance(self.embed_dim, tuple) else (self.embed_dim,) * MAPS
+
+    @property
+    def latent_slices(self) -> list[slice]:
+        """Each map's channels in the concatenated latent."""
+        ends = [sum(self.embed_dims[:i + 1]) for i in range(MAPS)]
+        return [slice(end - d, end) for end, d in zip(ends, self.embed_dims)]
+
     @property
     def latent_channels(self) -> int:
-        return MAPS * self.embed_dim
+        return sum(self.embed_dims)
 
     @property
     def downsample(self) -> int:
@@ -105,6 +122,13 @@ class MatFuseConfig:
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     resolution: int = 256  # training resolution of the maps
     name: str = "matfuse"
+
+    def __post_init__(self):
+        latent, sketch = self.vq.latent_channels, self.conditions.sketch_channels
+        if (self.unet.in_channels, self.unet.out_channels) != (latent + sketch, latent):
+            raise ValueError(f"the UNet's in/out channels must be {latent + sketch}/{latent} for a {latent}-channel "
+                             f"VQ latent and {sketch} sketch channels, got {self.unet.in_channels}/"
+                             f"{self.unet.out_channels}")
 
     def to_dict(self) -> dict:
         return asdict(self)

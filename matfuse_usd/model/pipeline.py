@@ -158,11 +158,10 @@ class MatFusePipeline:
             if r.edit_mask:  # a latent cell is regenerated if any of its pixels is
                 pixel = torch.from_numpy(_read_mask(r.edit_mask, size))[None, None]
                 regen = F.max_pool2d(pixel, self.resolution_step)[0]
-            per_map = model.config.vq.embed_dim
             k = torch.ones(c_lat, latent, latent)
-            for m, name in enumerate(MAP_NAMES):
+            for part, name in zip(model.config.vq.latent_slices, MAP_NAMES):
                 if name in r.edit_maps:
-                    k[m * per_map:(m + 1) * per_map] = 1 - regen
+                    k[part] = 1 - regen
             keep.append(k)
         x0, keep = torch.stack(x0).to(dev), torch.stack(keep).to(dev)
         gen = torch.Generator().manual_seed(batch[0].seed + 1)

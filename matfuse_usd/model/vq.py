@@ -68,8 +68,8 @@ class MultiEncoderVQ(nn.Module):
                     layers_per_block=config.num_res_blocks, double_z=False, norm_num_groups=config.norm_groups,
                     mid_block_add_attention=config.mid_attention)
             for _ in range(MAPS))
-        self.quant_convs = nn.ModuleList(nn.Conv2d(config.z_channels, config.embed_dim, 1) for _ in range(MAPS))
-        self.codebooks = nn.ModuleList(Codebook(config.n_embed, config.embed_dim) for _ in range(MAPS))
+        self.quant_convs = nn.ModuleList(nn.Conv2d(config.z_channels, d, 1) for d in config.embed_dims)
+        self.codebooks = nn.ModuleList(Codebook(config.n_embed, d) for d in config.embed_dims)
         self.post_quant_conv = nn.Conv2d(config.latent_channels, config.z_channels, 1)
         self.decoder = Decoder(in_channels=config.z_channels, out_channels=config.out_ch,
                                up_block_types=("UpDecoderBlock2D",) * len(blocks), block_out_channels=blocks,
@@ -81,17 +81,16 @@ class MultiEncoderVQ(nn.Module):
             raise ValueError(f"VQ padding must be 'zeros' or 'replicate', got {config.padding!r}")
 
     def pre_quant(self, maps: torch.Tensor) -> torch.Tensor:
-        """maps (B, 12, H, W) in [-1, 1] -> h (B, 4*embed_dim, H/8, W/8), one slice per map."""
+        """maps (B, 12, H, W) in [-1, 1] -> h (B, latent_channels, H/8, W/8), one slice per map."""
         c = self.config.in_channels
         return torch.cat([conv(enc(maps[:, c * i:c * (i + 1)]))
                           for i, (enc, conv) in enumerate(zip(self.encoders, self.quant_convs))], dim=1)
 
     def quantize(self, h: torch.Tensor):
         """-> (quantized latent like h, summed codebook loss, indices (4, B*h*w))."""
-        d = self.config.embed_dim
         parts, losses, indices = [], [], []
-        for i, codebook in enumerate(self.codebooks):
-            zq, loss, idx = codebook(h[:, d * i:d * (i + 1)])
+        for part, codebook in zip(self.config.latent_slices, self.codebooks):
+            zq, loss, idx = codebook(h[:, part])
             parts.append(zq)
             losses.append(loss)
             indices.append(idx)

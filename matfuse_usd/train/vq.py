@@ -170,12 +170,11 @@ def _write_model(vq: MultiEncoderVQ, args) -> None:
 def _restart_dead_codes(vq: MultiEncoderVQ, maps: torch.Tensor, usage: torch.Tensor, env) -> int:
     """Re-seed never-used codebook rows with encoder outputs of the current batch (rank 0's, broadcast)."""
     h = vq.pre_quant(maps).float()
-    d = vq.config.embed_dim
     restarted = 0
-    for i, codebook in enumerate(vq.codebooks):
+    for i, (part, codebook) in enumerate(zip(vq.config.latent_slices, vq.codebooks)):
         dead = (usage[i] == 0).nonzero().flatten()
         if len(dead) and env.main:
-            z = h[:, d * i:d * (i + 1)].permute(0, 2, 3, 1).reshape(-1, d)
+            z = h[:, part].permute(0, 2, 3, 1).flatten(0, 2)
             pick = z[torch.randint(len(z), (len(dead),))]
             codebook.embedding.weight[dead.to(pick.device)] = pick + 0.01 * torch.randn_like(pick)
             restarted += len(dead)
