@@ -2,7 +2,8 @@
 encoder/decoder lose it: mean Lab chroma and diffuse RMSE of the truth, of the decoded quantised
 latent and of the decoded unquantised latent, the palette delta E of the quantised round trip (what
 `matfuse-usd eval` reports as palette_delta_e_vq_round_trip, on its first 12 materials), and codes
-used per map, on held-out materials.
+used per map, on held-out materials; then the eval's VQ table (per-map round-trip RMSE beside the
+trivial floor), so that a `train vq` run can be compared with a shipped model before it has an LDM.
 
     python benchmarks/vq_chroma.py [--vq default|MODEL_FOLDER|VQ_RUN_FOLDER] [--count 24]
 """
@@ -13,7 +14,7 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.evaluate import held_out_materials, palette_delta_e
+from matfuse_usd.evaluate import evaluate_vq, held_out_materials, palette_delta_e
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.pipeline import DEFAULT_MODEL
 from matfuse_usd.model.vq import MultiEncoderVQ
@@ -51,3 +52,9 @@ palette = [palette_delta_e(s.palette, d) for s, d in zip(samples, round_trips)]
 print(f"palette delta E of the round trip: {np.mean(palette):.1f} (first 12: {np.mean(palette[:12]):.1f})")
 for i, name in enumerate(MAP_NAMES):
     print(f"{name:10s} codes used: {len(torch.unique(indices[i]))} of {vq.config.n_embed}")
+table = evaluate_vq(vq)
+for name in MAP_NAMES:
+    row = table[name]
+    print(f"{name:10s} round-trip RMSE {row['vq']:.4f}  (half the mean-colour floor {row['mean_colour'] / 2:.4f}, "
+          f"2 px blur {row['blur_2px']:.4f})")
+print(f"render     round-trip RMSE {table['render']:.4f}")
