@@ -10,6 +10,7 @@ import torch
 from safetensors.torch import load_file
 
 from matfuse_usd.model.checkpoint import from_pretrained
+from matfuse_usd.model.config import tiny
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
@@ -86,6 +87,19 @@ def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
     assert_identical(a, b)
     # A fresh run seeds its codebooks from encoder outputs, not the tiny initial ball (|e| <= 1/n_embed).
     assert a["codebooks.0.embedding.weight"].abs().max() > 10 / 64
+    # A larger codebook: everything else is copied, the new codebooks are seeded from encoder outputs.
+    bigger = tiny()
+    bigger.vq.n_embed = 128
+    bigger.save(tmp_path / "bigger.json")
+    out = subprocess.run([*base, "--out", str(tmp_path / "c"), "--init", str(tmp_path / "a"), "--lr", "0",
+                          "--config", str(tmp_path / "bigger.json")], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "4 tensors kept their fresh initialisation" in out.stdout
+    c = torch.load(tmp_path / "c" / "state.pt", weights_only=True)["vq"]
+    assert_identical({k: v for k, v in a.items() if "codebooks" not in k},
+                     {k: v for k, v in c.items() if "codebooks" not in k})
+    assert c["codebooks.0.embedding.weight"].shape == (128, 3)
+    assert c["codebooks.0.embedding.weight"].abs().max() > 10 / 128
 
 
 def test_ldm_v_prediction_trains_and_samples(tmp_path):

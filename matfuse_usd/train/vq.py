@@ -50,7 +50,8 @@ def train_vq(args) -> torch.nn.Module:
         step = state["step"]
         if env.main:
             print(f"resuming {run} at step {step}")
-    elif args.init:
+    fresh = []
+    if not state and args.init:
         fresh = warm_start(vq, read_vq(args.init)[1])
         if env.main:
             print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
@@ -70,7 +71,9 @@ def train_vq(args) -> torch.nn.Module:
     restart_every = args.restart_every if part == "all" else 0  # frozen codebooks keep their codes
     for codebook in vq.codebooks:
         codebook.legacy = args.legacy_commitment
-    fresh_codebooks = not state and not args.init  # seeded from the first batch's encoder outputs
+    # Codebooks not taken from --init (a fresh run, or a new codebook size) are seeded from the first
+    # batch's encoder outputs: codes spread over what the encoder outputs, not a tiny ball at 0.
+    fresh_codebooks = not state and (not args.init or any(k.startswith("codebooks.") for k in fresh))
     vq_ddp = DDP(vq) if env.world > 1 else vq
     disc_ddp = DDP(disc) if env.world > 1 else disc
     perceptual = VGGPerceptual(args.perceptual_weights).to(env.device) if args.perceptual_weights else None
@@ -94,7 +97,7 @@ def train_vq(args) -> torch.nn.Module:
             if step >= args.steps:
                 break
             maps = batch["maps"].to(env.device)
-            if fresh_codebooks:  # codes spread over what the encoder outputs, not a tiny ball at 0
+            if fresh_codebooks:
                 _restart_dead_codes(vq, maps, torch.zeros_like(usage), env)
                 fresh_codebooks = False
             for group in opt.param_groups:
