@@ -140,8 +140,8 @@ def _add_train_parser(commands) -> None:
         t.add_argument("--device", default="auto")
         t.add_argument("--log-every", type=int, default=10)
         t.add_argument("--save-every", type=int, default=100)
-        t.add_argument("--config", default="small", help="model preset or config.json (ldm: the VQ part comes "
-                                                         "from --vq)")
+        t.add_argument("--config", help="model preset or config.json (default: vq: the --init run's or model's, "
+                                        "else small; ldm: small, the VQ part always from --vq)")
         t.add_argument("--init", help=f"start a new run from the {'VQ' if stage == 'vq' else 'UNet and condition'}"
                                       " weights of a run or model folder (fine-tuning; tensors whose name or "
                                       "shape differ start fresh)")

@@ -100,6 +100,13 @@ def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
                      {k: v for k, v in c.items() if "codebooks" not in k})
     assert c["codebooks.0.embedding.weight"].shape == (128, 3)
     assert c["codebooks.0.embedding.weight"].abs().max() > 10 / 128
+    # Without --config a fine-tune keeps the --init run's shapes, codebook size included.
+    no_config = base[:base.index("--config")] + base[base.index("--config") + 2:]
+    out = subprocess.run([*no_config, "--out", str(tmp_path / "d"), "--init", str(tmp_path / "c"), "--lr", "0"],
+                         capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "0 tensors kept their fresh initialisation" in out.stdout
+    assert_identical(c, torch.load(tmp_path / "d" / "state.pt", weights_only=True)["vq"])
 
 
 def test_ldm_v_prediction_trains_and_samples(tmp_path):

@@ -42,6 +42,15 @@ def setup_distributed(device: str = "auto") -> Dist:
     return Dist(rank, world, dev)
 
 
+def read_config(path: str | Path):
+    """The MatFuseConfig of a run folder (its state.pt) or a model folder."""
+    from ..model.config import MatFuseConfig
+    path = Path(path)
+    if (path / "state.pt").is_file():
+        return MatFuseConfig.from_dict(load_state(path / "state.pt")["config"])
+    return MatFuseConfig.load(path / "config.json")
+
+
 def read_vq(path: str | Path):
     """(VQConfig, VQ state dict) of a VQ run folder (its state.pt) or a model folder."""
     from ..model.checkpoint import from_pretrained

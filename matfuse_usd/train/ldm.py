@@ -124,7 +124,7 @@ def train_ldm(args) -> torch.nn.Module:
     run = Path(args.out)
     torch.manual_seed(args.seed)
     state = load_state(run / "state.pt")
-    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
+    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config or "small")
     if not state:
         config.schedule.prediction_type = args.prediction
     if config.schedule.prediction_type == "v_prediction" and args.high_noise_weight > 1:

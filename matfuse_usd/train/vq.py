@@ -24,8 +24,8 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from ..model.config import MatFuseConfig, VQConfig
 from ..model.vq import MultiEncoderVQ
-from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
-                     sync_buffers, warm_start)
+from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
+                     setup_distributed, sync_buffers, warm_start)
 from .data import build_dataset, collate
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
@@ -38,7 +38,12 @@ def train_vq(args) -> torch.nn.Module:
     run = Path(args.out)
     torch.manual_seed(args.seed)
     state = load_state(run / "state.pt")
-    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config)
+    if state:
+        config = MatFuseConfig.from_dict(state["config"])
+    elif args.config or not args.init:
+        config = load_model_config(args.config or "small")
+    else:  # a fine-tune keeps the --init model's shapes (its codebook size above all)
+        config = read_config(args.init)
     vq = MultiEncoderVQ(config.vq).to(env.device)
     disc = PatchDiscriminator().to(env.device)
     opt_d = torch.optim.AdamW(disc.parameters(), lr=args.lr, betas=(0.5, 0.9), weight_decay=0.0)
