@@ -129,6 +129,14 @@ def test_ldm_v_prediction_trains_and_samples(tmp_path):
     assert pipe.model.scheduler().config.prediction_type == "v_prediction"
     maps = pipe(MaterialRequest(prompt="red bricks", seed=1, resolution=64, steps=3), progress=False)
     assert maps.diffuse.shape == (64, 64, 3) and np.isfinite(maps.diffuse).all()
+    # The run's latents belong to its VQ: going on with another VQ is refused, not silently mixed.
+    other = tmp_path / "other_vq"
+    subprocess.run([*train, "vq", "--out", str(other), "--steps", "1", "--crop", "32", "--seed", "1", *COMMON],
+                   check=True, capture_output=True, env=env)
+    ldm[ldm.index("--vq") + 1] = str(other)
+    mixed = subprocess.run([*ldm, "--out", str(tmp_path / "ldm"), "--steps", "3"], capture_output=True, text=True,
+                           env=env)
+    assert mixed.returncode == 1 and "was encoded by another VQ" in mixed.stderr, mixed.stderr[-2000:]
 
 
 def test_vq_decoder_fine_tune_keeps_the_latent_space(tmp_path):

@@ -36,13 +36,13 @@ class VQConfig:
     # channel's per-image mean: a narrow decoder then cannot say "this map is one constant colour".
     norm_groups: int = 32
 
-    @property
-    def block_out_channels(self) -> list[int]:
-        return [self.ch * m for m in self.ch_mult]
-
     def __post_init__(self):
         if isinstance(self.embed_dim, tuple) and len(self.embed_dim) != MAPS:
             raise ValueError(f"VQ embed_dim needs one value per map ({MAPS}), got {list(self.embed_dim)}")
+
+    @property
+    def block_out_channels(self) -> list[int]:
+        return [self.ch * m for m in self.ch_mult]
 
     @property
     def embed_dims(self) -> tuple[int, ...]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import hashlib
 from pathlib import Path
 
 import torch
@@ -60,6 +61,16 @@ def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
     model = MatFuseModel(dataclasses.replace(config, vq=vq_config))
     model.vq.load_state_dict(vq_state)
     return model
+
+
+def vq_fingerprint(vq: torch.nn.Module) -> str:
+    """Names the VQ that encoded a latent cache (a hash of its weights), so a run never trains on
+    latents of another VQ."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(vq.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().float().cpu().numpy().tobytes())
+    return digest.hexdigest()[:16]
 
 
 @torch.no_grad()
@@ -132,13 +143,17 @@ def train_ldm(args) -> torch.nn.Module:
                          "already weights the noise error by 1 / a_t")
     model = load_vq_model(args.vq, config).to(env.device)
     model.vq.requires_grad_(False).eval()
+    fingerprint = vq_fingerprint(model.vq)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
     cache_file = run / "latents.pt"
     cache = load_state(cache_file)
+    if cache is not None and cache.get("vq", fingerprint) != fingerprint:  # caches before the check have none
+        raise ValueError(f"{cache_file} was encoded by another VQ than --vq {args.vq}: give the run a new --out")
     if cache is None:
         if env.main:
             print("encoding the dataset once ...", flush=True)
         cache = precompute(model, build_dataset(args, crop=None), args.flip_copies, env.device, autocast)
+        cache["vq"] = fingerprint
         if env.main:
             save_state(cache_file, cache)
     if not state:  # LDM's scale_by_std: diffuse unit-variance latents
