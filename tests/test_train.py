@@ -14,7 +14,7 @@ from matfuse_usd.model.config import tiny
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
-from .conftest import REPO
+from .conftest import REPO, uneven_tiny_config
 
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
 COMMON = ["--train-seeds", "0:8", "--size", "64", "--batch", "2", "--log-every", "1", "--save-every", "2",
@@ -107,6 +107,16 @@ def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "0 tensors kept their fresh initialisation" in out.stdout
     assert_identical(c, torch.load(tmp_path / "d" / "state.pt", weights_only=True)["vq"])
+    # A new width for one map's latent: only that codebook is re-seeded, the others keep their codes.
+    uneven_tiny_config((3, 3, 3, 2)).save(tmp_path / "uneven.json")
+    out = subprocess.run([*base, "--out", str(tmp_path / "e"), "--init", str(tmp_path / "a"), "--lr", "0",
+                          "--config", str(tmp_path / "uneven.json")], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    e = torch.load(tmp_path / "e" / "state.pt", weights_only=True)["vq"]
+    kept = [k for k in a if k.startswith(("codebooks.0.", "codebooks.1.", "codebooks.2.", "encoders."))]
+    assert_identical({k: a[k] for k in kept}, {k: e[k] for k in kept})
+    assert e["codebooks.3.embedding.weight"].shape == (64, 2)
+    assert e["codebooks.3.embedding.weight"].abs().max() > 10 / 64
 
 
 def test_ldm_v_prediction_trains_and_samples(tmp_path):

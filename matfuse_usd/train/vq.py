@@ -78,7 +78,8 @@ def train_vq(args) -> torch.nn.Module:
         codebook.legacy = args.legacy_commitment
     # Codebooks not taken from --init (a fresh run, or a new codebook size) are seeded from the first
     # batch's encoder outputs: codes spread over what the encoder outputs, not a tiny ball at 0.
-    fresh_codebooks = not state and (not args.init or any(k.startswith("codebooks.") for k in fresh))
+    fresh_codebooks = [i for i in range(len(vq.codebooks))
+                       if not state and (not args.init or f"codebooks.{i}.embedding.weight" in fresh)]
     vq_ddp = DDP(vq) if env.world > 1 else vq
     disc_ddp = DDP(disc) if env.world > 1 else disc
     perceptual = VGGPerceptual(args.perceptual_weights).to(env.device) if args.perceptual_weights else None
@@ -102,9 +103,11 @@ def train_vq(args) -> torch.nn.Module:
             if step >= args.steps:
                 break
             maps = batch["maps"].to(env.device)
-            if fresh_codebooks:
-                _restart_dead_codes(vq, maps, torch.zeros_like(usage), env)
-                fresh_codebooks = False
+            if fresh_codebooks:  # the others keep their --init codes
+                unseeded = torch.ones_like(usage)
+                unseeded[fresh_codebooks] = 0
+                _restart_dead_codes(vq, maps, unseeded, env)
+                fresh_codebooks = []
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, args.lr, args.warmup)
             with autocast():
