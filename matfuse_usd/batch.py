@@ -18,6 +18,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from filelock import FileLock
 
@@ -59,19 +60,52 @@ class BatchOptions:
     usdz: bool = False
 
 
-def discover(inputs: list[str]) -> list[tuple[Path, str]]:
-    """(scene file, relative path) for every input file and every scene found under input folders."""
-    found = {}
+class Scene(NamedTuple):
+    path: Path  # the scene file
+    relative: str  # its path below the inputs' common folder (what --shard hashes)
+    out: str  # its output folder below the output root
+
+
+def discover(inputs: list[str], out_root: str | Path | None = None) -> list[Scene]:
+    """Every input file and every scene found under input folders. Relative paths mirror the inputs
+    below their common folder, so that scenes of the same name in different places never share an
+    output folder; `scene.usda` and `scene.usdc` side by side get `scene_usda/` and `scene_usdc/`.
+    The output root, and any folder that holds our outputs, is never searched."""
+    skip = Path(out_root).absolute() if out_root else None
+    found: dict[Path, Path] = {}  # scene -> the folder it is relative to
     for item in inputs:
-        path = Path(item)
+        path = Path(item).absolute()
         if path.is_dir():
             for scene in sorted(path.rglob("*")):
                 if scene.suffix.lower() in SCENE_EXTENSIONS and (scene.is_file() or scene.is_symlink()) \
-                        and CACHE_DIR not in scene.parts:  # a dangling link is reported, not skipped
-                    found.setdefault(scene.absolute(), scene.relative_to(path).as_posix())
-        else:
-            found.setdefault(path.resolve() if path.exists() else path, path.name)
-    return sorted(found.items(), key=lambda kv: kv[1])
+                        and CACHE_DIR not in scene.parts and not _is_ours(scene, skip):
+                    found.setdefault(scene, path)  # a dangling link is reported, not skipped
+        elif not _is_ours(path, skip):
+            found.setdefault(path.resolve() if path.exists() else path, path.parent)
+    if not found:
+        return []
+    common = Path(os.path.commonpath([str(base) for base in found.values()]))
+    relatives = {scene: scene.relative_to(base).as_posix() if base == common and len(set(found.values())) == 1
+                 else (base.relative_to(common) / scene.relative_to(base)).as_posix()
+                 for scene, base in found.items()}
+    stems = [Path(r).with_suffix("").as_posix().lower() for r in relatives.values()]
+    scenes = []
+    for scene, rel in relatives.items():
+        out = Path(rel).with_suffix("")
+        if stems.count(out.as_posix().lower()) > 1:
+            out = out.with_name(f"{out.name}_{Path(rel).suffix[1:]}")
+        scenes.append(Scene(scene, rel, out.as_posix()))
+    return sorted(scenes, key=lambda s: s.relative)
+
+
+def _is_ours(path: Path, out_root: Path | None) -> bool:
+    """Inside the output root, or an output of ours (root or materials layer) wherever it is."""
+    if out_root is not None and (path == out_root or out_root in path.parents):
+        return True
+    if path.suffix.lower() != ".usda" or not path.is_file():
+        return False
+    from .usd.writer import is_output_layer
+    return is_output_layer(path, role="any")
 
 
 def in_shard(relative: str, shard: tuple[int, int]) -> bool:
@@ -80,9 +114,8 @@ def in_shard(relative: str, shard: tuple[int, int]) -> bool:
     return int(hashlib.sha256(relative.encode()).hexdigest()[:12], 16) % count == index
 
 
-def output_dir(out_root: str | Path, relative: str) -> Path:
-    rel = Path(relative)
-    return Path(out_root) / rel.parent / rel.stem
+def output_dir(out_root: str | Path, scene_out: str) -> Path:
+    return Path(out_root) / scene_out
 
 
 # --- one scene ------------------------------------------------------------------------------
@@ -110,21 +143,22 @@ def cache_key(request, model: str) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneReport:
-    from .generate import Overrides, provenance
-    from .model.pipeline import MatFusePipeline
+def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
+    from .errors import MatfuseError
+    from .generate import Overrides, provenance, run_requests
     from .textures import read_maps, write_maps
     from .usd.requests import read_requests
-    from .usd.scene import SceneError, open_scene
+    from .usd.scene import open_scene
     from .usd.writer import GeneratedMaterial, write_output
 
     start = time.perf_counter()
     report = SceneReport(relative, "OK")
-    out_dir = output_dir(options.out_root, relative)
+    out_dir = output_dir(options.out_root, scene_out or Path(relative).with_suffix("").as_posix())
     try:
         stage = open_scene(scene)
-    except SceneError as err:
+    except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
+    source = stage.GetRootLayer().realPath
     scan = read_requests(stage)
     report.errors = [str(e) for e in scan.errors]
     report.requests = len(scan.requests) + len(scan.errors)
@@ -138,7 +172,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneRep
         keys = [cache_key(r, r.model) for r in requests]
     except OSError as err:
         return _done(report, "ERR", f"model weights unreadable: {err}", start)
-    root = out_dir / f"{Path(relative).stem}.usda"
+    root = out_dir / f"{Path(scene).stem}.usda"
     if not options.force and not report.errors and _up_to_date(root, keys, options):
         report.materials = len(keys)
         report.outputs = [str(root)]
@@ -151,16 +185,13 @@ def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneRep
         entry = cache / key[:2] / key
         with FileLock(str(entry) + ".lock"):
             if options.force or not entry.is_dir():
-                try:
-                    if request.model not in _PIPELINES:
-                        _PIPELINES[request.model] = MatFusePipeline.from_pretrained(request.model, device=options.device)
-                    maps = _PIPELINES[request.model](request, progress=False)
-                except Exception as err:  # one failed request; the others go on
-                    report.errors.append(f"{request.prim_path}: {err}")
+                made, errors = run_requests([request], _PIPELINES, device=options.device, source=source)
+                if errors:  # one failed request; the others go on
+                    report.errors += [str(e) for e in errors]
                     continue
                 tmp = entry.with_name(f".{key}.{os.getpid()}.tmp")
                 shutil.rmtree(tmp, ignore_errors=True)
-                write_maps(maps, tmp, "map")
+                write_maps(made[0].maps, tmp, "map")
                 shutil.rmtree(entry, ignore_errors=True)
                 os.replace(tmp, entry)
                 report.generated += 1
@@ -173,8 +204,11 @@ def process_scene(scene: Path, relative: str, options: BatchOptions) -> SceneRep
         return _done(report, "ERR", report.errors[0] if report.errors else "nothing generated", start)
     written = [g.provenance["cacheKey"] for g in generated]
     complete = len(written) == len(keys)  # only a complete output can be found up to date later
-    output = write_output(stage, out_dir, generated,
-                          extra_layer_data={"cacheKeys": " ".join(sorted(written))} if complete else {})
+    try:
+        output = write_output(stage, out_dir, generated,
+                              extra_layer_data={"cacheKeys": " ".join(sorted(written))} if complete else {})
+    except MatfuseError as err:
+        return _done(report, "ERR", str(err), start)
     report.materials = len(generated)
     report.outputs = [str(output.root_layer), str(output.materials_layer)]
     if options.thumbnail:
@@ -239,19 +273,25 @@ def _usdz(root_layer: Path) -> Path:
 
 # --- many scenes ----------------------------------------------------------------------------
 def _worker_run(args):
-    scene, relative, options = args
+    scene, relative, scene_out, options = args
     try:
-        return process_scene(Path(scene), relative, options)
+        return process_scene(Path(scene), relative, options, scene_out)
     except Exception as err:  # never lose the other scenes to one unexpected failure
         return SceneReport(relative, "ERR", f"{type(err).__name__}: {err}")
 
 
 def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tuple[int, int] = (0, 1),
               report_path: str | None = None, out=sys.stdout) -> list[SceneReport]:
-    scenes = [(s, rel) for s, rel in discover(inputs) if in_shard(rel, shard)]
+    """Raises OutputError before any scene is processed when the output root or the report cannot be
+    written."""
+    from .usd.output import check_output_dir
+    check_output_dir(options.out_root)
+    if report_path:
+        check_output_dir(Path(report_path).absolute().parent)
+    scenes = [s for s in discover(inputs, options.out_root) if in_shard(s.relative, shard)]
     from tqdm.auto import tqdm
     reports = []
-    tasks = [(str(s), rel, options) for s, rel in scenes]
+    tasks = [(str(s.path), s.relative, s.out, options) for s in scenes]
     bar = tqdm(total=len(tasks), desc="scenes", unit="scene", disable=not out.isatty(), leave=False)
     if jobs > 1:
         import multiprocessing
@@ -270,7 +310,8 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
     counts = {s: sum(r.status == s for r in reports) for s in ("OK", "SKIP", "ERR")}
     print(f"{len(reports)} scenes: {counts['OK']} OK, {counts['SKIP']} skipped, {counts['ERR']} failed", file=out)
     if report_path:
-        tmp = Path(report_path).with_name(f".{Path(report_path).name}.tmp")
+        from .textures import temp_path
+        tmp = temp_path(report_path)
         tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
         os.replace(tmp, report_path)
     return reports

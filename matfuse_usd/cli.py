@@ -3,19 +3,30 @@
 from __future__ import annotations
 
 import argparse
+import math
+import re
 import sys
 import traceback
+from pathlib import Path
+
+from .request import MAX_GUIDANCE, MAX_SEED, MAX_STEPS
+from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 def _cmd_requests(args) -> int:
     from .usd.requests import describe, read_requests
-    from .usd.scene import open_scene
+    from .usd.scene import composition_warnings, open_scene
 
-    scan = read_requests(open_scene(args.scene), max_resolution=args.max_resolution)
+    stage = open_scene(args.scene)
+    for warning in composition_warnings(stage):
+        print(f"WARN {warning}", file=sys.stderr)
+    scan = read_requests(stage, max_resolution=args.max_resolution, max_image_pixels=args.max_image_pixels)
     for request in scan.requests:
         print(describe(request))
+    for warning in scan.warnings:
+        print(f"WARN {warning}", file=sys.stderr)
     for error in scan.errors:
         print(f"ERR {error}", file=sys.stderr)
     print(f"{len(scan.requests)} valid, {len(scan.errors)} invalid request(s)")
@@ -39,16 +50,21 @@ def _cmd_generate(args) -> int:
 
     result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed),
                             device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
-                            progress=sys.stderr.isatty() and not args.quiet)
+                            progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels)
     for line in result.lines:
         print(line)
+    for warning in result.warnings:
+        print(f"WARN {warning}", file=sys.stderr)
     for error in result.errors:
         print(f"ERR {error}", file=sys.stderr)
     if result.output:
         print(f"wrote {result.output.root_layer}")
         if not args.no_thumbnail:
-            from .preview.thumbnail import thumbnail_for_output
-            print(f"thumbnail {thumbnail_for_output(result.output, size=args.thumbnail_size)}")
+            from .preview.thumbnail import ThumbnailError, thumbnail_for_output
+            try:
+                print(f"thumbnail {thumbnail_for_output(result.output, size=args.thumbnail_size)}")
+            except ThumbnailError as err:  # the materials are written; a scene without meshes has no picture
+                print(f"WARN thumbnail skipped: {err}", file=sys.stderr)
     return EXIT_FAILED if result.errors else EXIT_OK
 
 
@@ -91,6 +107,57 @@ def _cmd_batch(args) -> int:
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
 
+def _int_in(lo: int, hi: int | None = None, multiple: int = 1):
+    """An argparse type: a whole number in lo..hi (and a multiple of `multiple`)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi) or value % multiple:
+            bound = f"{lo}..{hi}" if hi is not None else f">= {lo}"
+            raise argparse.ArgumentTypeError(f"{value} is not {bound}" + (f" and a multiple of {multiple}"
+                                                                           if multiple > 1 else ""))
+        return value
+    return parse
+
+
+def _real_in(lo: float, hi: float):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text} is not a finite number in {lo:g}..{hi:g}")
+        return value
+    return parse
+
+
+def _device(text: str) -> str:
+    if re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", text):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r} is not a device: auto, cpu, cuda, cuda:N or mps")
+
+
+def _model(text: str) -> str:
+    """'default' or a model folder (checked now, before any work); presets are random weights."""
+    if text == "default":
+        return text
+    folder = Path(text).expanduser()
+    if not (folder / "config.json").is_file():
+        raise argparse.ArgumentTypeError(f"{text}: not a model folder ('default', or a folder with config.json "
+                                         "and model.safetensors)")
+    return str(folder)
+
+
+def _seeds(text: str) -> str:
+    start, colon, stop = text.partition(":")
+    if not (colon and start.isdigit() and stop.isdigit() and int(start) < int(stop)):
+        raise argparse.ArgumentTypeError(f"{text!r} is not START:STOP (whole numbers, START < STOP)")
+    return text
+
+
 def _shard(text: str) -> tuple[int, int]:
     index, _, count = text.partition("/")
     try:
@@ -129,7 +196,7 @@ def _add_train_parser(commands) -> None:
         t.add_argument("--out", required=True, help="run folder (checkpoint, losses.csv, losses.png)")
         t.add_argument("--data", default="procedural", help="'procedural' or a dataset folder")
         t.add_argument("--layout", choices=("matfuse", "matsynth"), default="matfuse", help="dataset folder layout")
-        t.add_argument("--train-seeds", default="0:1000", help="procedural seeds START:STOP")
+        t.add_argument("--train-seeds", type=_seeds, default="0:1000", help="procedural seeds START:STOP")
         t.add_argument("--size", type=int, default=256, help="procedural map size")
         t.add_argument("--steps", type=int, default=1000, help="total steps (a resumed run continues to it)")
         t.add_argument("--batch", type=int, default=8, help="batch size per process")
@@ -186,7 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = commands.add_parser("requests", help="list the material requests of a scene and their errors")
     p.add_argument("scene")
-    p.add_argument("--max-resolution", type=int, default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
+                   help=f"largest sketch, image or mask in pixels (default {DEFAULT_MAX_IMAGE_PIXELS} = 8192^2)")
     p.set_defaults(run=_cmd_requests)
 
     p = commands.add_parser("import-maps", help="bind a material made from a folder of maps")
@@ -202,22 +271,24 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("generate", help="generate every requested material of a scene")
     p.add_argument("scene")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--model", help="'default' (shipped), a model folder, or a converted official folder")
-    p.add_argument("--steps", type=int, help="DDIM steps (wins over matfuse:steps)")
-    p.add_argument("--guidance", type=float, help="guidance scale (wins over matfuse:guidanceScale)")
-    p.add_argument("--seed", type=int, help="seed (wins over matfuse:seed)")
-    p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
+    p.add_argument("--model", type=_model, help="'default' (shipped), a model folder, or a converted official folder")
+    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="DDIM steps (wins over matfuse:steps)")
+    p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE), help="guidance scale (wins over matfuse:guidanceScale)")
+    p.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
+    p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
     p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32")
-    p.add_argument("--max-resolution", type=int, default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
+                   help="largest sketch, image or mask in pixels (default 8192^2)")
     p.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
-    p.add_argument("--thumbnail-size", type=int, default=512)
+    p.add_argument("--thumbnail-size", type=_int_in(16, 4096), default=512)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_generate)
 
     p = commands.add_parser("thumbnail", help="render a scene thumbnail (registered when SCENE is an output)")
     p.add_argument("scene")
     p.add_argument("--out", required=True, help="image file to write (.png)")
-    p.add_argument("--size", type=int, default=512, help="square size in pixels (16..4096)")
+    p.add_argument("--size", type=_int_in(16, 4096), default=512, help="square size in pixels (16..4096)")
     p.add_argument("--camera", help="camera prim path (default: automatic three-quarter view)")
     p.set_defaults(run=_cmd_thumbnail)
 
@@ -231,23 +302,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the report as JSON here")
     p.add_argument("--vq-samples", type=int, default=32, help="held-out materials for the VQ round trip")
     p.add_argument("--samples", type=int, default=12, help="generated samples per conditional test")
-    p.add_argument("--steps", type=int, default=25, help="DDIM steps for the generated samples")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), default=25, help="DDIM steps for the generated samples")
+    p.add_argument("--device", type=_device, default="auto")
     p.set_defaults(run=_cmd_eval)
 
     p = commands.add_parser("batch", help="generate materials for many scenes (folders searched recursively)")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="scene files and folders")
     p.add_argument("--out", required=True, help="output root; each scene's folder mirrors its relative path")
-    p.add_argument("--jobs", type=int, default=1, help="scenes in parallel processes (model loaded once each)")
+    p.add_argument("--jobs", type=_int_in(1, 256), default=1, help="scenes in parallel processes (model loaded once each)")
     p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: this task's share of the scenes")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--force", action="store_true", help="regenerate even what is cached or up to date")
     p.add_argument("--no-thumbnail", action="store_true")
     p.add_argument("--usdz", action="store_true", help="also package each output as .usdz")
-    p.add_argument("--model", help="wins over matfuse:model")
-    p.add_argument("--steps", type=int)
-    p.add_argument("--guidance", type=float)
-    p.add_argument("--device", default="auto")
+    p.add_argument("--model", type=_model, help="wins over matfuse:model")
+    p.add_argument("--steps", type=_int_in(1, MAX_STEPS))
+    p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE))
+    p.add_argument("--device", type=_device, default="auto")
     p.set_defaults(run=_cmd_batch)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
@@ -263,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from .errors import MatfuseError, OutputError, UsageError, printable
     try:
         return args.run(args)
     except KeyboardInterrupt:
@@ -271,7 +343,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # one line per error; the traceback only when asked for
         if args.debug:
             traceback.print_exc()
-        print(f"matfuse-usd: error: {err}", file=sys.stderr)
+        if isinstance(err, MatfuseError):
+            print(f"matfuse-usd: error: {err}", file=sys.stderr)
+            refused = isinstance(err, UsageError) or (isinstance(err, OutputError) and err.refused)
+            return EXIT_USAGE if refused else EXIT_FAILED
+        text = " ".join(str(err).split()) or "(no message)"
+        print(f"matfuse-usd: error: {type(err).__name__}: {printable(text)}", file=sys.stderr)
         return EXIT_FAILED
 
 

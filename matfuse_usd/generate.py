@@ -1,6 +1,7 @@
 """The main job: every request of a scene through the model, into a materials layer beside it.
 
 USD -> requests -> model -> maps -> USD; this module only wires the stages together.
+`run_requests` is the one generation path: `generate`, `batch` and the pipeline hooks all call it.
 """
 
 from __future__ import annotations
@@ -11,11 +12,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
-from .model.pipeline import MatFusePipeline
-from .request import MaterialRequest, RequestError
+from .errors import RequestError
+from .request import MaterialRequest
 from .usd.requests import read_requests
-from .usd.scene import open_scene
-from .usd.writer import GeneratedMaterial, OutputPaths, write_output
+from .usd.scene import composition_warnings, open_scene
+from .usd.writer import GeneratedMaterial, OutputPaths, needed_bytes, write_output
+
+# MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
+_FILE_ATTRIBUTES = {"sketch": "matfuse:sketch", "image": "matfuse:image", "edit_mask": "matfuse:edit:mask"}
 
 
 @dataclass
@@ -35,18 +39,48 @@ class Overrides:
 class GenerateResult:
     output: OutputPaths | None
     lines: list[str] = field(default_factory=list)  # one per generated request
-    errors: list[str] = field(default_factory=list)  # one per failed request
+    errors: list[RequestError] = field(default_factory=list)  # one per failed request
+    warnings: list[str] = field(default_factory=list)  # composition problems, unknown attributes
 
 
 def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides = Overrides(),
                    device: str = "auto", dtype: str = "fp32", max_resolution: int = 2048,
-                   progress: bool = True, pipelines: dict | None = None) -> GenerateResult:
+                   progress: bool = True, pipelines: dict | None = None,
+                   max_image_pixels: int | None = None) -> GenerateResult:
+    """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
+    the run: refused before generating, or a write failed and the previous output stands)."""
+    from .usd.output import check_output_dir, check_space
     stage = open_scene(scene)
-    scan = read_requests(stage, max_resolution=max_resolution)
-    result = GenerateResult(output=None, errors=[str(e) for e in scan.errors])
+    source = stage.GetRootLayer().realPath
+    out = check_output_dir(out_dir, source)  # before any work: a bad --out costs nothing
+    scan = read_requests(stage, max_resolution=max_resolution,
+                         **({"max_image_pixels": max_image_pixels} if max_image_pixels else {}))
     requests = [overrides.apply(r) for r in scan.requests]
+    result = GenerateResult(output=None, errors=list(scan.errors),
+                            warnings=[*composition_warnings(stage), *map(str, scan.warnings)])
+    if requests:
+        check_space(out, needed_bytes([r.resolution for r in requests]))
+    generated, errors = run_requests(requests, pipelines, device=device, dtype=dtype, progress=progress,
+                                     source=source)
+    result.errors += errors
+    if generated:
+        result.output = write_output(stage, out, generated)
+        result.lines = [f"{g.request.prim_path} -> {result.output.materials[g.request.prim_path]} "
+                        f"({g.seconds:.1f} s)" for g in generated]
+    return result
+
+
+def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None, *, device: str = "auto",
+                 dtype: str = "fp32", progress: bool = False,
+                 source: str = "") -> tuple[list[GeneratedMaterial], list[RequestError]]:
+    """Generate every request with its model (each model loaded once into `pipelines`); a request that
+    fails is one RequestError naming `source`, its prim and, where known, its attribute; the others
+    go on. Returns (generated materials, errors)."""
+    from .model.pipeline import MatFusePipeline  # torch only when generating
+
     pipelines = {} if pipelines is None else pipelines
     generated: list[GeneratedMaterial] = []
+    errors: list[RequestError] = []
     for model_name in dict.fromkeys(r.model for r in requests):
         batch = [r for r in requests if r.model == model_name]
         try:
@@ -54,15 +88,15 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
                 pipelines[model_name] = MatFusePipeline.from_pretrained(model_name, device=device, dtype=dtype)
             pipe = pipelines[model_name]
         except Exception as err:  # a missing or broken model fails its requests, not the others
-            result.errors += [f"{stage.GetRootLayer().realPath}: {r.prim_path}: matfuse:model: {err}" for r in batch]
+            errors += [RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
+                       for r in batch]
             continue
-        for request, maps, seconds in _run(pipe, batch, progress, result.errors):
-            generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id)))
-            result.lines.append((request.prim_path, seconds))
-    if generated:
-        result.output = write_output(stage, out_dir, generated)
-        result.lines = [f"{prim} -> {result.output.materials[prim]} ({seconds:.1f} s)" for prim, seconds in result.lines]
-    return result
+        for request, maps, seconds, error in _generate_batch(pipe, batch, progress):
+            if error is not None:
+                errors.append(_request_error(error, request, source))
+            else:
+                generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id), seconds))
+    return generated, errors
 
 
 def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
@@ -72,8 +106,8 @@ def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
             "prompt": request.prompt, **extra}
 
 
-def _run(pipe: MatFusePipeline, batch: list[MaterialRequest], progress: bool, errors: list[str]):
-    """Yields (request, maps, seconds); a batch that fails is retried one request at a time."""
+def _generate_batch(pipe, batch: list[MaterialRequest], progress: bool):
+    """Yields (request, maps, seconds, error); a batch that fails is retried one request at a time."""
     start = time.perf_counter()
     try:
         maps = pipe(batch, progress=progress)
@@ -81,10 +115,27 @@ def _run(pipe: MatFusePipeline, batch: list[MaterialRequest], progress: bool, er
         for request in batch:
             one = time.perf_counter()
             try:
-                yield request, pipe(request, progress=progress), time.perf_counter() - one
+                yield request, pipe(request, progress=progress), time.perf_counter() - one, None
             except Exception as err:
-                errors.append(str(RequestError(str(err), prim=request.prim_path)))
+                yield request, None, 0.0, err
         return
     per_request = (time.perf_counter() - start) / max(len(batch), 1)
     for request, m in zip(batch, maps):
-        yield request, m, per_request
+        yield request, m, per_request, None
+
+
+def _request_error(err: Exception, request: MaterialRequest, source: str) -> RequestError:
+    """The failure as one line; the attribute is the one whose file the error names, if any."""
+    if isinstance(err, RequestError):
+        return err.at(file=source, prim=request.prim_path)
+    text = str(err)
+    attribute = next((attr for name, attr in _FILE_ATTRIBUTES.items()
+                      if getattr(request, name) and getattr(request, name) in text), "")
+    if not attribute and any(path in text for path in request.edit_source_maps.values()):
+        attribute = "matfuse:edit:source"
+    return RequestError(_reason(err), file=source, prim=request.prim_path, attribute=attribute)
+
+
+def _reason(err: Exception) -> str:
+    text = " ".join(str(err).split())
+    return text or type(err).__name__

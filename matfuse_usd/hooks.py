@@ -17,6 +17,7 @@ from pathlib import Path
 
 from pxr import Sdf, Usd
 
+from .errors import RequestError
 from .usd.requests import read_requests
 from .usd.writer import GeneratedMaterial, author_materials
 
@@ -38,7 +39,7 @@ class ProcessResult:
     materials: dict[str, str] = field(default_factory=dict)  # request prim -> material path
     textures: list[Path] = field(default_factory=list)
     thumbnail: Path | None = None
-    errors: list[str] = field(default_factory=list)
+    errors: list[RequestError] = field(default_factory=list)  # str() of each is one line
 
 
 def validate(stage: Usd.Stage) -> list[str]:
@@ -48,33 +49,24 @@ def validate(stage: Usd.Stage) -> list[str]:
     for request in scan.requests:
         for name, path in request.edit_source_maps.items():
             if not Path(path).is_file():
-                problems.append(f"{request.prim_path}: matfuse:edit:source: {name} texture missing: {path}")
+                problems.append(str(RequestError(f"{name} texture missing: {path}", prim=request.prim_path,
+                                                 attribute="matfuse:edit:source")))
     return problems
 
 
 def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
             pipelines: dict | None = None) -> ProcessResult:
-    from .generate import Overrides, _run, provenance  # heavy imports (torch) only when processing
-    from .model.pipeline import MatFusePipeline
+    from .generate import Overrides, run_requests  # heavy imports (torch) only when processing
 
     options = options or ProcessOptions()
     result = ProcessResult()
     scan = read_requests(stage)
-    result.errors += [str(e) for e in scan.errors]
+    result.errors += scan.errors
     overrides = Overrides(options.model, options.steps, options.guidance)
     requests = [overrides.apply(r) for r in scan.requests]
-    pipelines = {} if pipelines is None else pipelines
-    generated = []
-    for name in dict.fromkeys(r.model for r in requests):
-        batch = [r for r in requests if r.model == name]
-        try:
-            pipe = pipelines.setdefault(name, None) or MatFusePipeline.from_pretrained(name, device=options.device)
-            pipelines[name] = pipe
-        except Exception as err:
-            result.errors += [f"{r.prim_path}: matfuse:model: {err}" for r in batch]
-            continue
-        for request, maps, _ in _run(pipe, batch, options.progress, result.errors):
-            generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id)))
+    generated, errors = run_requests(requests, pipelines, device=options.device, progress=options.progress,
+                                     source=stage.GetRootLayer().realPath)
+    result.errors += errors
     if not generated:
         return result
 

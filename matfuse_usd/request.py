@@ -4,22 +4,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from .errors import RequestError
 from .maps import MAP_NAMES
 
 MAX_PALETTE_COLOURS = 5
 DEFAULT_MAX_RESOLUTION = 2048
+MAX_SEED = 2**32 - 1  # torch seeds its generator with 64 bits, but seeds beyond 32 alias on some devices
+MAX_GUIDANCE = 100.0
+MAX_STEPS = 1000
 
-
-class RequestError(ValueError):
-    """An invalid request; `str()` is one line naming the file, the prim and the attribute."""
-
-    def __init__(self, message: str, *, file: str = "", prim: str = "", attribute: str = ""):
-        self.file, self.prim, self.attribute, self.reason = file, prim, attribute, message
-        where = ": ".join(part for part in (file, prim, attribute) if part)
-        super().__init__(f"{where}: {message}" if where else message)
+__all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_SEED"]
 
 
 @dataclass(frozen=True)
@@ -60,16 +58,22 @@ class MaterialRequest:
         if len(self.palette) > MAX_PALETTE_COLOURS:
             fail("matfuse:palette", f"{len(self.palette)} colours given, at most {MAX_PALETTE_COLOURS}")
         for colour in self.palette:
-            if len(colour) != 3 or not all(0.0 <= c <= 1.0 for c in colour):
+            if len(colour) != 3 or not all(_is_real(c) and 0.0 <= c <= 1.0 for c in colour):
                 fail("matfuse:palette", f"colour {tuple(colour)} is outside [0, 1]")
+        for attribute, value in (("matfuse:seed", self.seed), ("matfuse:resolution", self.resolution),
+                                 ("matfuse:steps", self.steps)):
+            if not _is_int(value):
+                fail(attribute, f"expected a whole number, got {value!r}")
+        if not 0 <= self.seed <= MAX_SEED:
+            fail("matfuse:seed", f"{self.seed} is outside 0..{MAX_SEED}")
         if self.resolution <= 0 or self.resolution % 8:
             fail("matfuse:resolution", f"{self.resolution} is not a positive multiple of 8")
         if max_resolution is not None and self.resolution > max_resolution:
             fail("matfuse:resolution", f"{self.resolution} is above the cap of {max_resolution}")
-        if self.steps < 1 or self.steps > 1000:
-            fail("matfuse:steps", f"{self.steps} is not between 1 and 1000")
-        if self.guidance_scale < 0:
-            fail("matfuse:guidanceScale", f"{self.guidance_scale} is negative")
+        if not 1 <= self.steps <= MAX_STEPS:
+            fail("matfuse:steps", f"{self.steps} is not between 1 and {MAX_STEPS}")
+        if not _is_real(self.guidance_scale) or not 0 <= self.guidance_scale <= MAX_GUIDANCE:
+            fail("matfuse:guidanceScale", f"{self.guidance_scale} is not between 0 and {MAX_GUIDANCE:g}")
         unknown = [m for m in self.edit_maps if m not in MAP_NAMES]
         if unknown:
             fail("matfuse:edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")
@@ -101,3 +105,11 @@ class MaterialRequest:
 
 def _file_digest(path: str) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

@@ -6,6 +6,7 @@ decoding belongs to whoever interprets the map, as USD's `sourceColorSpace` says
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import socket
@@ -68,18 +69,22 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return pixels[..., None] if pixels.ndim == 2 else pixels
 
 
-def image_size(path: str | os.PathLike) -> tuple[int, int]:
-    """(width, height) from the header alone."""
+def image_size(path: str | os.PathLike, with_format: bool = False):
+    """(width, height) from the header alone; with `with_format`, (width, height, pixel type name)."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise TextureError(f"{path}: cannot read image: {oiio.geterror() or 'unknown format'}")
     spec = inp.spec()
     inp.close()
-    return spec.width, spec.height
+    return (spec.width, spec.height, str(spec.format)) if with_format else (spec.width, spec.height)
 
 
-def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8") -> Path:
-    """Write (H, W, C) float pixels; the file appears complete or not at all."""
+def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8", content_named: bool = False) -> Path:
+    """Write (H, W, C) float pixels; the file appears complete or not at all: written under a
+    temporary name, flushed to disk, decoded back in full and only then renamed. With
+    `content_named`, the file's name gets the first 8 hex digits of its bytes' sha256
+    (`diffuse.png` -> `diffuse.1a2b3c4d.png`): a new file never replaces one that a committed layer
+    still uses, and the same pixels give the same name again. Returns the final path."""
     ext, dtype = WRITE_FORMATS[fmt]
     path = Path(path)
     if path.suffix.lower() != f".{ext}":
@@ -92,6 +97,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8") 
     pixels = np.ascontiguousarray(pixels)
     height, width, channels = pixels.shape
     path.parent.mkdir(parents=True, exist_ok=True)
+    fault_point(path)
     tmp = temp_path(path)
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
@@ -101,14 +107,83 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8") 
         spec.attribute("compression", "zip")
     try:
         if not out.open(str(tmp), spec) or not out.write_image(pixels):
-            raise TextureError(f"{path}: cannot write image: {out.geterror()}")
+            raise TextureError(f"{path}: cannot write image: {_space_hint(out.geterror())}")
         out.close()
-        os.replace(tmp, path)
+        sync_file(tmp)
+        _check_decodes(tmp, path, (height, width, channels))
+        final = path.with_name(f"{path.stem}.{file_digest(tmp)[:8]}{path.suffix}") if content_named else path
+        os.replace(tmp, final)
     except BaseException:
         out.close()
         tmp.unlink(missing_ok=True)
         raise
-    return path
+    return final
+
+
+def _check_decodes(tmp: Path, path: Path, shape: tuple[int, int, int]) -> None:
+    """A full decode: a file cut short by a full disk (libpng: "hit end of file") fails here."""
+    try:
+        pixels = read_image(tmp)
+    except TextureError as err:
+        raise TextureError(f"{path}: written file does not decode: {_space_hint(str(err))}") from None
+    if pixels.shape != shape:
+        raise TextureError(f"{path}: written file decodes to {pixels.shape}, not {shape}")
+
+
+def _space_hint(message: str) -> str:
+    """OpenImageIO reports a full disk as a failed write or a short file; say which it was."""
+    return message or "write failed (disk full?)"
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def sync_file(path: str | os.PathLike) -> None:
+    """Flush a written file to the disk (a rename after a crash must not expose an empty file)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sync_dir(folder: str | os.PathLike) -> None:
+    """Make the renames inside a folder durable."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some filesystems cannot sync a folder; the renames are still atomic
+    finally:
+        os.close(fd)
+
+
+# Fault injection for the tests of the output's guarantees. MATFUSE_FAULT_AT="N:kill" SIGKILLs
+# the process, "N:enospc" raises a full-disk error, at the Nth file an output run writes.
+_FAULTS = {"count": 0}
+
+
+def fault_point(path: str | os.PathLike) -> None:
+    spec = os.environ.get("MATFUSE_FAULT_AT")
+    if not spec:
+        return
+    _FAULTS["count"] += 1
+    at, _, kind = spec.partition(":")
+    if _FAULTS["count"] != int(at):
+        return
+    if kind == "kill":
+        import signal
+        os.kill(os.getpid(), signal.SIGKILL)
+    import errno
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
 
 def find_map_files(folder: str | os.PathLike) -> dict[str, Path]:
@@ -144,7 +219,14 @@ def map_file_name(stem: str, map_name: str, fmt: str = "png8") -> str:
     return f"{stem}_{map_name}.{WRITE_FORMATS[fmt][0]}"
 
 
-def write_maps(maps: MaterialMaps, folder: str | os.PathLike, stem: str, fmt: str = "png8") -> dict[str, Path]:
+def write_maps(maps: MaterialMaps, folder: str | os.PathLike, stem: str, fmt: str = "png8",
+               content_named: bool = False) -> dict[str, Path]:
     """Write the four maps; returns {map name: path}. Roughness stays one channel."""
-    return {name: write_image(Path(folder) / map_file_name(stem, name, fmt), arr, fmt)
+    return {name: write_image(Path(folder) / map_file_name(stem, name, fmt), arr, fmt, content_named)
             for name, arr in maps.items()}
+
+
+def estimated_bytes(resolution: int, fmt: str = "png8") -> int:
+    """An upper bound on the four maps' files: uncompressed 3 + 3 + 1 + 3 channels."""
+    per_channel = {"png8": 1, "png16": 2, "exr": 2}[fmt]
+    return resolution * resolution * 10 * per_channel + 4096

@@ -156,7 +156,7 @@ def test_wrong_value_type(tmp_path):
     """Without the plug-in nothing stops a DCC from authoring the wrong type."""
     err = one_error(tmp_path, lambda s, b: set_attr(b, "seed", Sdf.ValueTypeNames.String, "seven"),
                     apply_schema=False)
-    assert err.attribute == "matfuse:seed" and "expected a number" in str(err)
+    assert err.attribute == "matfuse:seed" and "expected an int, got string" in str(err)
 
 
 def test_error_names_the_layer_that_authored_it(tmp_path):

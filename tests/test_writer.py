@@ -1,4 +1,5 @@
 import hashlib
+import re
 import shutil
 
 import numpy as np
@@ -66,7 +67,8 @@ def test_import_maps_on_example(example_scene, tmp_path):
     before = example_scene.read_bytes()
     out = import_maps(open_scene(example_scene), BRICKS, "/World/Floor", tmp_path / "out")
     assert example_scene.read_bytes() == before
-    assert out.root_layer.name == "scene.usda" and out.materials_layer.name == "scene.materials.usda"
+    assert out.root_layer.name == "scene.usda" and re.fullmatch(r"scene\.materials\.[0-9a-f]{8}\.usda",
+                                                                        out.materials_layer.name)
 
     stage = Usd.Stage.Open(str(out.root_layer))
     source = Usd.Stage.Open(str(example_scene))
@@ -85,7 +87,7 @@ def test_import_maps_on_example(example_scene, tmp_path):
     assert "MaterialBindingAPI" in spec.GetInfo("apiSchemas").GetAddedOrExplicitItems()
     assert layer.GetPrimAtPath("/World").specifier == Sdf.SpecifierOver
     assert list(Sdf.Layer.FindOrOpen(str(out.root_layer)).subLayerPaths) == \
-        ["./scene.materials.usda", str(example_scene.resolve())]
+        [f"./{out.materials_layer.name}", str(example_scene.resolve())]
     assert added_errors(source, stage) == []
 
 
@@ -119,7 +121,7 @@ def test_fill_existing_material_and_clamp(example_scene, tmp_path):
 
 
 def test_output_may_not_overwrite_source(example_scene):
-    with pytest.raises(Exception, match="overwrite the source"):
+    with pytest.raises(Exception, match="would overwrite a file the source scene uses"):
         import_maps(open_scene(example_scene), BRICKS, "/World/Floor", example_scene.parent)
 
 

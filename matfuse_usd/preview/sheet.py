@@ -16,6 +16,7 @@ import trimesh  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
 from pxr import Sdf, Usd, UsdShade  # noqa: E402
 
+from ..errors import SceneError  # noqa: E402
 from ..maps import MAP_NAMES, MaterialMaps  # noqa: E402
 from ..render.svbrdf import preview_lighting, render  # noqa: E402
 from ..textures import find_map_files, read_maps, write_image  # noqa: E402
@@ -39,7 +40,8 @@ def rows_from(path: str | Path) -> list[SheetRow]:
     path = Path(path)
     if path.is_dir():
         return [SheetRow(path.name, read_maps(find_map_files(path)))]
-    stage = Usd.Stage.Open(str(path))
+    from ..usd.scene import open_scene
+    stage = open_scene(path)
     rows = []
     for prim in stage.Traverse():
         data = prim.GetCustomDataByKey("matfuse") if prim.IsA(UsdShade.Material) else None
@@ -99,7 +101,7 @@ def _sphere(maps: MaterialMaps, material: UsdShade.Material | None) -> np.ndarra
 def contact_sheet(path: str | Path, out: str | Path) -> Path:
     rows = rows_from(path)
     if not rows:
-        raise ValueError(f"{path}: no generated materials (Materials with customData['matfuse']) or maps found")
+        raise SceneError(f"{path}: no generated materials (Materials with customData['matfuse']) or maps found")
     columns = [*MAP_NAMES, "flat render", "sphere"]
     sheet = Image.new("RGB", (CELL * len(columns), (CELL + LABEL) * len(rows) + 20), (30, 31, 34))
     draw = ImageDraw.Draw(sheet)

@@ -16,7 +16,7 @@ import pyrender  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdMedia  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
-from ..textures import temp_path, write_image  # noqa: E402
+from ..textures import sync_file, temp_path, write_image  # noqa: E402
 from .geometry import DrawMesh, _matrix, stage_meshes, z_up_to_y_up  # noqa: E402
 from .shading import Surface, Texture  # noqa: E402
 
@@ -242,7 +242,8 @@ def _rotation_y(a):
 
 # --- files and registration -----------------------------------------------------------------
 def write_thumbnail(scene: str | Path, out: str | Path, size: int = 512, camera: str | None = None) -> Path:
-    stage = Usd.Stage.Open(str(scene), Usd.Stage.LoadAll)
+    from ..usd.scene import open_stage_quietly
+    stage = open_stage_quietly(str(scene))
     return write_image(out, render_stage(stage, size, camera).image)
 
 
@@ -259,6 +260,7 @@ def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
     previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(f"./{rel}")))
     tmp = temp_path(root_layer_path)
     layer.Export(str(tmp))
+    sync_file(tmp)
     os.replace(tmp, root_layer_path)
     layer.Reload()
 

@@ -7,14 +7,19 @@ the layer file, the prim and the attribute; the other requests go on.
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
+from ..errors import printable
 from ..maps import MAP_NAMES
-from ..request import DEFAULT_MAX_RESOLUTION, MAX_PALETTE_COLOURS, MaterialRequest, RequestError
-from ..textures import TextureError, image_size
+from ..request import (DEFAULT_MAX_RESOLUTION, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
+                       MaterialRequest, RequestError)
+from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
+                         unknown_properties)
 from .schema import NAMESPACE, SCHEMA_NAME
 
 # USD's legacy colour-space tokens, and the names Gf.ColorSpace knows them by.
@@ -30,27 +35,36 @@ _SURFACE_INPUTS = {"diffuse": "diffuseColor", "normal": "normal", "roughness": "
 class RequestScan:
     requests: list[MaterialRequest] = field(default_factory=list)
     errors: list[RequestError] = field(default_factory=list)
+    warnings: list[RequestError] = field(default_factory=list)  # e.g. misspelled attributes
 
 
 def is_request_prim(prim: Usd.Prim) -> bool:
     return prim.HasAPI(SCHEMA_NAME) or bool(prim.GetAuthoredPropertiesInNamespace(NAMESPACE))
 
 
-def read_requests(stage: Usd.Stage, max_resolution: int = DEFAULT_MAX_RESOLUTION) -> RequestScan:
-    """All requests of the composed stage (instance proxies included), in traversal order."""
+def read_requests(stage: Usd.Stage, max_resolution: int = DEFAULT_MAX_RESOLUTION,
+                  max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> RequestScan:
+    """All requests of the composed stage (instance proxies included), in traversal order. A request
+    that cannot be read, for whatever reason, is one error; the others are still read."""
     scan = RequestScan()
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
         if not is_request_prim(prim):
             continue
+        reader = _AttributeReader(prim, max_image_pixels)
+        scan.warnings += [reader.error(name.removeprefix(f"{NAMESPACE}:"), hint)
+                          for name, hint in unknown_properties(prim)]
         try:
-            scan.requests.append(read_request(prim, max_resolution))
+            scan.requests.append(read_request(prim, max_resolution, max_image_pixels))
         except RequestError as err:
             scan.errors.append(err)
+        except Exception as err:  # noqa: BLE001  (a reader bug must not lose the other requests)
+            scan.errors.append(reader.error("", f"cannot read the request: {type(err).__name__}: {err}"))
     return scan
 
 
-def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION) -> MaterialRequest:
-    reader = _AttributeReader(prim)
+def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
+                 max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> MaterialRequest:
+    reader = _AttributeReader(prim, max_image_pixels)
     if prim.IsA(UsdShade.Material):
         target = "material"
     elif prim.IsA(UsdGeom.Imageable) or prim.IsA(UsdGeom.Subset):
@@ -73,12 +87,12 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION) -
         palette=reader.palette(),
         sketch=reader.image_file("sketch"),
         image=reader.image_file("image"),
-        seed=int(reader.get("seed", 0)),
-        resolution=int(reader.get("resolution", 256)),
-        steps=int(reader.get("steps", 50)),
-        guidance_scale=float(reader.get("guidanceScale", 5.0)),
+        seed=reader.number("seed", 0, 0, MAX_SEED),
+        resolution=reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
+        steps=reader.number("steps", 50, 1, MAX_STEPS),
+        guidance_scale=float(reader.number("guidanceScale", 5.0, 0.0, MAX_GUIDANCE)),
         tileable=bool(reader.get("tileable", True)),
-        model=reader.get("model", "default") or "default",
+        model=reader.model(),
         edit_maps=edit_maps,
         edit_mask=reader.image_file("edit:mask"),
         edit_source_maps=source_maps,
@@ -97,8 +111,9 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION) -
 class _AttributeReader:
     """Reads one prim's `matfuse:` properties, turning every problem into a RequestError."""
 
-    def __init__(self, prim: Usd.Prim):
+    def __init__(self, prim: Usd.Prim, max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS):
         self.prim = prim
+        self.max_image_pixels = max_image_pixels
 
     def error(self, name: str, message: str) -> RequestError:
         prop = self.prim.GetProperty(f"{NAMESPACE}:{name}") if name else None
@@ -106,32 +121,61 @@ class _AttributeReader:
         return RequestError(message, file=file, prim=str(self.prim.GetPath()),
                             attribute=f"{NAMESPACE}:{name}" if name else "")
 
+    def attribute(self, name: str) -> Usd.Attribute | None:
+        """The attribute when it has a value of an accepted type; None when it has no value."""
+        prop = self.prim.GetProperty(f"{NAMESPACE}:{name}")
+        if not prop:
+            return None
+        if not isinstance(prop, Usd.Attribute):
+            raise self.error(name, "expected an attribute, got a relationship")
+        if not prop.HasValue() or prop.Get() is None:
+            return None
+        problem = check_type(name, prop)
+        if problem:
+            raise self.error(name, problem)
+        return prop
+
     def get(self, name: str, default):
-        attr = self.prim.GetAttribute(f"{NAMESPACE}:{name}")
-        if not attr or not attr.HasValue():
-            return default
-        value = attr.Get()
-        if value is None:
-            return default
-        if isinstance(default, bool) and not isinstance(value, bool):
-            raise self.error(name, f"expected a bool, got {attr.GetTypeName()}")
-        if isinstance(default, (int, float)) and not isinstance(default, bool) \
-                and not isinstance(value, (int, float)):
-            raise self.error(name, f"expected a number, got {attr.GetTypeName()}")
-        if isinstance(default, str) and not isinstance(value, str):
-            raise self.error(name, f"expected a string, got {attr.GetTypeName()}")
+        attr = self.attribute(name)
+        return default if attr is None else attr.Get()
+
+    def number(self, name: str, default, lo, hi):
+        value = self.get(name, default)
+        problem = check_number(value, lo, hi)
+        if problem:
+            raise self.error(name, problem)
         return value
+
+    def model(self) -> str:
+        """'default', or a model folder; a relative folder is relative to the layer that authored it."""
+        attr = self.attribute("model")
+        if attr is None:
+            return "default"
+        value = attr.Get()
+        text = (value.path if isinstance(value, Sdf.AssetPath) else str(value)).strip()
+        if text in ("", "default"):
+            return "default"
+        layer = _strongest_layer(attr)
+        folder = Path(text).expanduser()
+        if not folder.is_absolute() and layer is not None and layer.realPath:
+            folder = Path(layer.realPath).parent / folder
+        if not (folder / "config.json").is_file():
+            raise self.error("model", f"no model folder at {folder}: a scene may name 'default' or a folder "
+                                      "with config.json and model.safetensors")
+        return str(folder)
 
     def palette(self) -> tuple:
         colours = []
-        attr = self.prim.GetAttribute(f"{NAMESPACE}:palette")
-        if attr and attr.HasValue():
+        attr = self.attribute("palette")
+        if attr is not None:
             space = attr.GetColorSpace() or Usd.ColorSpaceAPI.ComputeColorSpaceName(attr, Usd.ColorSpaceCache())
             space = _LEGACY_COLOUR_SPACES.get(space, space) or Gf.ColorSpaceNames.LinearRec709
             if space != "raw" and not Gf.ColorSpace.IsValid(space):
                 raise self.error("palette", f"unknown colorSpace {space!r}")
             for value in attr.Get():
                 rgb = tuple(float(c) for c in value)
+                if not all(math.isfinite(c) for c in rgb):
+                    raise self.error("palette", f"colour {rgb} is not finite")
                 if space not in ("raw", Gf.ColorSpaceNames.SRGBRec709):
                     if not all(0.0 <= c <= 1.0 for c in rgb):
                         raise self.error("palette", f"colour {rgb} is outside [0, 1]")
@@ -153,20 +197,16 @@ class _AttributeReader:
         return tuple(int(digits[i:i + 2], 16) / 255.0 for i in (0, 2, 4))
 
     def image_file(self, name: str) -> str | None:
-        attr = self.prim.GetAttribute(f"{NAMESPACE}:{name}")
-        if not attr or not attr.HasValue():
-            return None
-        asset = attr.Get()
-        if not isinstance(asset, Sdf.AssetPath):
-            raise self.error(name, f"expected an asset path, got {attr.GetTypeName()}")
-        if not asset.path:
+        attr = self.attribute(name)
+        asset = asset_path(attr) if attr is not None else None
+        if asset is None or not asset.path:
             return None
         if not asset.resolvedPath:
             raise self.error(name, f"file not found: {asset.path}")
         try:
-            image_size(asset.resolvedPath)
-        except TextureError as err:
-            raise self.error(name, f"unreadable image {asset.path}: {err.args[0].split(': ', 1)[-1]}") from None
+            check_image_file(asset.resolvedPath, self.max_image_pixels, label=asset.path)
+        except RequestError as err:
+            raise self.error(name, err.reason) from None
         return asset.resolvedPath
 
     def edit_source(self, target: str) -> tuple[str, dict[str, str]]:
@@ -203,26 +243,29 @@ def _material_texture_files(material: UsdShade.Material) -> dict[str, str]:
     return files
 
 
+def _strongest_layer(obj) -> Sdf.Layer | None:
+    """The layer of the strongest opinion on a prim or property."""
+    stack = obj.GetPropertyStack() if isinstance(obj, Usd.Property) else obj.GetPrimStack()
+    return stack[0].layer if stack else None
+
+
 def _authoring_layer(obj) -> str:
     """The file of the strongest opinion on a prim or property."""
-    stack = obj.GetPropertyStack() if isinstance(obj, Usd.Property) else obj.GetPrimStack()
-    for spec in stack:
-        layer = spec.layer
-        return layer.realPath or layer.identifier
-    return ""
+    layer = _strongest_layer(obj)
+    return (layer.realPath or layer.identifier) if layer else ""
 
 
 def describe(request: MaterialRequest) -> str:
     """One line for `matfuse-usd requests`."""
     parts = [request.prim_path, f"({request.target})"]
     if request.prompt:
-        parts.append(f'prompt="{request.prompt}"')
+        parts.append(f"prompt={printable(json.dumps(request.prompt, ensure_ascii=False))}")
     if request.palette:
         parts.append("palette=" + ",".join("#%02x%02x%02x" % tuple(round(c * 255) for c in rgb)
                                            for rgb in request.palette))
     for name in ("sketch", "image"):
         if getattr(request, name):
-            parts.append(f"{name}={Path(getattr(request, name)).name}")
+            parts.append(f"{name}={printable(Path(getattr(request, name)).name)}")
     if request.is_edit:
         parts.append(f"edit={request.edit_source}[{','.join(request.edit_maps)}]")
     parts.append(f"{request.resolution}px seed={request.seed} steps={request.steps} "

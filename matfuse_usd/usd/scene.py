@@ -1,34 +1,84 @@
-"""Opening source scenes for reading: composed, payloads loaded, never saved."""
+"""Opening source scenes for reading: composed, payloads loaded, never saved.
+
+USD prints its composition warnings (a missing sublayer, a cycle) as several raw lines on stderr,
+once per stage opened. Here they are kept off the terminal and turned into one warning per file
+(`composition_warnings`), and a syntax error keeps its file:line:column.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
+import sys
+import tempfile
+from collections import defaultdict
 from pathlib import Path
 
 from pxr import Tf, Usd
 
+from ..errors import SceneError, printable
 
-class SceneError(Exception):
-    """A scene that cannot be opened; the message names the file."""
+__all__ = ["SceneError", "open_scene", "open_stage_quietly", "composition_warnings", "quiet_usd"]
 
 
 def open_scene(path: str | os.PathLike) -> Usd.Stage:
     path = Path(path)
     if not path.is_file():
-        raise SceneError(f"{path}: no such file")
+        raise SceneError(f"{printable(path)}: no such file")
     if not os.access(path, os.R_OK):
-        raise SceneError(f"{path}: not readable")
+        raise SceneError(f"{printable(path)}: not readable")
     try:
-        stage = Usd.Stage.Open(str(path.resolve()), Usd.Stage.LoadAll)
+        stage = open_stage_quietly(str(path.resolve()))
     except Tf.ErrorException as err:
-        raise SceneError(f"{path}: not a USD scene ({_tf_reason(err)})") from None
+        raise SceneError(_tf_reason(err, path)) from None
     if stage is None:
-        raise SceneError(f"{path}: not a USD scene")
+        raise SceneError(f"{printable(path)}: not a USD scene")
     return stage
 
 
-def _tf_reason(err: Exception) -> str:
-    """The quoted message of USD's last error, without its C++ location."""
+def open_stage_quietly(identifier, load=Usd.Stage.LoadAll) -> Usd.Stage:
+    """Usd.Stage.Open without USD's own stderr lines (read them from `composition_warnings`)."""
+    with quiet_usd():
+        return Usd.Stage.Open(identifier, load)
+
+
+def composition_warnings(stage: Usd.Stage) -> list[str]:
+    """One line per layer file with composition errors (missing sublayers, references or payloads,
+    cycles), each naming the file and what failed."""
+    by_file: dict[str, list[str]] = defaultdict(list)
+    for error in stage.GetCompositionErrors():
+        text = " ".join(str(error).split())
+        introduced = re.search(r"(?:introduced by|of layer|root layer) @([^@]+)@", text)
+        file = introduced.group(1) if introduced else stage.GetRootLayer().realPath
+        by_file[file].append(text.removesuffix("; skipping."))
+    return [printable(f"{file}: {len(msgs)} composition error(s): {'; '.join(msgs)}") for file, msgs in by_file.items()]
+
+
+@contextlib.contextmanager
+def quiet_usd():
+    """Send what USD writes to the process's stderr (fd 2) elsewhere while the block runs."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no real stderr (embedded in a host): nothing to quiet
+        yield
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def _tf_reason(err: Exception, path: Path) -> str:
+    """USD's error as one line: the parser's `file:line:column: message` when there is one."""
     text = " ".join(str(err).split())
+    located = re.search(r"'(/[^':]+:\d+:\d+: .*?)'\s*(?:Error in|$)", text)
+    if located:
+        return printable(f"not a USD scene: {located.group(1).strip()}")
     quoted = text.rsplit(" : '", 1)
-    return quoted[-1].rstrip("'") if len(quoted) == 2 else text
+    reason = quoted[-1].rstrip("'") if len(quoted) == 2 else text
+    return printable(f"{path}: not a USD scene ({reason})")

@@ -4,28 +4,35 @@ The output is a folder that never touches the source scene:
 
     OUT/<stem>.usda            root layer: the source's upAxis, metersPerUnit, defaultPrim;
                                sublayers ./<stem>.materials.usda over the source scene
-    OUT/<stem>.materials.usda  materials, shader networks, bindings (all `over`s on source prims)
-    OUT/textures/              one file per map
+    OUT/<stem>.materials.<hash>.usda  materials, shader networks, bindings (`over`s on source prims)
+    OUT/textures/              one file per map, <Material>_<map>.<hash>.png
 
 Textures are `./`-relative to the materials layer, so they move with the folder; the source
 scene is referred to by its absolute path, so the folder can be moved anywhere (a publish
-area, a review share) while the library scene stays where it is. Every file is written to a
-temporary name and renamed: an interrupted run leaves the previous output, never a torn one.
+area, a review share) while the library scene stays where it is. Textures and the materials
+layer are content-named (`Floor_diffuse.1a2b3c4d.png`) and verified before the root layer is
+replaced, the run's one switch (see `output.py`): an interrupted run leaves the previous output.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pxr import Sdf, Usd, UsdGeom, UsdShade
+from filelock import FileLock
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from .. import __version__
+from ..errors import OutputError, RequestError
 from ..maps import MaterialMaps
-from ..request import MaterialRequest, RequestError
-from ..textures import map_file_name, temp_path, write_maps
+from ..request import MaterialRequest
+from ..textures import (TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file, temp_path,
+                        write_maps)
+from .output import LOCK_NAME, check_output_dir, check_space, collect_garbage, source_files, space_error
 
 TEXTURE_DIR = "textures"
 
@@ -37,6 +44,7 @@ _MAP_WIRING = {
     "specular": ("specularColor", Sdf.ValueTypeNames.Color3f, "rgb", Sdf.ValueTypeNames.Float3, "sRGB"),
 }
 _SHADER_PREFIX = "MatFuse"  # our shaders' names, so filling an existing Material never collides
+MAX_STEM = 48  # texture file stems longer than this are cut and given a hash (file names stay short)
 
 
 @dataclass
@@ -45,6 +53,7 @@ class GeneratedMaterial:
     request: MaterialRequest
     maps: MaterialMaps
     provenance: dict = field(default_factory=dict)
+    seconds: float = 0.0  # time the model took for it
 
 
 @dataclass
@@ -56,30 +65,48 @@ class OutputPaths:
 
 
 def output_paths(source: str | os.PathLike, out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """The root layer, and the materials layer's name before its content hash is added."""
     stem = Path(source).stem
     out_dir = Path(out_dir).resolve()
     return out_dir / f"{stem}.usda", out_dir / f"{stem}.materials.usda"
 
 
+def needed_bytes(resolutions, texture_format: str = "png8") -> int:
+    """An upper bound on what a run with materials of these resolutions writes."""
+    return sum(estimated_bytes(r, texture_format) for r in resolutions) + (1 << 20)
+
+
 def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[GeneratedMaterial],
                  texture_format: str = "png8", extra_layer_data: dict | None = None) -> OutputPaths:
-    """Write textures, the materials layer and the root layer for `stage`'s root layer."""
+    """Write textures, the materials layer and the root layer for `stage`'s root layer: all or nothing.
+
+    Raises OutputError when the folder cannot take the output (refused before anything is written)
+    or when a write fails (a full disk): the previous output is then left exactly as it was."""
     source = Path(stage.GetRootLayer().realPath).resolve()
-    root_path, materials_path = output_paths(source, out_dir)
-    if source in (root_path, materials_path):
-        raise RequestError(f"the output folder {Path(out_dir)} would overwrite the source scene",
-                           file=str(source))
-    materials_layer, textures, materials = author_materials(stage, generated, root_path.parent / TEXTURE_DIR,
-                                                            f"./{TEXTURE_DIR}", texture_format)
-    _export_atomic(materials_layer, materials_path)
-    root = _root_layer([f"./{materials_path.name}", str(source)], stage, extra_layer_data)
-    _export_atomic(root, root_path)  # last: a root layer on disk means everything it uses is complete
+    out = check_output_dir(out_dir, source)
+    root_path, materials_name = output_paths(source, out)
+    needed = needed_bytes([g.maps.resolution[0] for g in generated], texture_format)
+    check_space(out, needed)
+    keep = source_files(source)
+    with FileLock(str(out / LOCK_NAME)):
+        collect_garbage(out, keep)  # what dead runs left
+        try:
+            layer, textures, materials = author_materials(stage, generated, out / TEXTURE_DIR, f"./{TEXTURE_DIR}",
+                                                          texture_format)
+            materials_path = _export_atomic(layer, materials_name, content_named=True)
+            root = _root_layer([f"./{materials_path.name}", str(source)], stage,
+                               {"materialsLayer": materials_path.name, **(extra_layer_data or {})})
+            _export_atomic(root, root_path)  # the switch: from here on the output is this run's
+        except (OSError, TextureError) as err:
+            raise space_error(err, out, needed) or OutputError(f"{out}: {err}") from None
+        collect_garbage(out, keep)  # the previous run's files
     return OutputPaths(root_path, materials_path, textures, materials)
 
 
 def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], texture_dir: Path, texture_prefix: str,
                      texture_format: str = "png8") -> tuple[Sdf.Layer, list[Path], dict[str, str]]:
-    """Textures on disk, and an anonymous layer holding the materials and bindings (`over`s) for `stage`.
+    """Textures on disk (content-named), and an anonymous layer holding the materials and bindings
+    (`over`s) for `stage`; the layer's customLayerData lists the textures it uses.
 
     `texture_prefix` is how the layer's asset paths begin (e.g. "./textures" for a layer saved
     beside the folder)."""
@@ -93,14 +120,17 @@ def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], textu
     for item in generated:
         req = item.request
         material_path = names.material_path(req)
-        stem = names.texture_stem(material_path)
-        files = write_maps(item.maps, texture_dir, stem, texture_format)
+        files = write_maps(item.maps, texture_dir, names.texture_stem(material_path), texture_format,
+                           content_named=True)
         textures.extend(files.values())
-        material = _author_material(authoring, material_path, stem, req.tileable, texture_format, texture_prefix)
+        material = _author_material(authoring, material_path, files, req.tileable, texture_prefix)
         material.GetPrim().SetCustomDataByKey("matfuse", {"version": __version__, **item.provenance})
         if req.target == "geometry":
             _bind(authoring, req.prim_path, material)
         materials[req.prim_path] = str(material_path)
+    prefix = texture_prefix.rstrip("/")
+    materials_layer.customLayerData = {"matfuse": {"version": __version__, "role": "materials",
+                                                   "textures": Vt.StringArray([f"{prefix}/{f.name}" for f in textures])}}
     return materials_layer, textures, materials
 
 
@@ -117,13 +147,20 @@ def _root_layer(sublayers: list[str], source_stage: Usd.Stage, extra: dict | Non
     return layer
 
 
-def is_output_layer(path: str | os.PathLike) -> bool:
-    """Whether a root layer was written by this package (and so may take our thumbnail)."""
-    layer = Sdf.Layer.FindOrOpen(str(path))
-    return bool(layer) and "matfuse" in layer.customLayerData
+def is_output_layer(path: str | os.PathLike, role: str = "root") -> bool:
+    """Whether a layer was written by this package: a root layer (which may take our thumbnail), a
+    materials layer (`role="materials"`), or either (`role="any"`)."""
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
+    except Tf.ErrorException:
+        return False
+    info = dict(layer.customLayerData.get("matfuse", {})) if layer else None
+    if info is None:
+        return False
+    return role == "any" or info.get("role", "root") == role
 
 
-def _author_material(stage: Usd.Stage, path: Sdf.Path, stem: str, tileable: bool, texture_format: str,
+def _author_material(stage: Usd.Stage, path: Sdf.Path, files: dict[str, Path], tileable: bool,
                      texture_prefix: str = f"./{TEXTURE_DIR}") -> UsdShade.Material:
     material = UsdShade.Material.Define(stage, path)
 
@@ -144,7 +181,7 @@ def _author_material(stage: Usd.Stage, path: Sdf.Path, stem: str, tileable: bool
         texture = UsdShade.Shader.Define(stage, path.AppendChild(f"{_SHADER_PREFIX}{map_name.title()}"))
         texture.CreateIdAttr("UsdUVTexture")
         texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(
-            f"{texture_prefix}/{map_file_name(stem, map_name, texture_format)}")
+            f"{texture_prefix}/{files[map_name].name}")
         texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_output)
         texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
         texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
@@ -210,10 +247,13 @@ class _MaterialNames:
         return bool(prim) and not prim.GetCustomDataByKey("matfuse")
 
     def texture_stem(self, material_path: Sdf.Path) -> str:
+        """Unique per output, also on case-insensitive filesystems; long or colliding names are cut
+        and given a hash of the material's path."""
         stem = _identifier(material_path.name)
-        if stem in self.used_stems:
-            stem = _identifier(str(material_path).strip("/").replace("/", "_"))
-        self.used_stems.add(stem)
+        if stem.lower() in self.used_stems or len(stem) > MAX_STEM:
+            digest = hashlib.sha256(str(material_path).encode()).hexdigest()[:8]
+            stem = f"{stem[:MAX_STEM - 9]}_{digest}"
+        self.used_stems.add(stem.lower())
         return stem
 
 
@@ -222,12 +262,31 @@ def _identifier(text: str) -> str:
     return text if not text[0].isdigit() else f"_{text}"
 
 
-def _export_atomic(layer: Sdf.Layer, path: Path) -> None:
+def _export_atomic(layer: Sdf.Layer, path: Path, content_named: bool = False) -> Path:
+    """Export under a temporary name, flush, read back, rename; with `content_named` the name gets
+    the content's hash (`scene.materials.1a2b3c4d.usda`). Returns the final path."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    fault_point(path)
     tmp = temp_path(path)
     try:
-        if not layer.Export(str(tmp)):
-            raise OSError(f"{path}: cannot write layer")
-        os.replace(tmp, path)
+        try:
+            exported = layer.Export(str(tmp))
+        except Tf.ErrorException as err:  # USD reports a full disk as a multi-line error
+            full = "No space left" in str(err)
+            raise OSError(errno.ENOSPC if full else errno.EIO, "no space left" if full else "cannot write layer",
+                          str(path)) from None
+        if not exported:
+            raise OSError(errno.EIO, "cannot write layer", str(path))
+        sync_file(tmp)
+        try:
+            readable = bool(Sdf.Layer.OpenAsAnonymous(str(tmp)))
+        except Tf.ErrorException:
+            readable = False
+        if not readable:
+            raise OSError(errno.EIO, "the written layer does not read back", str(path))
+        final = path.with_name(f"{path.stem}.{file_digest(tmp)[:8]}{path.suffix}") if content_named else path
+        os.replace(tmp, final)
+        sync_dir(final.parent)
     finally:
         tmp.unlink(missing_ok=True)
+    return final

@@ -26,7 +26,7 @@ class ExtractMatFuseMaterials(pyblish.api.ContextPlugin):
         options = ProcessOptions(**{**context.data.get("matfuseOptions", {}), "thumbnail": False})
         result = process(stage, layer, options)
         if result.errors:
-            raise RuntimeError("MatFuse generation failed:\n" + "\n".join(result.errors))
+            raise RuntimeError("MatFuse generation failed:\n" + "\n".join(map(str, result.errors)))
         layer.Save()
         context.data["matfuseLayer"] = str(path)
         context.data["matfuseResult"] = result

@@ -1,0 +1,125 @@
+"""The rules of an output folder: what may be written there, how much room a run needs, what a
+finished run may clean up.
+
+A run writes every texture and the materials layer under names no committed layer uses (their
+content's hash), verifies each, and only then replaces the root layer: the one rename that switches
+the output from the previous run to this one. Until then, a kill, a full disk or a bad write leaves
+the previous output exactly as it was; afterwards, files that no root layer in the folder refers to
+any longer are removed (the previous run's, or a killed run's).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import re
+import shutil
+import uuid
+from pathlib import Path
+
+from pxr import Sdf, UsdUtils
+
+from ..errors import OutputError, printable
+from ..textures import TextureError, is_stale_temp
+
+LOCK_NAME = ".matfuse.lock"
+# Files a run writes; only these are ever removed, and only when no root layer refers to them.
+_OWNED = re.compile(r"^.+\.[0-9a-f]{8}\.(png|exr|usda)$")
+# Never an output folder: the filesystem's own roots, and anything inside the system's folders.
+_SYSTEM_ROOTS = {"/", "/tmp", "/home", "/root", "/var", "/opt", "/mnt", "/media", "/srv", "/Users", "/Volumes"}
+_SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc", "/run", "/sbin", "/sys",
+                 "/usr", "/System", "/Library")
+_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
+def source_files(source_root: str | os.PathLike) -> set[Path]:
+    """Every file the source scene uses or may use: its layers (sublayers, references, payloads,
+    variants not selected too) and the assets its layers name."""
+    layers, assets, _ = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(source_root)))
+    files = {Path(layer.realPath).resolve() for layer in layers if layer.realPath}
+    files |= {Path(a).resolve() for a in assets if a}
+    files.add(Path(source_root).resolve())
+    return files
+
+
+def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike | None = None) -> Path:
+    """The resolved output folder, created; raises OutputError (before any work) when it is a
+    system folder, not a folder, not writable, or holds the source scene's own root layer name."""
+    out = Path(out_dir).expanduser().resolve()
+    text = out.as_posix()
+    home = Path.home().resolve().as_posix()
+    if text in _SYSTEM_ROOTS or text == home or any(text == t or text.startswith(t + "/") for t in _SYSTEM_TREES):
+        raise OutputError(f"{printable(out)}: refusing to write into a system folder; give a folder of its own",
+                          refused=True)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{printable(out)}: exists and is not a folder", refused=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".matfuse-probe-{uuid.uuid4().hex}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise OutputError(f"{printable(out)}: cannot write there ({err.strerror})", refused=True) from None
+    if source_root is not None:  # the run's other files are content-named and never replace a file
+        source = Path(source_root).resolve()
+        used = source_files(source)
+        for name in (f"{source.stem}.usda", "thumbnail.png"):
+            if out / name in used:
+                raise OutputError(f"{printable(out / name)}: the output would overwrite a file the source scene "
+                                  "uses; give another --out", refused=True)
+    return out
+
+
+def check_space(out_dir: str | os.PathLike, needed: int) -> None:
+    """Refuse up front when the folder's filesystem clearly lacks the room (less than half of the
+    upper bound `needed`: PNGs compress, so the bound is generous)."""
+    free = shutil.disk_usage(out_dir).free
+    if free < needed // 2:
+        raise OutputError(f"{printable(out_dir)}: no space left (needed ~{_mb(needed)} MB, "
+                          f"{_mb(free)} MB free)", refused=True)
+
+
+def space_error(err: BaseException, out_dir: str | os.PathLike, needed: int) -> OutputError | None:
+    """The one-line error for a write that failed for lack of space, else None."""
+    if isinstance(err, OSError) and err.errno in _SPACE_ERRNOS:
+        return OutputError(f"{printable(out_dir)}: no space left (needed ~{_mb(needed)} MB); the previous "
+                           "output is unchanged")
+    if isinstance(err, TextureError) and shutil.disk_usage(out_dir).free < max(needed // 8, 1 << 16):
+        return OutputError(f"{printable(out_dir)}: no space left (needed ~{_mb(needed)} MB; {err}); the "
+                           "previous output is unchanged")
+    return None
+
+
+def _mb(n: int) -> str:
+    return f"{n / 2**20:.1f}"
+
+
+def collect_garbage(out_dir: Path, keep: set[Path]) -> list[Path]:
+    """Remove run files (content-named textures and materials layers) that no root layer of the
+    folder refers to, and temporaries of writers that are gone. `keep`: never removed (the source)."""
+    referenced = set(keep)
+    for root in out_dir.glob("*.usda"):
+        referenced |= _referenced_files(root)
+    removed = []
+    for path in [*out_dir.iterdir(), *(out_dir / "textures").glob("*")] if (out_dir / "textures").is_dir() \
+            else list(out_dir.iterdir()):
+        if not path.is_file() or path.resolve() in referenced:
+            continue
+        if _OWNED.match(path.name) or is_stale_temp(path):
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+def _referenced_files(root: Path) -> set[Path]:
+    """The files an output root layer's run wrote, from the manifests in its customLayerData."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(root), metadataOnly=True)
+    info = dict(layer.customLayerData.get("matfuse", {})) if layer else {}
+    if not info.get("materialsLayer"):
+        return set()
+    materials = (root.parent / info["materialsLayer"]).resolve()
+    files = {materials}
+    mlayer = Sdf.Layer.OpenAsAnonymous(str(materials), metadataOnly=True) if materials.is_file() else None
+    textures = dict(mlayer.customLayerData.get("matfuse", {})).get("textures", []) if mlayer else []
+    files |= {(materials.parent / t).resolve() for t in textures}
+    return files
