@@ -3,6 +3,7 @@
 import hashlib
 import json
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -117,7 +118,7 @@ def test_usage_errors_exit_2(tmp_path):
 
 
 def test_shards_cover_every_scene_once(library):
-    scenes = [rel for _, rel in discover([str(library)])]
+    scenes = [scene.relative for scene in discover([str(library)])]
     for n in (2, 3):
         shares = [[rel for rel in scenes if in_shard(rel, (i, n))] for i in range(n)]
         assert sorted(sum(shares, [])) == sorted(scenes)
@@ -182,7 +183,8 @@ def test_usdz_delivery(tmp_path, tiny_model):
     assert run.returncode == 0, run.stderr[-2000:]
     package = tmp_path / "out" / "scene" / "scene.usdz"
     names = Sdf.ZipFile.Open(str(package)).GetFileNames()
-    assert any(n.endswith("Floor_diffuse.png") for n in names) and any(n.endswith(".materials.usda") for n in names)
+    assert any(re.search(r"Floor_diffuse\.[0-9a-f]{8}\.png$", n) for n in names)
+    assert any(re.search(r"\.materials\.[0-9a-f]{8}\.usda$", n) for n in names)
     stage = Usd.Stage.Open(str(package))
     material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Floor")).ComputeBoundMaterial()
     assert material.GetPath() == "/World/Looks/Floor"

@@ -47,4 +47,4 @@ def test_a_bad_request_does_not_stop_the_others(example_scene, tmp_path, tiny_mo
 
 def test_missing_model_is_a_clear_error(example_scene, tmp_path):
     out = generate(example_scene, "--out", tmp_path / "out", "--model", tmp_path / "nope", "--no-thumbnail")
-    assert out.returncode == 1 and "not a model folder" in out.stderr and "Traceback" not in out.stderr
+    assert out.returncode == 2 and "not a model folder" in out.stderr and "Traceback" not in out.stderr  # before any work

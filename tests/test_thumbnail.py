@@ -181,7 +181,8 @@ def test_unreadable_texture_renders_its_fallback(tmp_path):
     scene = tmp_path / "broken.usda"
     out = import_maps(open_scene(EXAMPLES / "scene.usda"), EXAMPLES / "materials" / "bricks", "/World/Floor",
                       tmp_path / "out")
-    (out.root_layer.parent / "textures" / "Floor_diffuse.png").write_bytes(b"broken")
+    (diffuse,) = (out.root_layer.parent / "textures").glob("Floor_diffuse.*.png")
+    diffuse.write_bytes(b"broken")
     frame = render_stage(Usd.Stage.Open(str(out.root_layer)), 64)
-    assert any("Floor_diffuse.png" in w for w in frame.warnings)
+    assert any(diffuse.name in w for w in frame.warnings)
     assert not scene.exists()

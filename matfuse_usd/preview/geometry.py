@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdShade
 
-from .shading import Surface, TextureCache, surface_for
+from .shading import Surface, TextureCache
 
 
 @dataclass
@@ -113,10 +113,10 @@ def _mesh_draws(mesh: UsdGeom.Mesh, poses, cache: TextureCache, time, warnings) 
         mask = np.isin(tri_face, faces) & ~covered
         covered |= mask
         material = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
-        groups.append((surface_for(material, cache, constant_colour), mask))
+        groups.append((cache.surface(material, constant_colour), mask))
     if not covered.all():
         material = binding.ComputeBoundMaterial()[0]
-        groups.append((surface_for(material, cache, constant_colour), ~covered))
+        groups.append((cache.surface(material, constant_colour), ~covered))
 
     draws = []
     for surface, mask in groups:
@@ -195,3 +195,68 @@ def _normals(mesh, points, indices, counts, face_of_corner, tris, time):
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=1, keepdims=True)
     return (v / np.where(n > 1e-12, n, 1.0)).astype(np.float32)
+
+
+MAX_TRIANGLES = 4_000_000  # drawn per thumbnail; beyond it the smallest meshes are left out
+
+
+def merge_static(meshes: list[DrawMesh], max_triangles: int = MAX_TRIANGLES) -> tuple[list[DrawMesh], list[str]]:
+    """Fewer, larger draws: every single-pose mesh is moved to world space and merged with the others
+    of the same Surface (one GPU buffer and one set of textures per material, not per mesh);
+    instanced meshes stay instanced. When the scene holds more than `max_triangles` (instances
+    counted), the smallest meshes are left out and a warning says how many."""
+    warnings = []
+    total = sum(len(m.triangles) * len(m.poses) for m in meshes)
+    if total > max_triangles:
+        by_size = sorted(meshes, key=_world_size, reverse=True)
+        kept, drawn = [], 0
+        for mesh in by_size:
+            cost = len(mesh.triangles) * len(mesh.poses)
+            if drawn + cost <= max_triangles:
+                kept.append(mesh)
+                drawn += cost
+        warnings.append(f"{total:,} triangles exceed the thumbnail's {max_triangles:,}: the "
+                        f"{len(meshes) - len(kept):,} smallest of {len(meshes):,} meshes are not drawn")
+        meshes = kept
+    groups: dict[tuple, list[DrawMesh]] = {}
+    out = []
+    for mesh in meshes:
+        if len(mesh.poses) != 1:
+            out.append(mesh)
+            continue
+        key = (id(mesh.surface), mesh.uvs is None, mesh.colors is None)
+        groups.setdefault(key, []).append(mesh)
+    for group in groups.values():
+        out.append(group[0] if len(group) == 1 else _merged(group))
+    return out, warnings
+
+
+def _merged(group: list[DrawMesh]) -> DrawMesh:
+    positions, normals, uvs, colors, triangles = [], [], [], [], []
+    offset = 0
+    for mesh in group:
+        used = np.unique(mesh.triangles)
+        remap = np.full(len(mesh.positions), -1, np.int64)
+        remap[used] = np.arange(len(used)) + offset
+        pose = mesh.poses[0]
+        positions.append(mesh.positions[used] @ pose[:3, :3].T.astype(np.float32) + pose[:3, 3].astype(np.float32))
+        normal_matrix = np.linalg.inv(pose[:3, :3]).T.astype(np.float32)  # normals: inverse transpose
+        normals.append(_unit(mesh.normals[used] @ normal_matrix.T))
+        if mesh.uvs is not None:
+            uvs.append(mesh.uvs[used])
+        if mesh.colors is not None:
+            colors.append(mesh.colors[used])
+        triangles.append(remap[mesh.triangles])
+        offset += len(used)
+    first = group[0]
+    return DrawMesh(np.concatenate(positions), np.concatenate(normals), np.concatenate(uvs) if uvs else None,
+                    np.concatenate(colors) if colors else None, np.concatenate(triangles), first.surface,
+                    [np.eye(4)], f"{first.path} (+{len(group) - 1} merged)")
+
+
+def _world_size(mesh: DrawMesh) -> float:
+    p = mesh.positions[np.unique(mesh.triangles)]
+    if not len(p):
+        return 0.0
+    scale = max(float(np.abs(np.linalg.det(pose[:3, :3]))) ** (1 / 3) for pose in mesh.poses)
+    return float(np.linalg.norm(p.max(0) - p.min(0))) * scale

@@ -44,8 +44,19 @@ class Surface:
 
 
 class TextureCache:
+    """Texture files read once, and one Surface per (material, fallback colour): meshes that share
+    a material share its Surface, so the renderer can merge them."""
+
     def __init__(self):
         self.images: dict[str, np.ndarray | None] = {}
+        self.surfaces: dict[tuple, Surface] = {}
+
+    def surface(self, material: UsdShade.Material | None, fallback_colour=None) -> Surface:
+        key = (str(material.GetPath()) if material else "",
+               None if fallback_colour is None else tuple(np.asarray(fallback_colour, float).round(6)))
+        if key not in self.surfaces:
+            self.surfaces[key] = surface_for(material, self, fallback_colour)
+        return self.surfaces[key]
 
     def read(self, path: str) -> np.ndarray | None:
         if path not in self.images:

@@ -17,7 +17,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdMedia  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
 from ..textures import sync_file, temp_path, write_image  # noqa: E402
-from .geometry import DrawMesh, _matrix, stage_meshes, z_up_to_y_up  # noqa: E402
+from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up  # noqa: E402
 from .shading import Surface, Texture  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -52,6 +52,8 @@ def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, m
     if not 16 <= size <= max_size:
         raise ThumbnailError(f"--size {size} is outside 16..{max_size}")
     meshes, warnings = stage_meshes(stage)
+    meshes, merge_warnings = merge_static(meshes)
+    warnings += merge_warnings
     for w in warnings:
         log.warning("%s", w)
     if not meshes:

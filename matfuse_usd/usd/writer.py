@@ -154,10 +154,9 @@ def is_output_layer(path: str | os.PathLike, role: str = "root") -> bool:
         layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
     except Tf.ErrorException:
         return False
-    info = dict(layer.customLayerData.get("matfuse", {})) if layer else None
-    if info is None:
+    if not layer or "matfuse" not in layer.customLayerData:
         return False
-    return role == "any" or info.get("role", "root") == role
+    return role == "any" or dict(layer.customLayerData["matfuse"]).get("role", "root") == role
 
 
 def _author_material(stage: Usd.Stage, path: Sdf.Path, files: dict[str, Path], tileable: bool,
