@@ -15,6 +15,7 @@ import torch
 from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, convert_ldm_vae_checkpoint
 from safetensors.torch import load_file, save_file
 
+from ..errors import MatfuseError
 from .config import MAPS, MatFuseConfig
 from .matfuse import MatFuseModel, build_unet
 
@@ -24,8 +25,15 @@ _FROZEN_PREFIXES = ("cond_stage_model.image_embed.", "cond_stage_model.text_embe
 _TRAINING_ONLY_PREFIXES = ("loss.", "model_ema.")
 
 
-class CheckpointError(ValueError):
-    pass
+class CheckpointError(MatfuseError, ValueError):
+    """A model folder, checkpoint or config that cannot be read; the message names the file."""
+
+
+def _read_safetensors(path: Path) -> dict:
+    try:
+        return load_file(str(path))
+    except Exception as err:  # safetensors' own errors do not name the file
+        raise CheckpointError(f"{path}: not a readable safetensors file ({' '.join(str(err).split())})") from None
 
 
 # --- model folders --------------------------------------------------------------------------
@@ -62,7 +70,7 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
     except (ValueError, KeyError, TypeError) as err:
         raise CheckpointError(f"{folder / CONFIG_NAME}: {err}") from None
     model = MatFuseModel(config, clip_dir=clip_dir)
-    load_state(model, load_file(str(folder / WEIGHTS_NAME)), source=str(folder / WEIGHTS_NAME))
+    load_state(model, _read_safetensors(folder / WEIGHTS_NAME), source=str(folder / WEIGHTS_NAME))
     return model.eval()
 
 
@@ -87,6 +95,11 @@ def check_keys(own: dict, state: dict, source: str) -> None:
         if shapes:
             parts.append(f"{len(shapes)} shape mismatches ({_few(shapes)}): the config does not match the weights")
         raise CheckpointError(f"{source}: " + "; ".join(parts))
+
+
+def _first_line(err: Exception) -> str:
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else "(no message)"
 
 
 def _few(items: list[str], n: int = 5) -> str:
@@ -144,14 +157,18 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     if path.suffix == ".safetensors":
-        return load_file(str(path))
+        return _read_safetensors(path)
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"{path}: empty file, not a checkpoint")
     try:
         data = torch.load(str(path), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:  # other objects beside the tensors (Lightning callbacks, hparams)
         try:
             data = torch.load(str(path), map_location="cpu", weights_only=False, pickle_module=_InertPickleModule)
         except Exception as err:
-            raise CheckpointError(f"{path}: cannot read checkpoint safely: {str(err).splitlines()[0]}") from None
+            raise CheckpointError(f"{path}: cannot read checkpoint safely: {_first_line(err)}") from None
+    except Exception as err:  # a truncated file, a text file, another format
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__}: {_first_line(err)})") from None
     state = data.get("state_dict", data) if isinstance(data, dict) else None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: no state_dict in the checkpoint")
@@ -248,16 +265,19 @@ def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
     from .config import from_official, official
     if path is None:
         return official()
-    text = Path(path).read_text()
-    if Path(path).suffix in (".yaml", ".yml"):
-        import yaml
-        data = yaml.safe_load(text)
-    else:
-        import json
-        data = json.loads(text)
+    try:
+        text = Path(path).read_text()
+        if Path(path).suffix in (".yaml", ".yml"):
+            import yaml
+            data = yaml.safe_load(text)
+        else:
+            import json
+            data = json.loads(text)
+    except Exception as err:  # missing, unreadable, not YAML / JSON
+        raise CheckpointError(f"{path}: cannot read the config ({type(err).__name__}: {_first_line(err)})") from None
     try:
         return from_official(data)
-    except (KeyError, TypeError) as err:
+    except (KeyError, TypeError, AttributeError) as err:
         raise CheckpointError(f"{path}: not an official MatFuse config (missing {err})") from None
 
 

@@ -78,6 +78,9 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
                                "request on the instance's root prim or make that prim non-instanceable")
 
     edit_maps = tuple(str(m) for m in reader.get("edit:maps", ()))
+    unknown = [m for m in edit_maps if m not in MAP_NAMES]
+    if unknown:
+        raise reader.error("edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")
     edit_source, source_maps = "", {}
     if edit_maps:
         edit_source, source_maps = reader.edit_source(target)
@@ -214,7 +217,7 @@ class _AttributeReader:
         targets = rel.GetForwardedTargets() if rel else []
         if not targets:
             if target != "material":
-                raise self.error("edit:source", "matfuse:edit:maps is set but no source Material is given")
+                raise self.error("edit:maps", "is set but no matfuse:edit:source Material is given")
             material = UsdShade.Material(self.prim)
         else:
             source = self.prim.GetStage().GetPrimAtPath(targets[0])

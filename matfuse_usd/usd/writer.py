@@ -97,8 +97,11 @@ def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[G
             root = _root_layer([f"./{materials_path.name}", str(source)], stage,
                                {"materialsLayer": materials_path.name, **(extra_layer_data or {})})
             _export_atomic(root, root_path)  # the switch: from here on the output is this run's
-        except (OSError, TextureError) as err:
-            raise space_error(err, out, needed) or OutputError(f"{out}: {err}") from None
+        except Exception as err:
+            collect_garbage(out, keep)  # this run's files: the previous output is left as it was
+            if isinstance(err, (OSError, TextureError)):
+                raise space_error(err, out, needed) or OutputError(f"{out}: {err}") from None
+            raise
         collect_garbage(out, keep)  # the previous run's files
     return OutputPaths(root_path, materials_path, textures, materials)
 
