@@ -146,7 +146,7 @@ def cache_key(request, model: str) -> str:
 def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
     from .errors import MatfuseError
     from .generate import Overrides, provenance, run_requests
-    from .textures import read_maps, write_maps
+    from .textures import is_stale_temp, read_maps, temp_path, write_maps
     from .usd.requests import read_requests
     from .usd.scene import open_scene
     from .usd.writer import GeneratedMaterial, write_output
@@ -189,8 +189,10 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
                 if errors:  # one failed request; the others go on
                     report.errors += [str(e) for e in errors]
                     continue
-                tmp = entry.with_name(f".{key}.{os.getpid()}.tmp")
-                shutil.rmtree(tmp, ignore_errors=True)
+                for stale in entry.parent.glob(f".{key}.*.tmp"):  # a killed writer's half entry
+                    if is_stale_temp(stale):
+                        shutil.rmtree(stale, ignore_errors=True)
+                tmp = temp_path(entry)
                 write_maps(made[0].maps, tmp, "map")
                 shutil.rmtree(entry, ignore_errors=True)
                 os.replace(tmp, entry)

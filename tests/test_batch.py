@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+import os
 import random
 import re
 import shutil
@@ -125,20 +126,18 @@ def test_shards_cover_every_scene_once(library):
 
 
 def test_killed_batches_end_identical_to_an_uninterrupted_run(tmp_path, tiny_model):
+    """Killed (SIGKILL) at chosen file writes: into the cache, the textures, the layers, the thumbnail."""
     lib = copies_of_example(tmp_path / "lib", 3, first_seed=20)
     args = ["--model", tiny_model, "--steps", "2"]
     reference = tmp_path / "reference"
     assert batch(lib, "--out", reference, *args).returncode == 0
-    rng = random.Random(0)
-    for trial in range(3):
-        out = tmp_path / f"killed{trial}"
-        proc = subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out), *map(str, args)],
-                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(2.0, 8.0))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+    for phase in (1, 4, 23, 30, 47):
+        out = tmp_path / f"killed{phase}"
+        killed = batch(lib, "--out", out, *args, env={**os.environ, "MATFUSE_FAULT_AT": f"{phase}:kill"})
+        assert killed.returncode == -signal.SIGKILL  # the kill happened
         assert batch(lib, "--out", out, *args).returncode == 0
         assert_same_outputs(out, reference)
+        assert not [p for p in out.rglob("*.tmp*")]  # the dead run's temporaries are gone
 
 
 def test_run_killed_before_its_thumbnail_or_usdz_is_not_up_to_date(tmp_path, tiny_model):
