@@ -38,6 +38,7 @@ class SceneReport:
     generated: int = 0
     cached: int = 0
     errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # composition problems, unknown attributes
     seconds: float = 0.0
     outputs: list[str] = field(default_factory=list)
 
@@ -148,7 +149,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     from .generate import Overrides, provenance, run_requests
     from .textures import is_stale_temp, read_maps, temp_path, write_maps
     from .usd.requests import read_requests
-    from .usd.scene import open_scene
+    from .usd.scene import composition_warnings, open_scene
     from .usd.writer import GeneratedMaterial, write_output
 
     start = time.perf_counter()
@@ -161,6 +162,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     source = stage.GetRootLayer().realPath
     scan = read_requests(stage)
     report.errors = [str(e) for e in scan.errors]
+    report.warnings = [*composition_warnings(stage), *map(str, scan.warnings)]
     report.requests = len(scan.requests) + len(scan.errors)
     if not scan.requests:
         if scan.errors:

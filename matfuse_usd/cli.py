@@ -246,8 +246,15 @@ def _add_train_parser(commands) -> None:
     p.set_defaults(run=_cmd_train)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line (the full usage is one --help away), exit 2."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="matfuse-usd", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="matfuse-usd", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

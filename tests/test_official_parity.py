@@ -20,7 +20,7 @@ from matfuse_usd.model.sampling import Conditioning, Inpainting, ddim_sample
 from .conftest import FIXTURES
 
 SET = Path(os.environ.get("MATFUSE_OFFICIAL_FIXTURES", FIXTURES / "official"))
-FORWARD_TOL = 1e-5  # max abs difference, single forward passes
+FORWARD_TOL = 1e-5  # single forward passes: max abs difference over max(1, max |reference|)
 RUN_TOL = 1e-4  # relative to the tensor's largest magnitude, whole sampling runs
 
 
@@ -35,7 +35,9 @@ def official():
 
 
 def max_abs(a, b):
-    return (a - b).abs().max().item()
+    """The difference in units of the reference's scale (float32 rounding grows with the values:
+    a decode whose output reaches 3.8 differs by 1.2e-5 between CPU kernels of other widths)."""
+    return ((a - b).abs().max() / max(1.0, b.abs().max().item())).item()
 
 
 def rel(a, b):

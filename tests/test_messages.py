@@ -1,0 +1,120 @@
+"""Every failure a user meets is one line naming what is wrong, with the right exit status."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+from matfuse_usd.preview.geometry import merge_static, stage_meshes
+from matfuse_usd.preview.thumbnail import render_stage
+
+from .conftest import EXAMPLES, REPO
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+
+
+def one_line(run, status, *words):
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == status and len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--steps", "0"], ["--steps", "1..1000"]),
+    (["--device", "bogus"], ["--device", "'bogus' is not a device"]),
+    (["--seed", str(2**70)], ["--seed", "0..4294967295"]),
+    (["--max-resolution", "0"], ["--max-resolution"]),
+    (["--guidance", "nan"], ["--guidance", "finite"]),
+    (["--model", "tiny"], ["--model", "not a model folder"]),
+])
+def test_bad_generate_values_are_usage_errors(tmp_path, args, words):
+    one_line(cli("generate", EXAMPLES / "scene.usda", "--out", tmp_path / "o", *args), 2, *words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_other_usage_errors(tmp_path):
+    one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "0"), 2, "--jobs")
+    one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "-3"), 2, "--jobs")
+    one_line(cli("train", "vq", "--out", tmp_path / "t", "--train-seeds", "abc"), 2, "--train-seeds", "START:STOP")
+
+
+def test_checkpoint_and_config_errors_name_the_file(tmp_path):
+    (tmp_path / "zero.ckpt").write_bytes(b"")
+    (tmp_path / "text.ckpt").write_text("hello\n")
+    (tmp_path / "bad.json").write_text("{bad")
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "weights.safetensors").write_bytes(b"junk")
+    one_line(cli("convert-checkpoint", tmp_path / "zero.ckpt", "--out", tmp_path / "o"), 1, "zero.ckpt", "empty file")
+    one_line(cli("convert-checkpoint", tmp_path / "text.ckpt", "--out", tmp_path / "o"), 1, "text.ckpt",
+             "not a readable checkpoint")
+    one_line(cli("convert-checkpoint", tmp_path / "text.ckpt", "--config", tmp_path / "bad.json", "--out",
+                 tmp_path / "o"), 1, "bad.json", "cannot read the config")
+    one_line(cli("convert-checkpoint", tmp_path / "m" / "weights.safetensors", "--out", tmp_path / "o"), 1,
+             "weights.safetensors", "not a readable safetensors file")
+
+
+def test_scene_errors_keep_their_location_and_composition_warnings_are_one_line_per_file(tmp_path):
+    (tmp_path / "syntax.usda").write_text('#usda 1.0\ndef Xform "World"\n{\n    float x = \n}\n')
+    one_line(cli("requests", tmp_path / "syntax.usda"), 1, f"{tmp_path / 'syntax.usda'}:4:5:")
+    one_line(cli("preview", tmp_path / "syntax.usda", "--out", tmp_path / "p.png"), 1, "syntax.usda:4:5:")
+    (tmp_path / "broken.usda").write_text('#usda 1.0\n(\n    subLayers = [@./missing.usda@, @./cycle.usda@]\n)\n'
+                                          'def Xform "World" ( references = @./nope.usda@ ) {}\n')
+    (tmp_path / "cycle.usda").write_text('#usda 1.0\n(\n    subLayers = [@./broken.usda@]\n)\n')
+    run = cli("requests", tmp_path / "broken.usda")
+    warnings = [l for l in run.stderr.splitlines() if l.startswith("WARN ")]
+    assert run.returncode == 0 and len(warnings) == len(run.stderr.strip().splitlines()) == 2, run.stderr
+    assert any("missing.usda" in w and "nope.usda" in w for w in warnings)  # one line for broken.usda
+
+
+def test_a_scene_without_meshes_is_written_and_its_thumbnail_skipped(tmp_path, tiny_model):
+    scene = tmp_path / "cubes.usda"
+    scene.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\ndef Xform "World" {\n'
+                     '    def Cube "Box" {\n        string matfuse:prompt = "granite"\n    }\n}\n')
+    run = cli("generate", scene, "--out", tmp_path / "o", "--model", tiny_model, "--steps", "1", "--quiet",
+              "--thumbnail-size", "32")
+    assert run.returncode == 0 and "WARN thumbnail skipped" in run.stderr, run.stderr
+    assert (tmp_path / "o" / "cubes.usda").is_file()
+
+
+# --- thumbnails of big scenes ------------------------------------------------------------------
+def cube_grid(path, count):
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    material = UsdShade.Material.Define(stage, "/World/Looks/Red")
+    surface = UsdShade.Shader.Define(stage, "/World/Looks/Red/Surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set((0.8, 0.1, 0.1))
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    for i in range(count):
+        cube = UsdGeom.Mesh.Define(stage, f"/World/C{i}")
+        size = 0.2 + 0.6 * (i == 0)  # one big cube among small ones
+        corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float32) * size
+        cube.CreatePointsAttr(corners + np.array([i % 20, 0, i // 20], np.float32))
+        cube.CreateFaceVertexCountsAttr([4] * 6)
+        cube.CreateFaceVertexIndicesAttr([0, 1, 3, 2, 4, 6, 7, 5, 0, 4, 5, 1, 2, 3, 7, 6, 0, 2, 6, 4, 1, 5, 7, 3])
+        UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).Bind(material)
+    stage.GetRootLayer().Save()
+    return Usd.Stage.Open(str(path))
+
+
+def test_meshes_sharing_a_material_are_drawn_as_one_and_the_triangle_cap_keeps_the_largest(tmp_path):
+    stage = cube_grid(tmp_path / "grid.usda", 200)
+    meshes, _ = stage_meshes(stage)
+    merged, warnings = merge_static(meshes)
+    assert len(meshes) == 200 and len(merged) == 1 and len(merged[0].triangles) == 200 * 12 and not warnings
+    lo, hi = merged[0].positions.min(0), merged[0].positions.max(0)
+    np.testing.assert_allclose(lo, [0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(hi, [19.2, 0.8, 9.2], atol=1e-5)  # world space: every cube in its place
+    capped, warnings = merge_static(meshes, max_triangles=12 * 50)
+    assert len(capped[0].triangles) == 12 * 50 and "150 smallest of 200 meshes are not drawn" in warnings[0]
+    assert capped[0].path.startswith("/World/C0")  # the big cube is kept
+    frame = render_stage(stage, 64)
+    red = (frame.image[..., 0] > frame.image[..., 1] + 0.1).mean()
+    assert red > 0.01  # the cubes are drawn
