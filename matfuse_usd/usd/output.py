@@ -23,8 +23,10 @@ from ..errors import OutputError, printable
 from ..textures import TextureError, is_stale_temp
 
 LOCK_NAME = ".matfuse.lock"
+TEXTURE_DIR = "textures"
 # Files a run writes; only these are ever removed, and only when no root layer refers to them.
-_OWNED = re.compile(r"^.+\.[0-9a-f]{8}\.(png|exr|usda)$")
+_OWNED_TEXTURE = re.compile(r"^.+_(diffuse|normal|roughness|specular)\.[0-9a-f]{8}\.(png|exr)$")  # in textures/
+_OWNED_LAYER = re.compile(r"^.+\.materials\.[0-9a-f]{8}\.usda$")  # and marked as ours inside
 # Never an output folder: the filesystem's own roots, and anything inside the system's folders.
 _SYSTEM_ROOTS = {"/", "/tmp", "/home", "/root", "/var", "/opt", "/mnt", "/media", "/srv", "/Users", "/Volumes"}
 _SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc", "/run", "/sbin", "/sys",
@@ -100,15 +102,28 @@ def collect_garbage(out_dir: Path, keep: set[Path]) -> list[Path]:
     referenced = set(keep)
     for root in out_dir.glob("*.usda"):
         referenced |= _referenced_files(root)
+    textures = out_dir / TEXTURE_DIR
+    candidates = [(p, _is_our_layer) for p in out_dir.iterdir()]
+    if textures.is_dir():
+        candidates += [(p, lambda p: bool(_OWNED_TEXTURE.match(p.name))) for p in textures.iterdir()]
     removed = []
-    for path in [*out_dir.iterdir(), *(out_dir / "textures").glob("*")] if (out_dir / "textures").is_dir() \
-            else list(out_dir.iterdir()):
+    for path, owned in candidates:
         if not path.is_file() or path.resolve() in referenced:
             continue
-        if _OWNED.match(path.name) or is_stale_temp(path):
+        if is_stale_temp(path) or owned(path):
             path.unlink(missing_ok=True)
             removed.append(path)
     return removed
+
+
+def _is_our_layer(path: Path) -> bool:
+    if not _OWNED_LAYER.match(path.name):
+        return False
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
+    except Exception:  # noqa: BLE001  (unreadable: not known to be ours, so kept)
+        return False
+    return bool(layer) and dict(layer.customLayerData.get("matfuse", {})).get("role") == "materials"
 
 
 def _referenced_files(root: Path) -> set[Path]:

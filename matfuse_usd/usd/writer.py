@@ -32,9 +32,9 @@ from ..maps import MaterialMaps
 from ..request import MaterialRequest
 from ..textures import (TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file, temp_path,
                         write_maps)
-from .output import LOCK_NAME, check_output_dir, check_space, collect_garbage, source_files, space_error
+from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files,
+                     space_error)
 
-TEXTURE_DIR = "textures"
 
 # map name: (UsdPreviewSurface input, its type, UsdUVTexture output, its type, sourceColorSpace)
 _MAP_WIRING = {
