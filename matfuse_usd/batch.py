@@ -55,6 +55,7 @@ class BatchOptions:
     model: str | None = None
     steps: int | None = None
     guidance: float | None = None
+    sampler: str | None = None
     device: str = "auto"
     force: bool = False
     thumbnail: bool = True
@@ -140,7 +141,8 @@ def weights_hash(model: str) -> str:
 
 def cache_key(request, model: str) -> str:
     blob = json.dumps({"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
-                       "guidance": request.guidance_scale, "version": __version__}, sort_keys=True)
+                       "sampler": request.sampler, "guidance": request.guidance_scale, "version": __version__},
+                      sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -168,7 +170,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         if scan.errors:
             return _done(report, "ERR", f"{len(scan.errors)} invalid request(s): {report.errors[0]}", start)
         return _done(report, "SKIP", "no requests", start)
-    overrides = Overrides(options.model, options.steps, options.guidance)
+    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
     requests = [overrides.apply(r) for r in scan.requests]
     try:
         keys = [cache_key(r, r.model) for r in requests]

@@ -9,7 +9,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from .request import MAX_GUIDANCE, MAX_SEED, MAX_STEPS
+from .request import MAX_GUIDANCE, MAX_SEED, MAX_STEPS, SAMPLERS
 from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -48,7 +48,8 @@ def _cmd_import_maps(args) -> int:
 def _cmd_generate(args) -> int:
     from .generate import Overrides, generate_scene
 
-    result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed),
+    result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed,
+                                                            args.sampler),
                             device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
                             progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels)
     for line in result.lines:
@@ -93,7 +94,7 @@ def _cmd_eval(args) -> int:
 
     from .evaluate import evaluate
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
-                      device=args.device)
+                      device=args.device, sampler=args.sampler)
     print(json.dumps(report, indent=2))
     return EXIT_OK
 
@@ -101,8 +102,8 @@ def _cmd_eval(args) -> int:
 def _cmd_batch(args) -> int:
     from .batch import BatchOptions, run_batch
 
-    options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, device=args.device,
-                           force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
+    options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, sampler=args.sampler,
+                           device=args.device, force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
     reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
@@ -279,7 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--model", type=_model, help="'default' (shipped), a model folder, or a converted official folder")
-    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="DDIM steps (wins over matfuse:steps)")
+    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps (wins over matfuse:steps)")
+    p.add_argument("--sampler", choices=SAMPLERS, help="ddim (the paper's), dpmpp-2m or unipc (wins over "
+                                                       "matfuse:sampler)")
     p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE), help="guidance scale (wins over matfuse:guidanceScale)")
     p.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
     p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
@@ -309,7 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the report as JSON here")
     p.add_argument("--vq-samples", type=int, default=32, help="held-out materials for the VQ round trip")
     p.add_argument("--samples", type=int, default=12, help="generated samples per conditional test")
-    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), default=25, help="DDIM steps for the generated samples")
+    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), default=25, help="sampling steps for the generated samples")
+    p.add_argument("--sampler", choices=SAMPLERS, default="ddim")
     p.add_argument("--device", type=_device, default="auto")
     p.set_defaults(run=_cmd_eval)
 
@@ -324,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--usdz", action="store_true", help="also package each output as .usdz")
     p.add_argument("--model", type=_model, help="wins over matfuse:model")
     p.add_argument("--steps", type=_int_in(1, MAX_STEPS))
+    p.add_argument("--sampler", choices=SAMPLERS)
     p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE))
     p.add_argument("--device", type=_device, default="auto")
     p.set_defaults(run=_cmd_batch)

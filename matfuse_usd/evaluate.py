@@ -160,13 +160,13 @@ def family_prompt(family: str) -> str:
 
 
 def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float = 5.0, size: int = 256,
-                        seed: int = GENERATION_SEED, per_family: int = 2) -> dict:
+                        seed: int = GENERATION_SEED, per_family: int = 2, sampler: str = "ddim") -> dict:
     samples = held_out_materials(count, size, seed)
 
     def run(requests):
         return pipe(requests, progress=False)
 
-    base = dict(resolution=size, steps=steps, guidance_scale=guidance)
+    base = dict(resolution=size, steps=steps, guidance_scale=guidance, sampler=sampler)
     pal_req = palette_requests(samples, **base)
     unc_req = [MaterialRequest(seed=i, **base) for i in range(count)]
     pal_out, unc_out = run(pal_req), run(unc_req)
@@ -213,16 +213,16 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
             "text_family_accuracy": text_acc, "text_family_accuracy_unconditional": text_unc,
             "classifier_accuracy_on_procedural": classifier_acc,
             "classifier_accuracy_on_vq_round_trip": classifier_vq_acc, "samples": count, "steps": steps,
-            "guidance": guidance}
+            "sampler": sampler, "guidance": guidance}
 
 
 def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
-             steps: int = 25, device: str = "auto") -> dict:
+             steps: int = 25, device: str = "auto", sampler: str = "ddim") -> dict:
     from .model.pipeline import MatFusePipeline
     pipe = MatFusePipeline.from_pretrained(model_folder, device=device)
     report = {"model": str(model_folder), "vq": evaluate_vq(pipe.model.vq.cpu().float(), vq_count)}
     pipe.model.to(pipe.device)
-    report["generation"] = evaluate_generation(pipe, count=count, steps=steps)
+    report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)
     if out:
         Path(out).write_text(json.dumps(report, indent=2) + "\n")
     return report

@@ -29,9 +29,11 @@ class Overrides:
     steps: int | None = None
     guidance: float | None = None
     seed: int | None = None
+    sampler: str | None = None
 
     def apply(self, request: MaterialRequest) -> MaterialRequest:
-        changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed}
+        changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed,
+                   "sampler": self.sampler}
         return dataclasses.replace(request, **{k: v for k, v in changes.items() if v is not None})
 
 
@@ -102,7 +104,7 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
 def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     """What the Material's customData["matfuse"] records of how it was made."""
     return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps,
-            "guidanceScale": request.guidance_scale, "packageVersion": __version__, "prim": request.prim_path,
+            "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__, "prim": request.prim_path,
             "prompt": request.prompt, **extra}
 
 

@@ -27,6 +27,7 @@ class ProcessOptions:
     model: str | None = None  # wins over matfuse:model when given
     steps: int | None = None
     guidance: float | None = None
+    sampler: str | None = None  # ddim, dpmpp-2m or unipc
     device: str = "auto"
     texture_dir: str | None = None  # default: textures/ beside the target layer's file
     thumbnail: bool = True
@@ -62,7 +63,7 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     result = ProcessResult()
     scan = read_requests(stage)
     result.errors += scan.errors
-    overrides = Overrides(options.model, options.steps, options.guidance)
+    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
     requests = [overrides.apply(r) for r in scan.requests]
     generated, errors = run_requests(requests, pipelines, device=options.device, progress=options.progress,
                                      source=stage.GetRootLayer().realPath)

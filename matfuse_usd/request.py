@@ -13,11 +13,12 @@ from .maps import MAP_NAMES
 
 MAX_PALETTE_COLOURS = 5
 DEFAULT_MAX_RESOLUTION = 2048
-MAX_SEED = 2**32 - 1  # torch seeds its generator with 64 bits, but seeds beyond 32 alias on some devices
+MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2**32 + 7 give the same noise
 MAX_GUIDANCE = 100.0
 MAX_STEPS = 1000
+SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one function for each
 
-__all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_SEED"]
+__all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_SEED", "SAMPLERS"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class MaterialRequest:
     resolution: int = 256
     steps: int = 50
     guidance_scale: float = 5.0
+    sampler: str = "ddim"
     tileable: bool = True
     model: str = "default"
     edit_maps: tuple[str, ...] = ()
@@ -74,6 +76,8 @@ class MaterialRequest:
             fail("matfuse:steps", f"{self.steps} is not between 1 and {MAX_STEPS}")
         if not _is_real(self.guidance_scale) or not 0 <= self.guidance_scale <= MAX_GUIDANCE:
             fail("matfuse:guidanceScale", f"{self.guidance_scale} is not between 0 and {MAX_GUIDANCE:g}")
+        if self.sampler not in SAMPLERS:
+            fail("matfuse:sampler", f"unknown sampler {self.sampler!r} (expected {', '.join(SAMPLERS)})")
         unknown = [m for m in self.edit_maps if m not in MAP_NAMES]
         if unknown:
             fail("matfuse:edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")

@@ -22,7 +22,7 @@ from ..textures import read_image, read_maps
 from . import checkpoint
 from .config import PRESETS
 from .matfuse import MatFuseModel, circular_padding
-from .sampling import Conditioning, Inpainting, ddim_sample
+from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
@@ -79,7 +79,7 @@ class MatFusePipeline:
         return results[0] if single else results
 
     def _batch_key(self, r: MaterialRequest):
-        return (self._resolution(r), r.steps, r.tileable)
+        return (self._resolution(r), r.steps, r.tileable, r.sampler)
 
     def _resolution(self, r: MaterialRequest) -> int:
         if r.is_edit:  # edits run at the source maps' size so that kept pixels come back unchanged
@@ -90,7 +90,7 @@ class MatFusePipeline:
     @torch.no_grad()
     def _generate(self, batch: list[MaterialRequest], progress: bool) -> list[MaterialMaps]:
         model, dev = self.model, self.device
-        size, steps, tileable = self._batch_key(batch[0])
+        size, steps, tileable, sampler = self._batch_key(batch[0])
         if size % self.resolution_step:
             raise ValueError(f"{batch[0].prim_path or 'request'}: resolution {size} is not a multiple of "
                              f"{self.resolution_step}")
@@ -107,8 +107,10 @@ class MatFusePipeline:
         # Tiling: every padded conv of the UNet and the decoder wraps around while sampling and decoding.
         padding = circular_padding(model.unet, model.vq.decoder) if tileable else contextlib.nullcontext()
         with padding:
-            with self._autocast():
-                x0 = ddim_sample(model, x_t, cond, uncond, steps, guidance, inpaint=inpaint, progress=progress)
+            with self._autocast(), torch.no_grad():
+                callback = inpainting_callback(model, inpaint) if inpaint is not None else None
+                x0 = SAMPLERS[sampler](model, guided_denoiser(model, cond, uncond, guidance), x_t, steps,
+                                       callback=callback, progress=progress)
             decoded = model.from_latent(x0.float()).clamp(-1, 1).cpu()
         out = []
         for r, packed, source in zip(batch, decoded, sources):
@@ -164,8 +166,9 @@ class MatFusePipeline:
                     k[part] = 1 - regen
             keep.append(k)
         x0, keep = torch.stack(x0).to(dev), torch.stack(keep).to(dev)
-        gen = torch.Generator().manual_seed(batch[0].seed + 1)
-        return Inpainting(x0, keep, lambda i: torch.randn(x0.shape, generator=gen).to(dev))
+        # One generator per request (its seed's second stream): an edit batched with others is the edit alone.
+        gens = [torch.Generator().manual_seed(r.seed + 1) for r in batch]
+        return Inpainting(x0, keep, lambda i: torch.stack([torch.randn(x0.shape[1:], generator=g) for g in gens]).to(dev))
 
 
 def _read_rgb(path: str, size: int) -> torch.Tensor:

@@ -1,4 +1,13 @@
-"""Samplers over a `MatFuseModel`; each one function with the same signature."""
+"""Samplers as functions of a denoiser, in k-diffusion's shape.
+
+    denoise = guided_denoiser(model, cond, uncond, guidance)     # the UNet, guided, as x, t -> output
+    callback = inpainting_callback(model, inpaint)               # MatFuse's volumetric inpainting
+    x0 = sample_dpmpp_2m(model, denoise, x_T, steps=12, callback=callback)
+
+Each sampler is one function with the same signature; diffusers' schedulers do the arithmetic, on
+the model's own noise schedule (the checkpoint's alphas) and prediction type (noise or velocity).
+`callback(i, t, x) -> x` runs before every step.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +15,14 @@ from dataclasses import dataclass
 from typing import Callable
 
 import torch
+from diffusers import DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from tqdm.auto import tqdm
 
+from ..request import SAMPLERS as SAMPLER_NAMES
 from .matfuse import MatFuseModel
+
+Denoiser = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (x (B, C, h, w), t) -> UNet output
+Callback = Callable[[int, torch.Tensor, torch.Tensor], torch.Tensor]  # (step, t, x) -> x
 
 
 @dataclass
@@ -25,38 +39,92 @@ class Inpainting:
     noise: Callable[[int], torch.Tensor]  # step index -> noise like x0 for q_sample
 
 
+# --- the denoiser and the callback ------------------------------------------------------------
+def guided_denoiser(model: MatFuseModel, cond: Conditioning, uncond: Conditioning,
+                    guidance: torch.Tensor | float) -> Denoiser:
+    """Classifier-free guidance (Ho & Salimans 2022) e_u + s (e_c - e_u) with a per-sample scale s,
+    as one UNet call on [uncond; cond]. It mixes the UNet's outputs, noise or velocity alike (both
+    are affine in x0 given x_t). With every s = 1 the unconditional half is skipped."""
+    def denoise(x: torch.Tensor, t) -> torch.Tensor:
+        scale = torch.as_tensor(guidance, dtype=x.dtype, device=x.device).reshape(-1, 1, 1, 1)
+        t_batch = torch.full((x.shape[0],), int(t), device=x.device, dtype=torch.long)
+        if not bool((scale != 1.0).any()):
+            return model.denoise(x, t_batch, cond.sketch_feat, cond.context)
+        out_u, out_c = model.denoise(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
+                                     torch.cat([uncond.sketch_feat, cond.sketch_feat]),
+                                     torch.cat([uncond.context, cond.context])).chunk(2)
+        return out_u + scale * (out_c - out_u)
+    return denoise
+
+
+def inpainting_callback(model: MatFuseModel, inpaint: Inpainting) -> Callback:
+    """MatFuse's volumetric inpainting (Vecchio et al. 2024): before every step the kept latent
+    cells are replaced by the source latent noised to the step's t, x = q(x0, t) m + x (1 - m)."""
+    alphas = model.alphas_cumprod.detach().cpu()
+
+    def blend(i: int, t, x: torch.Tensor) -> torch.Tensor:
+        a = alphas[int(t)].to(x.device, torch.float64)
+        noised = (a.sqrt() * inpaint.x0.double() + (1 - a).sqrt() * inpaint.noise(i).double()).to(x.dtype)
+        return noised * inpaint.mask + (1 - inpaint.mask) * x
+    return blend
+
+
+# --- samplers ---------------------------------------------------------------------------------
+def sample_ddim(model: MatFuseModel, denoise: Denoiser, x: torch.Tensor, steps: int,
+                callback: Callback | None = None, progress: bool = True) -> torch.Tensor:
+    """Deterministic DDIM, eta 0 (Song, Meng & Ermon 2021), the paper's sampler: timesteps
+    1, 21, ..., 981 for 50 steps, ending on the checkpoint's alpha_0. x (B, C, h, w) noise -> x_0."""
+    return _run(model.scheduler(), denoise, x, steps, callback, progress, "DDIM", eta=0.0)
+
+
+def sample_dpmpp_2m(model: MatFuseModel, denoise: Denoiser, x: torch.Tensor, steps: int,
+                    callback: Callback | None = None, progress: bool = True, karras: bool = False) -> torch.Tensor:
+    """DPM-Solver++(2M), the second-order multistep solver of the diffusion ODE in data prediction
+    (Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling"); `karras`: the noise levels
+    of Karras et al. 2022. First order on the last step, as the paper recommends for few steps."""
+    scheduler = DPMSolverMultistepScheduler(**_schedule(model), algorithm_type="dpmsolver++", solver_order=2,
+                                            use_karras_sigmas=karras, lower_order_final=True,
+                                            final_sigmas_type="zero", timestep_spacing="trailing")
+    return _run(scheduler, denoise, x, steps, callback, progress, "DPM++ 2M")
+
+
+def sample_unipc(model: MatFuseModel, denoise: Denoiser, x: torch.Tensor, steps: int,
+                 callback: Callback | None = None, progress: bool = True) -> torch.Tensor:
+    """UniPC, a unified predictor-corrector of order 2 in data prediction (Zhao et al. 2023,
+    "UniPC: A Unified Predictor-Corrector Framework for Fast Sampling of Diffusion Models")."""
+    scheduler = UniPCMultistepScheduler(**_schedule(model), solver_order=2, predict_x0=True, solver_type="bh2",
+                                        lower_order_final=True, final_sigmas_type="zero",
+                                        timestep_spacing="trailing")
+    return _run(scheduler, denoise, x, steps, callback, progress, "UniPC")
+
+
+SAMPLERS = {"ddim": sample_ddim, "dpmpp-2m": sample_dpmpp_2m, "unipc": sample_unipc}
+assert tuple(SAMPLERS) == SAMPLER_NAMES, "request.SAMPLERS must name every sampler here"
+
+
+def _schedule(model: MatFuseModel) -> dict:
+    """The model's noise schedule for a diffusers scheduler: betas recovered from the checkpoint's
+    alphas_cumprod, so every sampler walks the schedule the model was trained on."""
+    a = model.alphas_cumprod.detach().cpu().double()
+    betas = 1 - a / torch.cat([a.new_ones(1), a[:-1]])
+    s = model.config.schedule
+    return {"num_train_timesteps": s.timesteps, "trained_betas": betas.numpy(), "prediction_type": s.prediction_type}
+
+
+def _run(scheduler, denoise: Denoiser, x: torch.Tensor, steps: int, callback: Callback | None, progress: bool,
+         name: str, **step_kwargs) -> torch.Tensor:
+    scheduler.set_timesteps(steps)
+    for i, t in enumerate(tqdm(scheduler.timesteps, desc=name, disable=not progress, leave=False)):
+        if callback is not None:
+            x = callback(i, t, x)
+        x = scheduler.step(denoise(x, t), t, x, **step_kwargs).prev_sample
+    return x
+
+
 @torch.no_grad()
 def ddim_sample(model: MatFuseModel, x_t: torch.Tensor, cond: Conditioning, uncond: Conditioning,
                 steps: int, guidance: torch.Tensor | float, inpaint: Inpainting | None = None,
                 progress: bool = True) -> torch.Tensor:
-    """Deterministic DDIM (eta 0; Song et al. 2021) with classifier-free guidance
-    e = e_u + s (e_c - e_u) (Ho & Salimans 2022) and, optionally, MatFuse's volumetric
-    inpainting blend before every step (Vecchio et al. 2024).
-
-    x_t (B, 12, h, w) initial noise; guidance a float or a (B,) tensor. Returns x_0 (B, 12, h, w).
-    """
-    scheduler = model.scheduler()
-    scheduler.set_timesteps(steps)
-    guidance = torch.as_tensor(guidance, dtype=x_t.dtype, device=x_t.device).reshape(-1, 1, 1, 1)
-    guided = bool((guidance != 1.0).any())
-    x = x_t
-    for i, t in enumerate(tqdm(scheduler.timesteps, desc="DDIM", disable=not progress, leave=False)):
-        if inpaint is not None:
-            x = _q_sample(scheduler, inpaint.x0, t, inpaint.noise(i)) * inpaint.mask + (1 - inpaint.mask) * x
-        t_batch = torch.full((x.shape[0],), int(t), device=x.device, dtype=torch.long)
-        # Guidance mixes the UNet's outputs, noise or velocity alike (both are affine in x0 given x_t).
-        if guided:  # one UNet call for [uncond; cond]
-            out_u, out_c = model.denoise(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
-                                         torch.cat([uncond.sketch_feat, cond.sketch_feat]),
-                                         torch.cat([uncond.context, cond.context])).chunk(2)
-            out = out_u + guidance * (out_c - out_u)
-        else:
-            out = model.denoise(x, t_batch, cond.sketch_feat, cond.context)
-        x = scheduler.step(out, t, x, eta=0.0).prev_sample
-    return x
-
-
-def _q_sample(scheduler, x0: torch.Tensor, t, noise: torch.Tensor) -> torch.Tensor:
-    """sqrt(a_t) x0 + sqrt(1 - a_t) noise, with the checkpoint's alphas."""
-    a = scheduler.alphas_cumprod[int(t)].to(x0.device, torch.float64)
-    return (a.sqrt() * x0.double() + (1 - a).sqrt() * noise.double()).to(x0.dtype)
+    """The paper's guided DDIM with volumetric inpainting, in one call (the official code's sampler)."""
+    callback = inpainting_callback(model, inpaint) if inpaint is not None else None
+    return sample_ddim(model, guided_denoiser(model, cond, uncond, guidance), x_t, steps, callback, progress)

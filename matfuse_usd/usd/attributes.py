@@ -35,6 +35,7 @@ ATTRIBUTES = {
     "resolution": INT,
     "steps": INT,
     "guidanceScale": REAL,
+    "sampler": STRINGS,
     "tileable": ("bool",),
     "model": STRINGS + ("asset",),
     "edit:maps": STRING_ARRAYS,

@@ -94,6 +94,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         resolution=reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
         steps=reader.number("steps", 50, 1, MAX_STEPS),
         guidance_scale=float(reader.number("guidanceScale", 5.0, 0.0, MAX_GUIDANCE)),
+        sampler=str(reader.get("sampler", "ddim")),
         tileable=bool(reader.get("tileable", True)),
         model=reader.model(),
         edit_maps=edit_maps,
@@ -271,6 +272,8 @@ def describe(request: MaterialRequest) -> str:
             parts.append(f"{name}={printable(Path(getattr(request, name)).name)}")
     if request.is_edit:
         parts.append(f"edit={request.edit_source}[{','.join(request.edit_maps)}]")
+    if request.sampler != "ddim":
+        parts.append(f"sampler={request.sampler}")
     parts.append(f"{request.resolution}px seed={request.seed} steps={request.steps} "
                  f"guidance={request.guidance_scale:g}{' tileable' if request.tileable else ''}")
     return " ".join(parts)
