@@ -1,0 +1,56 @@
+"""Per-material time of each sampler against the paper's 50-step DDIM, and batched against one by one.
+
+    python benchmarks/sampler_speed.py [--model default|FOLDER] [--runs 3] [--batch 20]
+
+One 256x256 material (a prompt and a palette, guidance 5) per run; prints the median of `--runs`
+runs for each (sampler, steps) and its speed-up over DDIM-50, then a scene of `--batch` requests
+(distinct seeds) generated in one call against one call per request (dpmpp-2m, 12 steps).
+Targets (issue 17): one material <= 1.0 s on 2 cores; batched >= 2x one by one.
+"""
+
+import argparse
+import dataclasses
+import statistics
+import time
+
+import torch
+
+from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.request import MaterialRequest
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--model", default="default")
+parser.add_argument("--runs", type=int, default=3)
+parser.add_argument("--batch", type=int, default=20)
+parser.add_argument("--device", default="cpu")
+args = parser.parse_args()
+
+pipe = MatFusePipeline.from_pretrained(args.model, device=args.device)
+base = MaterialRequest(prompt="worn red bricks", palette=((0.6, 0.2, 0.1), (0.5, 0.5, 0.5)), resolution=256,
+                       guidance_scale=5.0, seed=0)
+pipe(dataclasses.replace(base, steps=2), progress=False)  # warm-up: loads the text encoder, allocates
+
+
+def median_time(call, runs):
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), min(times), max(times)
+
+
+print(f"model {args.model} ({pipe.model_id}), device {pipe.device}, threads {torch.get_num_threads()}")
+reference = None
+for sampler, steps in (("ddim", 50), ("ddim", 12), ("dpmpp-2m", 12), ("dpmpp-2m", 10), ("unipc", 10)):
+    request = dataclasses.replace(base, sampler=sampler, steps=steps)
+    med, lo, hi = median_time(lambda: pipe(request, progress=False), args.runs)
+    reference = reference or med
+    print(f"{sampler:>9} {steps:>2} steps: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}) over {args.runs} runs, "
+          f"{reference / med:.1f}x DDIM-50")
+
+scene = [dataclasses.replace(base, sampler="dpmpp-2m", steps=12, seed=s) for s in range(args.batch)]
+one_by_one, _, _ = median_time(lambda: [pipe(r, progress=False) for r in scene], 1)
+batched, _, _ = median_time(lambda: pipe(scene, progress=False), 1)
+print(f"{args.batch} requests, dpmpp-2m 12 steps: one by one {one_by_one:.1f} s, batched {batched:.1f} s "
+      f"({one_by_one / batched:.2f}x; batch size {pipe.batch_size})")
