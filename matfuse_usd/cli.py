@@ -9,6 +9,7 @@ import sys
 import traceback
 from pathlib import Path
 
+from .errors import UsageError
 from .request import MAX_GUIDANCE, MAX_SEED, MAX_STEPS, SAMPLERS
 from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
 
@@ -47,6 +48,10 @@ def _cmd_import_maps(args) -> int:
 
 def _cmd_generate(args) -> int:
     from .generate import Overrides, generate_scene
+    from .model.pipeline import cpu_has_bf16, resolve_device
+    if args.dtype == "bf16" and resolve_device(args.device).type == "cpu" and cpu_has_bf16() is False:
+        raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "
+                         "slower than fp32); use --dtype fp32")
 
     result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed,
                                                             args.sampler),
@@ -346,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from .errors import MatfuseError, OutputError, UsageError, printable
+    from .errors import MatfuseError, OutputError, printable
     try:
         return args.run(args)
     except KeyboardInterrupt:

@@ -28,3 +28,16 @@ def test_family_classifier_recognises_held_out_families_sharp_and_blurred():
     for sigma in (0, 2):  # an autoencoder's output is a blurred input, at best
         accuracy = np.mean([classifier.predict(_blur_maps(h.maps, sigma)) == FAMILY_NAMES.index(h.family) for h in held])
         assert accuracy >= 0.7, sigma  # chance is 1/11
+
+
+def test_generation_figures_come_out_of_a_tiny_model():
+    """The whole generation evaluation, on a random tiny model: every figure a finite number in range
+    (the palettes it requests are numpy values, as the held-out materials give them)."""
+    from matfuse_usd.evaluate import evaluate_generation
+    from matfuse_usd.model.pipeline import MatFusePipeline
+    pipe = MatFusePipeline.from_pretrained("tiny", device="cpu")
+    report = evaluate_generation(pipe, count=2, steps=1, size=64, per_family=1, sampler="dpmpp-2m")
+    assert report["sampler"] == "dpmpp-2m" and report["samples"] == 2
+    for key in ("palette_delta_e", "palette_delta_e_unconditional", "sketch_edge_f1", "text_family_accuracy"):
+        assert np.isfinite(report[key]) and report[key] >= 0, key
+    assert 0 <= report["text_family_accuracy"] <= 1 and 0 <= report["sketch_edge_f1"] <= 1

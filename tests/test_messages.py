@@ -39,6 +39,14 @@ def test_bad_generate_values_are_usage_errors(tmp_path, args, words):
     assert not (tmp_path / "o").exists()
 
 
+def test_bf16_on_a_cpu_without_it_is_refused(tmp_path):
+    from matfuse_usd.model.pipeline import cpu_has_bf16
+    if cpu_has_bf16() is not False:
+        pytest.skip("this CPU has bf16 instructions (or cannot tell)")
+    one_line(cli("generate", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--dtype", "bf16", "--device", "cpu"),
+             2, "--dtype bf16", "no bf16 instructions")
+
+
 def test_other_usage_errors(tmp_path):
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "0"), 2, "--jobs")
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "-3"), 2, "--jobs")

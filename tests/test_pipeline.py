@@ -132,7 +132,12 @@ def test_bad_input_is_a_clear_error(pipe, tmp_path):
 
 
 def test_bf16_runs(pipe):
-    fast = MatFusePipeline(pipe.model, device="cpu", dtype="bf16")
+    import contextlib
+
+    from matfuse_usd.model.pipeline import cpu_has_bf16
+    slow = cpu_has_bf16() is False  # emulated bf16: allowed from the API, with a warning
+    with pytest.warns(RuntimeWarning, match="without bf16") if slow else contextlib.nullcontext():
+        fast = MatFusePipeline(pipe.model, device="cpu", dtype="bf16")
     maps = fast(request(prompt="slate"), progress=False)
     assert maps.resolution == (RES, RES) and np.isfinite(maps.diffuse).all()
     MatFusePipeline(pipe.model, device="cpu")  # leave the shared model in fp32

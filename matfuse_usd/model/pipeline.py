@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import contextlib
+import warnings
 from itertools import groupby
 from pathlib import Path
 
@@ -39,12 +40,25 @@ def resolve_device(device: str = "auto") -> torch.device:
     return torch.device(device)
 
 
+def cpu_has_bf16() -> bool | None:
+    """Whether this CPU has bf16 instructions (AVX512-BF16 or AMX); None where it cannot be told.
+    Without them torch emulates bf16: a 256² official-size material took over 15 min, not 3."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16"))
+
+
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = ""):
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
         self.device = resolve_device(device)
+        if dtype == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
+            warnings.warn("bf16 on a CPU without bf16 instructions is emulated and far slower than fp32",
+                          RuntimeWarning, stacklevel=2)
         self.dtype = DTYPES[dtype]
         self.model = model.to(self.device).eval()
         self.batch_size = batch_size
