@@ -14,6 +14,7 @@ from pathlib import Path
 from . import __version__
 from .errors import RequestError
 from .request import MaterialRequest
+from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
 from .usd.requests import read_requests
 from .usd.scene import composition_warnings, open_scene
 from .usd.writer import GeneratedMaterial, OutputPaths, needed_bytes, write_output
@@ -48,15 +49,14 @@ class GenerateResult:
 def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides = Overrides(),
                    device: str = "auto", dtype: str = "fp32", max_resolution: int = 2048,
                    progress: bool = True, pipelines: dict | None = None,
-                   max_image_pixels: int | None = None) -> GenerateResult:
+                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
     the run: refused before generating, or a write failed and the previous output stands)."""
     from .usd.output import check_output_dir, check_space
     stage = open_scene(scene)
     source = stage.GetRootLayer().realPath
     out = check_output_dir(out_dir, source)  # before any work: a bad --out costs nothing
-    scan = read_requests(stage, max_resolution=max_resolution,
-                         **({"max_image_pixels": max_image_pixels} if max_image_pixels else {}))
+    scan = read_requests(stage, max_resolution=max_resolution, max_image_pixels=max_image_pixels)
     requests = [overrides.apply(r) for r in scan.requests]
     result = GenerateResult(output=None, errors=list(scan.errors),
                             warnings=[*composition_warnings(stage), *map(str, scan.warnings)])

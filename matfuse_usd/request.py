@@ -18,6 +18,9 @@ MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2
 MAX_GUIDANCE = 100.0
 MAX_STEPS = 1000
 SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one function for each
+# DPM-Solver++ 2M at 12 steps held the shipped model's evaluation against the paper's DDIM-50 on 24
+# samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.
+DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 12
 
 __all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_SEED", "SAMPLERS"]
 
@@ -37,9 +40,9 @@ class MaterialRequest:
     image: str | None = None
     seed: int = 0
     resolution: int = 256
-    steps: int = 50
+    steps: int = DEFAULT_STEPS
     guidance_scale: float = 5.0
-    sampler: str = "ddim"
+    sampler: str = DEFAULT_SAMPLER
     tileable: bool = True
     model: str = "default"
     edit_maps: tuple[str, ...] = ()

@@ -55,7 +55,7 @@ def test_progress_bar_can_be_turned_off(pipe, capsys):
     pipe(request(), progress=False)
     assert capsys.readouterr().err == ""
     pipe(request(), progress=True)
-    assert "DDIM" in capsys.readouterr().err
+    assert "DPM++ 2M" in capsys.readouterr().err  # the default sampler's bar
 
 
 def test_tiling_seam_ratio(pipe):

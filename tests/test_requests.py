@@ -49,8 +49,9 @@ def test_example_scene_requests():
     assert set(edit.edit_source_maps) == {"diffuse", "normal", "roughness", "specular"}
     assert edit.edit_mask.endswith("requests/mask.png")
     # Defaults from the schema where nothing is authored.
-    assert by_prim["/World/Crate"].resolution == 256 and by_prim["/World/Crate"].steps == 50
+    assert by_prim["/World/Crate"].resolution == 256 and by_prim["/World/Crate"].steps == 12
     assert by_prim["/World/Crate"].guidance_scale == 5.0 and by_prim["/World/Crate"].tileable
+    assert by_prim["/World/Crate"].sampler == "dpmpp-2m"
 
 
 def test_palette_linear_is_converted_to_srgb_and_hex_accepted(tmp_path):

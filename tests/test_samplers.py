@@ -107,17 +107,17 @@ def test_a_batched_edit_is_the_edit_alone(tmp_path):
 def test_the_sampler_is_read_from_usd_and_validated(tmp_path):
     path = tmp_path / "s.usda"
     stage = Usd.Stage.CreateNew(str(path))
-    for name, value in (("A", "dpmpp-2m"), ("B", "euler-typo"), ("C", None)):
+    for name, value in (("A", "dpmpp-2m"), ("B", "euler-typo"), ("C", None)):  # C: the schema's default
         prim = UsdGeom.Mesh.Define(stage, f"/{name}").GetPrim()
         prim.ApplyAPI("MatFuseRequestAPI")
         if value:
             prim.GetAttribute("matfuse:sampler").Set(value)
     stage.GetRootLayer().Save()
     scan = read_requests(Usd.Stage.Open(str(path)))
-    assert {r.prim_path: r.sampler for r in scan.requests} == {"/A": "dpmpp-2m", "/C": "ddim"}
+    assert {r.prim_path: r.sampler for r in scan.requests} == {"/A": "dpmpp-2m", "/C": "dpmpp-2m"}
     (err,) = scan.errors
     assert err.attribute == "matfuse:sampler" and "unknown sampler 'euler-typo'" in str(err)
     assert MaterialRequest(sampler="unipc").content_hash() != MaterialRequest().content_hash()
     opened = Usd.Stage.Open(str(path))
     fallback = opened.GetPrimAtPath("/C").GetAttribute("matfuse:sampler")
-    assert fallback.Get() == "ddim" and "unipc" in fallback.GetMetadata("allowedTokens")  # the schema declares it
+    assert fallback.Get() == "dpmpp-2m" and "ddim" in fallback.GetMetadata("allowedTokens")  # the schema declares it

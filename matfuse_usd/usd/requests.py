@@ -16,7 +16,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from ..errors import printable
 from ..maps import MAP_NAMES
-from ..request import (DEFAULT_MAX_RESOLUTION, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
+from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
                        MaterialRequest, RequestError)
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
                          unknown_properties)
@@ -92,9 +92,9 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         image=reader.image_file("image"),
         seed=reader.number("seed", 0, 0, MAX_SEED),
         resolution=reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
-        steps=reader.number("steps", 50, 1, MAX_STEPS),
+        steps=reader.number("steps", DEFAULT_STEPS, 1, MAX_STEPS),
         guidance_scale=float(reader.number("guidanceScale", 5.0, 0.0, MAX_GUIDANCE)),
-        sampler=str(reader.get("sampler", "ddim")),
+        sampler=str(reader.get("sampler", DEFAULT_SAMPLER)),
         tileable=bool(reader.get("tileable", True)),
         model=reader.model(),
         edit_maps=edit_maps,
@@ -272,8 +272,6 @@ def describe(request: MaterialRequest) -> str:
             parts.append(f"{name}={printable(Path(getattr(request, name)).name)}")
     if request.is_edit:
         parts.append(f"edit={request.edit_source}[{','.join(request.edit_maps)}]")
-    if request.sampler != "ddim":
-        parts.append(f"sampler={request.sampler}")
-    parts.append(f"{request.resolution}px seed={request.seed} steps={request.steps} "
+    parts.append(f"{request.resolution}px seed={request.seed} {request.sampler} steps={request.steps} "
                  f"guidance={request.guidance_scale:g}{' tileable' if request.tileable else ''}")
     return " ".join(parts)
