@@ -288,7 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps (wins over matfuse:steps)")
     p.add_argument("--sampler", choices=SAMPLERS, help="ddim (the paper's), dpmpp-2m or unipc (wins over "
                                                        "matfuse:sampler)")
-    p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE), help="guidance scale (wins over matfuse:guidanceScale)")
+    p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE),
+                   help="guidance scale (wins over matfuse:guidanceScale)")
     p.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
     p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
     p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32")
@@ -325,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("batch", help="generate materials for many scenes (folders searched recursively)")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="scene files and folders")
     p.add_argument("--out", required=True, help="output root; each scene's folder mirrors its relative path")
-    p.add_argument("--jobs", type=_int_in(1, 256), default=1, help="scenes in parallel processes (model loaded once each)")
+    p.add_argument("--jobs", type=_int_in(1, 256), default=1,
+                   help="scenes in parallel processes (model loaded once each)")
     p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: this task's share of the scenes")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--force", action="store_true", help="regenerate even what is cached or up to date")

@@ -104,8 +104,8 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
 def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     """What the Material's customData["matfuse"] records of how it was made."""
     return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps,
-            "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__, "prim": request.prim_path,
-            "prompt": request.prompt, **extra}
+            "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__,
+            "prim": request.prim_path, "prompt": request.prompt, **extra}
 
 
 def _generate_batch(pipe, batch: list[MaterialRequest], progress: bool):

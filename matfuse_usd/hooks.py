@@ -19,7 +19,7 @@ from pxr import Sdf, Usd
 
 from .errors import RequestError
 from .usd.requests import read_requests
-from .usd.writer import GeneratedMaterial, author_materials
+from .usd.writer import author_materials
 
 
 @dataclass

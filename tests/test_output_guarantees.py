@@ -6,7 +6,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import uuid
 
 import numpy as np
 import pytest
@@ -14,7 +13,6 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade
 
 from matfuse_usd import textures
 from matfuse_usd.errors import OutputError
-from matfuse_usd.request import MaterialRequest
 from matfuse_usd.textures import read_image, read_maps
 from matfuse_usd.usd.requests import read_requests
 from matfuse_usd.usd.scene import open_scene

@@ -182,7 +182,8 @@ class MatFusePipeline:
         x0, keep = torch.stack(x0).to(dev), torch.stack(keep).to(dev)
         # One generator per request (its seed's second stream): an edit batched with others is the edit alone.
         gens = [torch.Generator().manual_seed(r.seed + 1) for r in batch]
-        return Inpainting(x0, keep, lambda i: torch.stack([torch.randn(x0.shape[1:], generator=g) for g in gens]).to(dev))
+        return Inpainting(x0, keep,
+                          lambda i: torch.stack([torch.randn(x0.shape[1:], generator=g) for g in gens]).to(dev))
 
 
 def _read_rgb(path: str, size: int) -> torch.Tensor:

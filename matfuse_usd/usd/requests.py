@@ -16,8 +16,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from ..errors import printable
 from ..maps import MAP_NAMES
-from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
-                       MaterialRequest, RequestError)
+from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_GUIDANCE, MAX_PALETTE_COLOURS,
+                       MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
                          unknown_properties)
 from .schema import NAMESPACE, SCHEMA_NAME
