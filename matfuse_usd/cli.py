@@ -352,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # loading is over: Ctrl-C is KeyboardInterrupt
     args = build_parser().parse_args(argv)
     from .errors import MatfuseError, OutputError, printable
     try:
