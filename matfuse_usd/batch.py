@@ -57,6 +57,7 @@ class BatchOptions:
     guidance: float | None = None
     sampler: str | None = None
     device: str = "auto"
+    backend: str = "auto"
     force: bool = False
     thumbnail: bool = True
     usdz: bool = False
@@ -189,7 +190,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         entry = cache / key[:2] / key
         with FileLock(str(entry) + ".lock"):
             if options.force or not entry.is_dir():
-                made, errors = run_requests([request], _PIPELINES, device=options.device, source=source)
+                made, errors = run_requests([request], _PIPELINES, device=options.device, source=source,
+                                             backend=options.backend)
                 if errors:  # one failed request; the others go on
                     report.errors += [str(e) for e in errors]
                     continue

@@ -56,7 +56,8 @@ def _cmd_generate(args) -> int:
     result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed,
                                                             args.sampler),
                             device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
-                            progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels)
+                            progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels,
+                            backend=args.backend)
     for line in result.lines:
         print(line)
     for warning in result.warnings:
@@ -99,7 +100,7 @@ def _cmd_eval(args) -> int:
 
     from .evaluate import evaluate
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
-                      device=args.device, sampler=args.sampler)
+                      device=args.device, sampler=args.sampler, backend=args.backend)
     print(json.dumps(report, indent=2))
     return EXIT_OK
 
@@ -108,9 +109,15 @@ def _cmd_batch(args) -> int:
     from .batch import BatchOptions, run_batch
 
     options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, sampler=args.sampler,
-                           device=args.device, force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
+                           device=args.device, backend=args.backend, force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
     reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
+
+
+def _add_backend(parser) -> None:
+    parser.add_argument("--backend", choices=("auto", "eager", "onnx"), default="auto",
+                        help="where the UNet runs: onnx (ONNX Runtime, CPU fp32, ~1.4x eager), eager (PyTorch), "
+                             "auto (onnx where it can, default)")
 
 
 def _int_in(lo: int, hi: int | None = None, multiple: int = 1):
@@ -293,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
     p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
     p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32")
+    _add_backend(p)
     p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=2048, help="resolution cap (default 2048)")
     p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
                    help="largest sketch, image or mask in pixels (default 8192^2)")
@@ -321,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_int_in(1, MAX_STEPS), default=25, help="sampling steps for the generated samples")
     p.add_argument("--sampler", choices=SAMPLERS, default="ddim")
     p.add_argument("--device", type=_device, default="auto")
+    _add_backend(p)
     p.set_defaults(run=_cmd_eval)
 
     p = commands.add_parser("batch", help="generate materials for many scenes (folders searched recursively)")
@@ -338,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sampler", choices=SAMPLERS)
     p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE))
     p.add_argument("--device", type=_device, default="auto")
+    _add_backend(p)
     p.set_defaults(run=_cmd_batch)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")

@@ -217,9 +217,9 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
 
 
 def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
-             steps: int = 25, device: str = "auto", sampler: str = "ddim") -> dict:
+             steps: int = 25, device: str = "auto", sampler: str = "ddim", backend: str = "auto") -> dict:
     from .model.pipeline import MatFusePipeline
-    pipe = MatFusePipeline.from_pretrained(model_folder, device=device)
+    pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend)
     report = {"model": str(model_folder), "vq": evaluate_vq(pipe.model.vq.cpu().float(), vq_count)}
     pipe.model.to(pipe.device)
     report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)

@@ -49,7 +49,7 @@ class GenerateResult:
 def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides = Overrides(),
                    device: str = "auto", dtype: str = "fp32", max_resolution: int = 2048,
                    progress: bool = True, pipelines: dict | None = None,
-                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> GenerateResult:
+                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, backend: str = "auto") -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
     the run: refused before generating, or a write failed and the previous output stands)."""
     from .usd.output import check_output_dir, check_space
@@ -63,7 +63,7 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
     if requests:
         check_space(out, needed_bytes([r.resolution for r in requests]))
     generated, errors = run_requests(requests, pipelines, device=device, dtype=dtype, progress=progress,
-                                     source=source)
+                                     source=source, backend=backend)
     result.errors += errors
     if generated:
         result.output = write_output(stage, out, generated)
@@ -73,8 +73,8 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
 
 
 def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None, *, device: str = "auto",
-                 dtype: str = "fp32", progress: bool = False,
-                 source: str = "") -> tuple[list[GeneratedMaterial], list[RequestError]]:
+                 dtype: str = "fp32", progress: bool = False, source: str = "",
+                 backend: str = "auto") -> tuple[list[GeneratedMaterial], list[RequestError]]:
     """Generate every request with its model (each model loaded once into `pipelines`); a request that
     fails is one RequestError naming `source`, its prim and, where known, its attribute; the others
     go on. Returns (generated materials, errors)."""
@@ -87,7 +87,8 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
         batch = [r for r in requests if r.model == model_name]
         try:
             if model_name not in pipelines:
-                pipelines[model_name] = MatFusePipeline.from_pretrained(model_name, device=device, dtype=dtype)
+                pipelines[model_name] = MatFusePipeline.from_pretrained(model_name, device=device, dtype=dtype,
+                                                                        backend=backend)
             pipe = pipelines[model_name]
         except Exception as err:  # a missing or broken model fails its requests, not the others
             errors += [RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
@@ -97,7 +98,8 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
             if error is not None:
                 errors.append(_request_error(error, request, source))
             else:
-                generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id), seconds))
+                generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id,
+                                                                                      backend=pipe.backend), seconds))
     return generated, errors
 
 

@@ -29,6 +29,7 @@ class ProcessOptions:
     guidance: float | None = None
     sampler: str | None = None  # ddim, dpmpp-2m or unipc
     device: str = "auto"
+    backend: str = "auto"  # where the UNet runs: auto, eager or onnx
     texture_dir: str | None = None  # default: textures/ beside the target layer's file
     thumbnail: bool = True
     thumbnail_size: int = 256
@@ -65,7 +66,8 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     result.errors += scan.errors
     overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
     requests = [overrides.apply(r) for r in scan.requests]
-    generated, errors = run_requests(requests, pipelines, device=options.device, progress=options.progress,
+    generated, errors = run_requests(requests, pipelines, device=options.device, backend=options.backend,
+                                     progress=options.progress,
                                      source=stage.GetRootLayer().realPath)
     result.errors += errors
     if not generated:

@@ -10,6 +10,7 @@ from torch import nn
 
 from .conditions import ClipPromptTowers, OfflinePromptTowers, PaletteEncoder, SketchEncoder
 from .config import MatFuseConfig, UNetConfig
+from .tiled_decode import tiled_decode
 from .vq import MultiEncoderVQ
 
 
@@ -74,8 +75,13 @@ class MatFuseModel(nn.Module):
         scale_by_std: unit variance, so the noise schedule means what it says)."""
         return self.vq.encode(maps) * self.config.schedule.scale_factor
 
-    def from_latent(self, latent: torch.Tensor) -> torch.Tensor:
-        return self.vq.decode(latent / self.config.schedule.scale_factor)
+    def from_latent(self, latent: torch.Tensor, tile: int | None = None) -> torch.Tensor:
+        """The diffusion latent -> maps (B, 12, H, W); decoded in tiles of `tile` map pixels when the
+        maps are larger than that (the same result within float rounding, a bounded working memory)."""
+        latent = latent / self.config.schedule.scale_factor
+        if tile and max(latent.shape[-2:]) * self.config.vq.downsample > tile:
+            return tiled_decode(self.vq, latent, tile)
+        return self.vq.decode(latent)
 
     def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor) -> torch.Tensor:
         """-> (B, 3, D): [image, text, palette]."""

@@ -21,6 +21,7 @@ from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest
 from ..textures import read_image, read_maps
 from . import checkpoint
+from .backends import resolve_backend, unet_backend
 from .config import PRESETS
 from .matfuse import MatFuseModel, circular_padding
 from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback
@@ -28,6 +29,7 @@ from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpai
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
 FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
+DECODE_TILE = 512  # map pixels; larger maps are decoded in tiles (model/tiled_decode.py)
 
 
 def resolve_device(device: str = "auto") -> torch.device:
@@ -52,7 +54,7 @@ def cpu_has_bf16() -> bool | None:
 
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
-                 model_id: str = ""):
+                 model_id: str = "", decode_tile: int | None = DECODE_TILE, backend: str = "auto"):
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
         self.device = resolve_device(device)
@@ -61,7 +63,10 @@ class MatFusePipeline:
                           RuntimeWarning, stacklevel=2)
         self.dtype = DTYPES[dtype]
         self.model = model.to(self.device).eval()
+        self.backend = resolve_backend(backend, self.device, self.dtype)  # where the UNet runs
+        self._unet = unet_backend(self.model, self.backend)
         self.batch_size = batch_size
+        self.decode_tile = decode_tile  # None: decode every map whole
         self.model_id = model_id or model.config.name
 
     @classmethod
@@ -123,9 +128,9 @@ class MatFusePipeline:
         with padding:
             with self._autocast(), torch.no_grad():
                 callback = inpainting_callback(model, inpaint) if inpaint is not None else None
-                x0 = SAMPLERS[sampler](model, guided_denoiser(model, cond, uncond, guidance), x_t, steps,
-                                       callback=callback, progress=progress)
-            decoded = model.from_latent(x0.float()).clamp(-1, 1).cpu()
+                denoise = guided_denoiser(model, cond, uncond, guidance, self._unet)
+                x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
+            decoded = model.from_latent(x0.float(), tile=self.decode_tile).clamp(-1, 1).cpu()
         out = []
         for r, packed, source in zip(batch, decoded, sources):
             maps = _normalise_normals(MaterialMaps.from_packed(packed))

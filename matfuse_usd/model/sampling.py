@@ -41,16 +41,19 @@ class Inpainting:
 
 # --- the denoiser and the callback ------------------------------------------------------------
 def guided_denoiser(model: MatFuseModel, cond: Conditioning, uncond: Conditioning,
-                    guidance: torch.Tensor | float) -> Denoiser:
+                    guidance: torch.Tensor | float, unet: Callable | None = None) -> Denoiser:
     """Classifier-free guidance (Ho & Salimans 2022) e_u + s (e_c - e_u) with a per-sample scale s,
     as one UNet call on [uncond; cond]. It mixes the UNet's outputs, noise or velocity alike (both
-    are affine in x0 given x_t). With every s = 1 the unconditional half is skipped."""
+    are affine in x0 given x_t). With every s = 1 the unconditional half is skipped. `unet`: a
+    function like `model.denoise` (the default) on another backend (model/backends.py)."""
+    unet = unet or model.denoise
+
     def denoise(x: torch.Tensor, t) -> torch.Tensor:
         scale = torch.as_tensor(guidance, dtype=x.dtype, device=x.device).reshape(-1, 1, 1, 1)
         t_batch = torch.full((x.shape[0],), int(t), device=x.device, dtype=torch.long)
         if not bool((scale != 1.0).any()):
-            return model.denoise(x, t_batch, cond.sketch_feat, cond.context)
-        out_u, out_c = model.denoise(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
+            return unet(x, t_batch, cond.sketch_feat, cond.context)
+        out_u, out_c = unet(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
                                      torch.cat([uncond.sketch_feat, cond.sketch_feat]),
                                      torch.cat([uncond.context, cond.context])).chunk(2)
         return out_u + scale * (out_c - out_u)

@@ -1,0 +1,161 @@
+"""Tiled VQ decoding: the decoder's working memory is that of one tile, whatever the map's size.
+
+The decoder's convolutions are local, but its GroupNorms are not: each normalises with statistics of
+the whole map, so naively decoded tiles disagree at their seams. Here the tiles share exact
+statistics instead. The decoder runs in stages: the 1x1 post-quant conv, conv_in and the middle block
+(whose attention is global) at the latent's size, untiled; then one stage per up block (the previous
+block's upsampler and this block's resnets; the last also norm_out and conv_out), each over tiles
+with a halo that covers the stage's receptive field. Within a stage, each GroupNorm's statistics are
+summed over every tile's core in one pass that stops at that norm; the pass after the last norm
+writes the stage's output. The result is the untiled decode up to float rounding (~1e-6).
+
+Cost: one pass per GroupNorm of a stage, each cut short at its norm: about 3x the untiled decode on
+the shipped model. What stays in memory is each stage's input and the output maps; the largest
+stage input is half the map's size at the last up block's width.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from diffusers.models.resnet import ResnetBlock2D
+from diffusers.models.upsampling import Upsample2D
+from torch import nn
+
+from .vq import MultiEncoderVQ
+
+class _Stop(Exception):
+    """Raised by the GroupNorm whose statistics a pass gathers: the rest of the tile is not needed."""
+
+
+class _SharedNorms:
+    """A stage's GroupNorms, normalising with statistics summed over the cores of all tiles."""
+
+    def __init__(self, modules: list[nn.Module]):
+        self.norms = [m for module in modules for m in module.modules() if isinstance(m, nn.GroupNorm)]
+        self.frozen: dict[nn.GroupNorm, tuple[torch.Tensor, torch.Tensor]] = {}  # norm -> (B, C, 1, 1) scale, shift
+        self.core = (slice(None), slice(None))  # the current tile's core, in stage-input pixels
+        self.tile_size = (1, 1)
+        self._reset()
+
+    def _reset(self):
+        self.target: nn.GroupNorm | None = None
+        self.total = self.total_sq = None
+        self.count = 0
+
+    def __enter__(self):
+        for norm in self.norms:
+            norm.forward = lambda x, norm=norm: self._normalise(norm, x)
+        return self
+
+    def __exit__(self, *exc):
+        for norm in self.norms:
+            del norm.forward
+
+    def _normalise(self, norm: nn.GroupNorm, x: torch.Tensor) -> torch.Tensor:
+        if norm in self.frozen:
+            scale, shift = self.frozen[norm]
+            return torch.addcmul(shift, x, scale)
+        if self.target not in (None, norm):
+            raise RuntimeError("tiles of one stage reached different GroupNorms first")
+        self.target = norm
+        s = x.shape[-2] // self.tile_size[0]  # this activation's scale relative to the stage input
+        (y, x_) = self.core
+        core = x[..., y.start * s:y.stop * s, x_.start * s:x_.stop * s].double()
+        groups = core.reshape(x.shape[0], norm.num_groups, -1)  # (B, G, C/G * h * w)
+        total, total_sq = groups.sum(-1), groups.square().sum(-1)
+        self.total = total if self.total is None else self.total + total
+        self.total_sq = total_sq if self.total_sq is None else self.total_sq + total_sq
+        self.count += groups.shape[-1]
+        raise _Stop
+
+    def freeze(self, dtype: torch.dtype) -> None:
+        """Turn the summed statistics of this pass's norm into a per-channel affine map."""
+        norm = self.target
+        mean = self.total / self.count
+        rstd = (self.total_sq / self.count - mean.square()).clamp_min(0).add(norm.eps).rsqrt()  # (B, G)
+        per_group = norm.num_channels // norm.num_groups
+        mean, rstd = (v.repeat_interleave(per_group, dim=1) for v in (mean, rstd))  # (B, C)
+        weight = norm.weight.double() if norm.affine else torch.ones_like(rstd)
+        bias = norm.bias.double() if norm.affine else torch.zeros_like(rstd)
+        scale = rstd * weight
+        shift = bias - mean * scale
+        self.frozen[norm] = tuple(v.to(dtype)[:, :, None, None] for v in (scale, shift))
+        self._reset()
+
+
+def tiled_decode(vq: MultiEncoderVQ, latent: torch.Tensor, tile: int = 512) -> torch.Tensor:
+    """latent (B, 12, h, w) -> maps (B, 12, 8h, 8w), decoded in tiles of about `tile` map pixels.
+
+    Equal to `vq.decode(latent)` within float rounding, including under `circular_padding`."""
+    decoder = vq.decoder
+    circular = any(isinstance(m, nn.Conv2d) and m.padding_mode == "circular" for m in decoder.modules())
+    x = decoder.mid_block(decoder.conv_in(vq.post_quant_conv(latent)), None)
+    final_scale = vq.config.downsample  # map pixels per latent pixel
+    for stage, scale in _stages(decoder):
+        core = max(1, tile // (final_scale // scale))  # stage-input pixels per tile side
+        x = _run_stage(stage, x, core, _halo(stage), circular)
+    return x
+
+
+def _stages(decoder) -> list[tuple[list[nn.Module], int]]:
+    """The decoder after its middle block as (modules, scale of the stage input over the latent)."""
+    stages, previous, scale = [], [], 1
+    for block in decoder.up_blocks:
+        stages.append((previous + list(block.resnets), scale // 2 if previous else scale))
+        previous = list(block.upsamplers or [])
+        scale *= 2 if previous else 1
+    stages[-1][0].extend(previous + [decoder.conv_norm_out, decoder.conv_act, decoder.conv_out])
+    return stages
+
+
+def _halo(stage: list[nn.Module]) -> int:
+    """Stage-input pixels a tile needs around its core: every k x k conv reaches k // 2 pixels at its
+    own resolution, which is finer than the stage input's after an upsampler."""
+    reach, factor = 0.0, 1
+    for module in stage:
+        for m in module.modules():
+            if isinstance(m, nn.Conv2d):
+                reach += (m.kernel_size[0] // 2) / factor
+        if isinstance(module, Upsample2D):
+            factor *= 2
+    return math.ceil(reach)
+
+
+def _run_stage(stage: list[nn.Module], x: torch.Tensor, core: int, halo: int, circular: bool) -> torch.Tensor:
+    height, width = x.shape[-2:]
+    source = F.pad(x, (halo,) * 4, mode="circular") if circular else x
+    offset = halo if circular else 0  # where pixel (0, 0) of x sits in source
+    tiles = [(y, x_) for y in range(0, height, core) for x_ in range(0, width, core)]
+
+    def forward(tensor: torch.Tensor) -> torch.Tensor:
+        for module in stage:
+            tensor = module(tensor, None) if isinstance(module, ResnetBlock2D) else module(tensor)
+        return tensor
+
+    with _SharedNorms(stage) as norms:
+        while True:
+            out = None
+            for y0, x0 in tiles:
+                y1, x1 = min(y0 + core, height), min(x0 + core, width)
+                # The tile with its halo, clipped to the map where it does not wrap around.
+                ty0, tx0 = max(y0 + offset - halo, 0), max(x0 + offset - halo, 0)
+                ty1, tx1 = min(y1 + offset + halo, source.shape[-2]), min(x1 + offset + halo, source.shape[-1])
+                piece = source[..., ty0:ty1, tx0:tx1]
+                cy, cx = y0 + offset - ty0, x0 + offset - tx0
+                norms.core = (slice(cy, cy + y1 - y0), slice(cx, cx + x1 - x0))
+                norms.tile_size = piece.shape[-2:]
+                try:
+                    result = forward(piece)
+                except _Stop:
+                    continue
+                s = result.shape[-2] // piece.shape[-2]
+                if out is None:
+                    out = result.new_empty(*result.shape[:2], height * s, width * s)
+                out[..., y0 * s:y1 * s, x0 * s:x1 * s] = result[..., cy * s:(cy + y1 - y0) * s,
+                                                                cx * s:(cx + x1 - x0) * s]
+            if norms.target is None:
+                return out
+            norms.freeze(x.dtype)

@@ -1,0 +1,47 @@
+"""The UNet on ONNX Runtime computes what eager PyTorch does, for each shape and padding mode."""
+
+import pytest
+import torch
+
+from matfuse_usd.model.backends import OnnxUNet, resolve_backend
+from matfuse_usd.model.config import tiny
+from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
+from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.request import MaterialRequest
+
+
+def test_onnx_unet_matches_eager_for_each_shape_and_padding():
+    torch.manual_seed(0)
+    model = MatFuseModel(tiny()).eval()
+    onnx = OnnxUNet(model)
+    with torch.no_grad():
+        for batch, side in ((2, 8), (3, 12)):
+            x, sketch = torch.randn(batch, 12, side, side), torch.randn(batch, 4, side, side)
+            t, context = torch.tensor([999, 10, 500][:batch]), torch.randn(batch, 3, 64)
+            torch.testing.assert_close(onnx(x, t, sketch, context), model.denoise(x, t, sketch, context),
+                                       atol=1e-4, rtol=1e-4)
+        with circular_padding(model.unet):  # tileable requests get their own graph
+            torch.testing.assert_close(onnx(x, t, sketch, context), model.denoise(x, t, sketch, context),
+                                       atol=1e-4, rtol=1e-4)
+    assert len(onnx.sessions) == 3
+
+
+def test_auto_picks_onnx_on_a_cpu_in_fp32_only():
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert resolve_backend("auto", cpu, torch.float32) == "onnx"
+    assert resolve_backend("auto", cpu, torch.bfloat16) == "eager"
+    assert resolve_backend("auto", cuda, torch.float32) == "eager"
+    with pytest.raises(ValueError, match="onnx backend runs fp32 on the CPU only"):
+        resolve_backend("onnx", cuda, torch.float32)
+    with pytest.raises(ValueError, match="backend must be one of auto, eager, onnx"):
+        resolve_backend("tensorrt", cpu, torch.float32)
+
+
+def test_a_material_from_either_backend_is_the_same(tiny_model):
+    request = MaterialRequest(prompt="moss", palette=((0.2, 0.5, 0.1),), steps=4, seed=9, tileable=True)
+    eager = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager")(request, progress=False)
+    onnx = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="onnx")
+    assert onnx.backend == "onnx"
+    maps = onnx(request, progress=False)
+    for name, image in eager.items():
+        assert abs(getattr(maps, name) - image).max() < 1e-3, name

@@ -1,0 +1,57 @@
+"""Tiled VQ decoding equals the whole decode: zero, replicate and circular padding, mid attention."""
+
+import contextlib
+
+import pytest
+import torch
+
+from matfuse_usd.model import tiled_decode as tiled
+from matfuse_usd.model.config import small, tiny
+from matfuse_usd.model.matfuse import circular_padding
+from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.model.vq import MultiEncoderVQ
+from matfuse_usd.request import MaterialRequest
+
+
+def _vq(config):
+    torch.manual_seed(0)
+    vq = MultiEncoderVQ(config.vq).eval()
+    for m in vq.modules():  # GroupNorms that are not the identity at initialisation
+        if isinstance(m, torch.nn.GroupNorm):
+            m.weight.data.normal_(1, 0.3)
+            m.bias.data.normal_(0, 0.3)
+    return vq
+
+
+@pytest.mark.parametrize("config", [tiny, small], ids=["zeros-padding-mid-attention", "replicate-padding"])
+@pytest.mark.parametrize("wrap", [False, True], ids=["plain", "circular"])
+def test_tiles_decode_what_the_whole_latent_decodes(config, wrap):
+    vq = _vq(config())
+    latent = torch.randn(2, 12, 13, 10)  # neither side a multiple of the tile
+    with torch.no_grad(), (circular_padding(vq.decoder) if wrap else contextlib.nullcontext()):
+        whole = vq.decode(latent)
+        for tile in (16, 40):
+            assert (tiled.tiled_decode(vq, latent, tile) - whole).abs().max() < 1e-4
+
+
+def test_a_halo_one_pixel_short_shows_at_the_seams(monkeypatch):
+    """The halo is what makes the tiles agree: the check above could not pass without it."""
+    vq = _vq(small())
+    latent = torch.randn(1, 12, 12, 12)
+    halo = tiled._halo
+    monkeypatch.setattr(tiled, "_halo", lambda stage: halo(stage) - 1)
+    with torch.no_grad():
+        assert (tiled.tiled_decode(vq, latent, 16) - vq.decode(latent)).abs().max() > 1e-3
+
+
+def test_the_pipeline_decodes_large_maps_in_tiles(tiny_model, monkeypatch):
+    calls = []
+    monkeypatch.setattr("matfuse_usd.model.matfuse.tiled_decode",
+                        lambda *a: calls.append(a[2]) or tiled.tiled_decode(*a))
+    request = MaterialRequest(prompt="slate", resolution=128, steps=2, seed=4)
+    whole = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", decode_tile=None)(request, progress=False)
+    assert calls == []
+    in_tiles = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", decode_tile=64)(request, progress=False)
+    assert calls == [64]
+    for name, image in whole.items():
+        assert abs(getattr(in_tiles, name) - image).max() < 1e-3, name
