@@ -1,6 +1,6 @@
 """Per-material time of each sampler against the paper's 50-step DDIM, and batched against one by one.
 
-    python benchmarks/sampler_speed.py [--model default|FOLDER] [--runs 3] [--batch 20]
+    python benchmarks/sampler_speed.py [--model default|FOLDER] [--runs 3] [--batch 20] [--backend auto]
 
 One 256x256 material (a prompt and a palette, guidance 5) per run; prints the median of `--runs`
 runs for each (sampler, steps) and its speed-up over DDIM-50, then a scene of `--batch` requests
@@ -23,12 +23,16 @@ parser.add_argument("--model", default="default")
 parser.add_argument("--runs", type=int, default=3)
 parser.add_argument("--batch", type=int, default=20)
 parser.add_argument("--device", default="cpu")
+parser.add_argument("--backend", default="auto", help="auto, eager or onnx (where the UNet runs)")
 args = parser.parse_args()
 
-pipe = MatFusePipeline.from_pretrained(args.model, device=args.device)
+pipe = MatFusePipeline.from_pretrained(args.model, device=args.device, backend=args.backend)
 base = MaterialRequest(prompt="worn red bricks", palette=((0.6, 0.2, 0.1), (0.5, 0.5, 0.5)), resolution=256,
                        guidance_scale=5.0, seed=0)
-pipe(dataclasses.replace(base, steps=2), progress=False)  # warm-up: loads the text encoder, allocates
+# Warm-up: loads the text encoder, allocates, and (onnx) exports the UNet for one request and for a
+# full batch (about 2 s per shape, once per process; not in the figures below).
+pipe(dataclasses.replace(base, steps=2), progress=False)
+pipe([dataclasses.replace(base, steps=2, seed=s) for s in range(pipe.batch_size)], progress=False)
 
 
 def median_time(call, runs):
@@ -40,7 +44,8 @@ def median_time(call, runs):
     return statistics.median(times), min(times), max(times)
 
 
-print(f"model {args.model} ({pipe.model_id}), device {pipe.device}, threads {torch.get_num_threads()}")
+print(f"model {args.model} ({pipe.model_id}), device {pipe.device}, backend {pipe.backend}, "
+      f"threads {torch.get_num_threads()}")
 reference = None
 for sampler, steps in (("ddim", 50), ("ddim", 12), ("dpmpp-2m", 12), ("dpmpp-2m", 10), ("unipc", 10)):
     request = dataclasses.replace(base, sampler=sampler, steps=steps)

@@ -69,16 +69,18 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
         config = MatFuseConfig.load(folder / CONFIG_NAME)
     except (ValueError, KeyError, TypeError) as err:
         raise CheckpointError(f"{folder / CONFIG_NAME}: {err}") from None
-    model = MatFuseModel(config, clip_dir=clip_dir)
-    load_state(model, _read_safetensors(folder / WEIGHTS_NAME), source=str(folder / WEIGHTS_NAME))
+    with torch.device("meta"):  # no random initialisation to throw away: the weights are the file's tensors
+        model = MatFuseModel(config, clip_dir=clip_dir)
+    load_state(model, _read_safetensors(folder / WEIGHTS_NAME), source=str(folder / WEIGHTS_NAME), assign=True)
     return model.eval()
 
 
-def load_state(model: MatFuseModel, state: dict, source: str) -> None:
-    """Strict load with a clear error listing missing / unexpected keys and shape mismatches."""
+def load_state(model: MatFuseModel, state: dict, source: str, assign: bool = False) -> None:
+    """Strict load with a clear error listing missing / unexpected keys and shape mismatches.
+    `assign`: the model's tensors become the state's (a model built on the meta device)."""
     own = model.state_dict()
     check_keys(own, state, source)
-    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True, assign=assign)
 
 
 def check_keys(own: dict, state: dict, source: str) -> None:

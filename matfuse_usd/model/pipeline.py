@@ -67,6 +67,7 @@ class MatFusePipeline:
         self._unet = unet_backend(self.model, self.backend)
         self.batch_size = batch_size
         self.decode_tile = decode_tile  # None: decode every map whole
+        self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self.model_id = model_id or model.config.name
 
     @classmethod
@@ -130,7 +131,9 @@ class MatFusePipeline:
                 callback = inpainting_callback(model, inpaint) if inpaint is not None else None
                 denoise = guided_denoiser(model, cond, uncond, guidance, self._unet)
                 x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
-            decoded = model.from_latent(x0.float(), tile=self.decode_tile).clamp(-1, 1).cpu()
+            # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
+            decoded = torch.cat([model.from_latent(x[None].float(), tile=self.decode_tile) for x in x0])
+            decoded = decoded.clamp(-1, 1).cpu()
         out = []
         for r, packed, source in zip(batch, decoded, sources):
             maps = _normalise_normals(MaterialMaps.from_packed(packed))
@@ -151,9 +154,7 @@ class MatFusePipeline:
         palettes = torch.stack([torch.from_numpy(pad_palette(r.palette, model.config.conditions.palette_colours))
                                 if r.palette else torch.zeros(model.config.conditions.palette_colours, 3)
                                 for r in batch])
-        zeros_image = torch.zeros(1, 3, size, size, device=dev)
-        null_image = model.prompts.encode_image(zeros_image).expand(n, -1)
-        null_text = model.prompts.encode_text([""], device=dev).expand(n, -1)
+        null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
         # An absent condition is the same encoder on its null input, as in training.
         image_tok = torch.where(torch.tensor([bool(r.image) for r in batch], device=dev)[:, None],
                                 model.prompts.encode_image(images.to(dev)), null_image)
@@ -163,6 +164,14 @@ class MatFusePipeline:
         uncond = Conditioning(model.context(null_image, null_text, torch.zeros_like(palettes, device=dev)),
                               model.sketch_encoder(torch.zeros_like(sketches, device=dev)))
         return cond, uncond
+
+    def _null_tokens(self, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The tokens of an absent image and prompt, (1, D) each: the same for every request."""
+        if size not in self._nulls:
+            zeros_image = torch.zeros(1, 3, size, size, device=self.device)
+            self._nulls[size] = (self.model.prompts.encode_image(zeros_image),
+                                 self.model.prompts.encode_text([""], device=self.device))
+        return self._nulls[size]
 
     def _inpainting(self, batch, sources, size, latent) -> Inpainting:
         model, dev = self.model, self.device

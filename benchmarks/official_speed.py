@@ -1,0 +1,124 @@
+"""The official-size model's speed and peak memory against the official code's 50-step DDIM.
+
+    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1]
+                                        [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
+
+The `official` preset with random weights (speed and memory do not depend on the values), and a
+random CLIP the size of ViT-B/16 saved in a temporary folder, as the tests build a small one. Each
+(size, backend) runs in its own process so that its peak RSS is its own; one warm-up material of 1
+step (loads CLIP, allocates, and for onnx exports the UNet) precedes the timed ones. Prints the
+median whole-material time (conditioning, sampling, decode), the speed-up over the official code and
+the peak RSS, against issue 17's anchors, measured on this machine with the official code, 1 thread,
+50-step DDIM: 205-218 s and 2.2 GB (its UNet and decoder only) at 256^2; 1,500 s and 4.2 GB at 512^2.
+Targets: >= 5x at 256^2 and >= 8x at 512^2; peak RSS <= 2.2 GB at 256^2 and <= 3 GB at 512^2.
+"""
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+OFFICIAL_SECONDS = {256: (205, 218), 512: (1500, 1500)}
+TARGET_SPEEDUP = {256: 5.0, 512: 8.0}
+TARGET_RSS_GB = {256: 2.2, 512: 3.0}
+
+
+def build_clip(folder: Path) -> None:
+    """A randomly initialised CLIP with ViT-B/16's shapes and a tiny letter tokenizer."""
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import CLIPConfig, CLIPImageProcessor, CLIPModel, CLIPProcessor, CLIPTokenizerFast
+
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    symbols = ["<|startoftext|>", "<|endoftext|>", "[UNK]", *letters, *(c + "</w>" for c in letters)]
+    tok = Tokenizer(models.BPE(vocab={s: i for i, s in enumerate(symbols)}, merges=[], unk_token="[UNK]",
+                               end_of_word_suffix="</w>"))
+    tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    folder.mkdir(parents=True, exist_ok=True)
+    tok.save(str(folder / "tokenizer.json"))
+    tokenizer = CLIPTokenizerFast(tokenizer_file=str(folder / "tokenizer.json"), bos_token="<|startoftext|>",
+                                  eos_token="<|endoftext|>", unk_token="[UNK]", pad_token="<|endoftext|>")
+    config = CLIPConfig(text_config=dict(vocab_size=49408, hidden_size=512, intermediate_size=2048,
+                                         num_hidden_layers=12, num_attention_heads=8, max_position_embeddings=77,
+                                         eos_token_id=1, bos_token_id=0),
+                        vision_config=dict(hidden_size=768, intermediate_size=3072, num_hidden_layers=12,
+                                           num_attention_heads=12, image_size=224, patch_size=16),
+                        projection_dim=512)
+    CLIPModel(config).save_pretrained(folder)
+    CLIPProcessor(image_processor=CLIPImageProcessor(size={"shortest_edge": 224}, crop_size=224),
+                  tokenizer=tokenizer).save_pretrained(folder)
+
+
+def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps: int, clip: str) -> dict:
+    import dataclasses
+
+    import torch
+
+    from matfuse_usd.model.pipeline import MatFusePipeline
+    from matfuse_usd.request import MaterialRequest
+
+    torch.set_num_threads(threads)
+    pipe = MatFusePipeline.from_pretrained("official", clip_dir=clip, device="cpu", backend=backend)
+    loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    request = MaterialRequest(prompt="worn red bricks", palette=((0.6, 0.2, 0.1), (0.5, 0.5, 0.5)),
+                              resolution=size, guidance_scale=5.0, seed=0, sampler=sampler, steps=steps)
+    start = time.perf_counter()
+    pipe(dataclasses.replace(request, steps=1), progress=False)
+    warm_up = time.perf_counter() - start
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        pipe(request, progress=False)
+        times.append(time.perf_counter() - start)
+    return {"seconds": statistics.median(times), "min": min(times), "max": max(times), "warm_up": warm_up,
+            "loaded_gb": loaded, "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--backends", nargs="+", default=["eager", "onnx"])
+    parser.add_argument("--sampler", default="dpmpp-2m")
+    parser.add_argument("--steps", type=int, default=12)
+    parser.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        size, backend, clip = args.child
+        print(json.dumps(child(int(size), backend, args.runs, args.threads, args.sampler, args.steps, clip)))
+        return
+    print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.threads} thread(s), "
+          f"median of {args.runs}")
+    with tempfile.TemporaryDirectory() as work:
+        clip = Path(work) / "clip"
+        build_clip(clip)
+        for size in args.sizes:
+            for backend in args.backends:
+                command = [sys.executable, __file__, "--runs", str(args.runs), "--threads", str(args.threads),
+                           "--sampler", args.sampler, "--steps", str(args.steps), "--child", str(size), backend,
+                           str(clip)]
+                out = subprocess.run(command, capture_output=True, text=True)
+                if out.returncode:
+                    print(f"{size}^2 {backend}: failed: {out.stderr.strip().splitlines()[-1:]}")
+                    continue
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+                lo, hi = OFFICIAL_SECONDS.get(size, (None, None))
+                ratio = f", {lo / r['seconds']:.1f}-{hi / r['seconds']:.1f}x the official code" if lo else ""
+                met = ""
+                if size in TARGET_SPEEDUP:
+                    speed_ok = lo / r["seconds"] >= TARGET_SPEEDUP[size]
+                    rss_ok = r["peak_gb"] <= TARGET_RSS_GB[size]
+                    met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'missed'}; "
+                           f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'missed'}]")
+                print(f"{size:>4}^2 {backend:>5}: median {r['seconds']:.1f} s (min {r['min']:.1f}, max "
+                      f"{r['max']:.1f}){ratio}; peak RSS {r['peak_gb']:.2f} GB (model loaded "
+                      f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
+
+
+if __name__ == "__main__":
+    main()
