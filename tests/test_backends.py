@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from matfuse_usd.model.backends import OnnxUNet, resolve_backend
-from matfuse_usd.model.config import tiny
+from matfuse_usd.model.config import official, tiny
 from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
@@ -31,6 +31,10 @@ def test_auto_picks_onnx_on_a_cpu_in_fp32_only():
     assert resolve_backend("auto", cpu, torch.float32) == "onnx"
     assert resolve_backend("auto", cpu, torch.bfloat16) == "eager"
     assert resolve_backend("auto", cuda, torch.float32) == "eager"
+    with torch.device("meta"):  # the official UNet: too large to hold twice for a 1.27x gain
+        large = MatFuseModel(official()).unet
+    assert resolve_backend("auto", cpu, torch.float32, large) == "eager"
+    assert resolve_backend("auto", cpu, torch.float32, MatFuseModel(tiny()).unet) == "onnx"
     with pytest.raises(ValueError, match="onnx backend runs fp32 on the CPU only"):
         resolve_backend("onnx", cuda, torch.float32)
     with pytest.raises(ValueError, match="backend must be one of auto, eager, onnx"):

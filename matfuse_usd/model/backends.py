@@ -74,8 +74,14 @@ class OnnxUNet:
         return self.sessions[key](*inputs).to(latent.device)
 
 
-def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> str:
-    """"auto" is onnx where it runs (a CPU, fp32, onnxruntime installed), eager elsewhere."""
+# Exporting holds the UNet two or three times over and ONNX Runtime keeps its own copy: the official
+# UNet (395M parameters) peaked at 7.5 GB on onnx against 3.4 GB eager, for a 1.27x faster material.
+AUTO_ONNX_MAX_PARAMETERS = 100_000_000
+
+
+def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet: nn.Module | None = None) -> str:
+    """"auto" is onnx where it runs (a CPU, fp32, onnxruntime installed) and the UNet is small enough
+    to hold twice (<= AUTO_ONNX_MAX_PARAMETERS), eager elsewhere."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
     runs_onnx = device.type == "cpu" and dtype == torch.float32
@@ -87,7 +93,8 @@ def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> s
             import onnxruntime  # noqa: F401
         except ImportError:
             runs_onnx = False
-        return "onnx" if runs_onnx else "eager"
+        small = unet is None or sum(p.numel() for p in unet.parameters()) <= AUTO_ONNX_MAX_PARAMETERS
+        return "onnx" if runs_onnx and small else "eager"
     return backend
 
 

@@ -63,7 +63,7 @@ class MatFusePipeline:
                           RuntimeWarning, stacklevel=2)
         self.dtype = DTYPES[dtype]
         self.model = model.to(self.device).eval()
-        self.backend = resolve_backend(backend, self.device, self.dtype)  # where the UNet runs
+        self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
         self.batch_size = batch_size
         self.decode_tile = decode_tile  # None: decode every map whole

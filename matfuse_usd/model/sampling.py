@@ -54,8 +54,8 @@ def guided_denoiser(model: MatFuseModel, cond: Conditioning, uncond: Conditionin
         if not bool((scale != 1.0).any()):
             return unet(x, t_batch, cond.sketch_feat, cond.context)
         out_u, out_c = unet(torch.cat([x, x]), torch.cat([t_batch, t_batch]),
-                                     torch.cat([uncond.sketch_feat, cond.sketch_feat]),
-                                     torch.cat([uncond.context, cond.context])).chunk(2)
+                            torch.cat([uncond.sketch_feat, cond.sketch_feat]),
+                            torch.cat([uncond.context, cond.context])).chunk(2)
         return out_u + scale * (out_c - out_u)
     return denoise
 

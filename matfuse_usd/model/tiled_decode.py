@@ -26,6 +26,7 @@ from torch import nn
 
 from .vq import MultiEncoderVQ
 
+
 class _Stop(Exception):
     """Raised by the GroupNorm whose statistics a pass gathers: the rest of the tile is not needed."""
 
