@@ -3,8 +3,9 @@
     python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1]
                                         [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
 
-The `official` preset with random weights (speed and memory do not depend on the values), and a
-random CLIP the size of ViT-B/16 saved in a temporary folder, as the tests build a small one. Each
+The `official` preset with random weights (speed and memory do not depend on the values), saved as
+a model folder and loaded from it as a converted checkpoint is, and a random CLIP the size of
+ViT-B/16 saved in a temporary folder, as the tests build a small one. Each
 (size, backend) runs in its own process so that its peak RSS is its own; one warm-up material of 1
 step (loads CLIP, allocates, and for onnx exports the UNet) precedes the timed ones. Prints the
 median whole-material time (conditioning, sampling, decode), the speed-up over the official code and
@@ -53,7 +54,18 @@ def build_clip(folder: Path) -> None:
                   tokenizer=tokenizer).save_pretrained(folder)
 
 
-def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps: int, clip: str) -> dict:
+def save_random_official(folder: Path) -> None:
+    import torch
+
+    from matfuse_usd.model.checkpoint import save_pretrained
+    from matfuse_usd.model.config import official
+    from matfuse_usd.model.matfuse import MatFuseModel
+    torch.manual_seed(0)
+    save_pretrained(MatFuseModel(official()), folder)
+
+
+def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps: int, clip: str,
+          model: str, feature_cache: int) -> dict:
     import dataclasses
 
     import torch
@@ -62,7 +74,8 @@ def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps:
     from matfuse_usd.request import MaterialRequest
 
     torch.set_num_threads(threads)
-    pipe = MatFusePipeline.from_pretrained("official", clip_dir=clip, device="cpu", backend=backend)
+    pipe = MatFusePipeline.from_pretrained(model, clip_dir=clip, device="cpu", backend=backend,
+                                           feature_cache=feature_cache)
     loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     request = MaterialRequest(prompt="worn red bricks", palette=((0.6, 0.2, 0.1), (0.5, 0.5, 0.5)),
                               resolution=size, guidance_scale=5.0, seed=0, sampler=sampler, steps=steps)
@@ -86,22 +99,25 @@ def main():
     parser.add_argument("--backends", nargs="+", default=["eager", "onnx"])
     parser.add_argument("--sampler", default="dpmpp-2m")
     parser.add_argument("--steps", type=int, default=12)
-    parser.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--feature-cache", type=int, default=0)
+    parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        size, backend, clip = args.child
-        print(json.dumps(child(int(size), backend, args.runs, args.threads, args.sampler, args.steps, clip)))
+        size, backend, clip, model = args.child
+        print(json.dumps(child(int(size), backend, args.runs, args.threads, args.sampler, args.steps, clip, model,
+                               args.feature_cache)))
         return
     print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.threads} thread(s), "
-          f"median of {args.runs}")
+          f"feature cache {args.feature_cache}, median of {args.runs}")
     with tempfile.TemporaryDirectory() as work:
-        clip = Path(work) / "clip"
+        clip, model = Path(work) / "clip", Path(work) / "official"
         build_clip(clip)
+        save_random_official(model)
         for size in args.sizes:
             for backend in args.backends:
                 command = [sys.executable, __file__, "--runs", str(args.runs), "--threads", str(args.threads),
-                           "--sampler", args.sampler, "--steps", str(args.steps), "--child", str(size), backend,
-                           str(clip)]
+                           "--sampler", args.sampler, "--steps", str(args.steps), "--feature-cache",
+                           str(args.feature_cache), "--child", str(size), backend, str(clip), str(model)]
                 out = subprocess.run(command, capture_output=True, text=True)
                 if out.returncode:
                     print(f"{size}^2 {backend}: failed: {out.stderr.strip().splitlines()[-1:]}")
@@ -116,7 +132,7 @@ def main():
                     met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'missed'}; "
                            f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'missed'}]")
                 print(f"{size:>4}^2 {backend:>5}: median {r['seconds']:.1f} s (min {r['min']:.1f}, max "
-                      f"{r['max']:.1f}){ratio}; peak RSS {r['peak_gb']:.2f} GB (model loaded "
+                      f"{r['max']:.1f}){ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
                       f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
 
 

@@ -54,6 +54,17 @@ for sampler, steps in (("ddim", 50), ("ddim", 12), ("dpmpp-2m", 12), ("dpmpp-2m"
     print(f"{sampler:>9} {steps:>2} steps: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}) over {args.runs} runs, "
           f"{reference / med:.1f}x DDIM-50")
 
+# Feature caching (DeepCache) runs the UNet eagerly: compared with the eager UNet without it.
+eager = MatFusePipeline.from_pretrained(args.model, device=args.device, backend="eager")
+eager(dataclasses.replace(base, steps=2), progress=False)
+request = dataclasses.replace(base, sampler="dpmpp-2m", steps=12)
+for cache in (0, 2, 3):
+    eager.feature_cache = cache
+    med, lo, hi = median_time(lambda: eager(request, progress=False), args.runs)
+    label = f"eager, feature cache {cache}" if cache else "eager, no feature cache"
+    print(f" dpmpp-2m 12 steps, {label}: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}), "
+          f"{reference / med:.1f}x DDIM-50 ({pipe.backend})")
+
 scene = [dataclasses.replace(base, sampler="dpmpp-2m", steps=12, seed=s) for s in range(args.batch)]
 one_by_one, _, _ = median_time(lambda: [pipe(r, progress=False) for r in scene], 1)
 batched, _, _ = median_time(lambda: pipe(scene, progress=False), 1)

@@ -58,6 +58,7 @@ class BatchOptions:
     sampler: str | None = None
     device: str = "auto"
     backend: str = "auto"
+    feature_cache: int = 0
     force: bool = False
     thumbnail: bool = True
     usdz: bool = False
@@ -140,10 +141,13 @@ def weights_hash(model: str) -> str:
     return _WEIGHT_HASHES[key]
 
 
-def cache_key(request, model: str) -> str:
-    blob = json.dumps({"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
-                       "sampler": request.sampler, "guidance": request.guidance_scale, "version": __version__},
-                      sort_keys=True)
+def cache_key(request, model: str, feature_cache: int = 0) -> str:
+    """What decides a material's maps (not the backend or device: they differ by float rounding)."""
+    parts = {"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
+             "sampler": request.sampler, "guidance": request.guidance_scale, "version": __version__}
+    if feature_cache > 1:  # caching changes the maps; without it, keys stay those of earlier runs
+        parts["featureCache"] = feature_cache
+    blob = json.dumps(parts, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -174,7 +178,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
     requests = [overrides.apply(r) for r in scan.requests]
     try:
-        keys = [cache_key(r, r.model) for r in requests]
+        keys = [cache_key(r, r.model, options.feature_cache) for r in requests]
     except OSError as err:
         return _done(report, "ERR", f"model weights unreadable: {err}", start)
     root = out_dir / f"{Path(scene).stem}.usda"
@@ -191,7 +195,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         with FileLock(str(entry) + ".lock"):
             if options.force or not entry.is_dir():
                 made, errors = run_requests([request], _PIPELINES, device=options.device, source=source,
-                                             backend=options.backend)
+                                             backend=options.backend, feature_cache=options.feature_cache)
                 if errors:  # one failed request; the others go on
                     report.errors += [str(e) for e in errors]
                     continue

@@ -57,7 +57,7 @@ def _cmd_generate(args) -> int:
                                                             args.sampler),
                             device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
                             progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels,
-                            backend=args.backend)
+                            backend=args.backend, feature_cache=args.feature_cache)
     for line in result.lines:
         print(line)
     for warning in result.warnings:
@@ -100,7 +100,8 @@ def _cmd_eval(args) -> int:
 
     from .evaluate import evaluate
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
-                      device=args.device, sampler=args.sampler, backend=args.backend)
+                      device=args.device, sampler=args.sampler, backend=args.backend,
+                      feature_cache=args.feature_cache)
     print(json.dumps(report, indent=2))
     return EXIT_OK
 
@@ -109,7 +110,8 @@ def _cmd_batch(args) -> int:
     from .batch import BatchOptions, run_batch
 
     options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, sampler=args.sampler,
-                           device=args.device, backend=args.backend, force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
+                           device=args.device, backend=args.backend, feature_cache=args.feature_cache,
+                           force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
     reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
@@ -118,6 +120,9 @@ def _add_backend(parser) -> None:
     parser.add_argument("--backend", choices=("auto", "eager", "onnx"), default="auto",
                         help="where the UNet runs: onnx (ONNX Runtime, CPU fp32, ~1.4x eager), eager (PyTorch), "
                              "auto (onnx where it can, default)")
+    parser.add_argument("--feature-cache", type=_int_in(0, 100), default=0, metavar="N",
+                        help="N > 1: run the whole UNet every N-th step only, the shallow layers in between "
+                             "(DeepCache; faster, slightly different; runs the UNet eagerly)")
 
 
 def _int_in(lo: int, hi: int | None = None, multiple: int = 1):

@@ -217,12 +217,14 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
 
 
 def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
-             steps: int = 25, device: str = "auto", sampler: str = "ddim", backend: str = "auto") -> dict:
+             steps: int = 25, device: str = "auto", sampler: str = "ddim", backend: str = "auto",
+             feature_cache: int = 0) -> dict:
     from .model.pipeline import MatFusePipeline
-    pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend)
+    pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend, feature_cache=feature_cache)
     report = {"model": str(model_folder), "vq": evaluate_vq(pipe.model.vq.cpu().float(), vq_count)}
     pipe.model.to(pipe.device)
     report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)
+    report["generation"].update(backend=pipe.backend, feature_cache=pipe.feature_cache)
     if out:
         Path(out).write_text(json.dumps(report, indent=2) + "\n")
     return report

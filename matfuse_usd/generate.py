@@ -49,7 +49,8 @@ class GenerateResult:
 def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides = Overrides(),
                    device: str = "auto", dtype: str = "fp32", max_resolution: int = 2048,
                    progress: bool = True, pipelines: dict | None = None,
-                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, backend: str = "auto") -> GenerateResult:
+                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, backend: str = "auto",
+                   feature_cache: int = 0) -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
     the run: refused before generating, or a write failed and the previous output stands)."""
     from .usd.output import check_output_dir, check_space
@@ -63,7 +64,7 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
     if requests:
         check_space(out, needed_bytes([r.resolution for r in requests]))
     generated, errors = run_requests(requests, pipelines, device=device, dtype=dtype, progress=progress,
-                                     source=source, backend=backend)
+                                     source=source, backend=backend, feature_cache=feature_cache)
     result.errors += errors
     if generated:
         result.output = write_output(stage, out, generated)
@@ -74,7 +75,7 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
 
 def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None, *, device: str = "auto",
                  dtype: str = "fp32", progress: bool = False, source: str = "",
-                 backend: str = "auto") -> tuple[list[GeneratedMaterial], list[RequestError]]:
+                 backend: str = "auto", feature_cache: int = 0) -> tuple[list[GeneratedMaterial], list[RequestError]]:
     """Generate every request with its model (each model loaded once into `pipelines`); a request that
     fails is one RequestError naming `source`, its prim and, where known, its attribute; the others
     go on. Returns (generated materials, errors)."""
@@ -88,7 +89,7 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
         try:
             if model_name not in pipelines:
                 pipelines[model_name] = MatFusePipeline.from_pretrained(model_name, device=device, dtype=dtype,
-                                                                        backend=backend)
+                                                                        backend=backend, feature_cache=feature_cache)
             pipe = pipelines[model_name]
         except Exception as err:  # a missing or broken model fails its requests, not the others
             errors += [RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
@@ -99,7 +100,7 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
                 errors.append(_request_error(error, request, source))
             else:
                 generated.append(GeneratedMaterial(request, maps, provenance(request, pipe.model_id,
-                                                                                      backend=pipe.backend), seconds))
+                                                                                      **_speed(pipe)), seconds))
     return generated, errors
 
 
@@ -108,6 +109,14 @@ def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps,
             "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__,
             "prim": request.prim_path, "prompt": request.prompt, **extra}
+
+
+def _speed(pipe) -> dict:
+    """What provenance records of how the UNet ran."""
+    speed = {"backend": "eager" if pipe.feature_cache > 1 else pipe.backend}
+    if pipe.feature_cache > 1:
+        speed["featureCache"] = pipe.feature_cache
+    return speed
 
 
 def _generate_batch(pipe, batch: list[MaterialRequest], progress: bool):

@@ -30,6 +30,7 @@ class ProcessOptions:
     sampler: str | None = None  # ddim, dpmpp-2m or unipc
     device: str = "auto"
     backend: str = "auto"  # where the UNet runs: auto, eager or onnx
+    feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
     texture_dir: str | None = None  # default: textures/ beside the target layer's file
     thumbnail: bool = True
     thumbnail_size: int = 256
@@ -67,7 +68,7 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
     requests = [overrides.apply(r) for r in scan.requests]
     generated, errors = run_requests(requests, pipelines, device=options.device, backend=options.backend,
-                                     progress=options.progress,
+                                     feature_cache=options.feature_cache, progress=options.progress,
                                      source=stage.GetRootLayer().realPath)
     result.errors += errors
     if not generated:

@@ -100,3 +100,27 @@ def test_convert_checkpoint_cli(tmp_path):
                           str(OFFICIAL / "tiny-official.ckpt"), "--out", str(tmp_path / "bad")],
                          capture_output=True, text=True)
     assert out.returncode == 1 and "shape mismatches" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_lazy_encoders_are_read_at_the_first_encode_or_save(tmp_path):
+    """Generation never reads the VQ encoders; an edit or a save reads them, unchanged."""
+    torch.manual_seed(2)
+    folder = save_pretrained(MatFuseModel(tiny()), tmp_path / "m")
+    eager = from_pretrained(folder)
+    lazy = from_pretrained(folder, lazy_encoders=True)
+    assert lazy.vq._read_encoders is not None
+    maps = torch.rand(1, 12, 32, 32) * 2 - 1
+    with torch.no_grad():
+        assert torch.equal(lazy.to_latent(maps), eager.to_latent(maps))
+    assert lazy.vq._read_encoders is None
+    saved = from_pretrained(folder, lazy_encoders=True).state_dict()
+    assert all(torch.equal(saved[k], v) for k, v in eager.state_dict().items())
+
+    half = save_pretrained(MatFuseModel(tiny()), tmp_path / "half", dtype=torch.float16)  # as the shipped model
+    assert from_pretrained(half, lazy_encoders=True).unet.conv_in.weight.dtype == torch.float32
+
+    stale = from_pretrained(folder, lazy_encoders=True)
+    save_pretrained(MatFuseModel(tiny()), folder)  # replaced while loaded (a new file, renamed in)
+    for _ in range(2):  # and again: never the uninitialised weights
+        with pytest.raises(CheckpointError, match="changed since the model was loaded"):
+            stale.to_latent(maps)

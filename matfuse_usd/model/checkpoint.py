@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, convert_ldm_vae_checkpoint
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from ..errors import MatfuseError
@@ -29,11 +30,30 @@ class CheckpointError(MatfuseError, ValueError):
     """A model folder, checkpoint or config that cannot be read; the message names the file."""
 
 
-def _read_safetensors(path: Path) -> dict:
+def _read_safetensors(path: Path, skip: tuple[str, ...] = (), only: tuple[str, ...] = ()) -> dict:
+    """The file's tensors; those whose keys start with a `skip` prefix as meta tensors of their shape
+    and dtype (not read); with `only`, just the tensors under those prefixes."""
     try:
-        return load_file(str(path))
+        if not skip and not only:
+            return load_file(str(path))
+        with safe_open(str(path), framework="pt") as f:
+            state = {}
+            for key in f.keys():
+                if only and not key.startswith(only):
+                    continue
+                if skip and key.startswith(skip):
+                    view = f.get_slice(key)
+                    dtype = _SAFETENSORS_DTYPES[view.get_dtype()]
+                    state[key] = torch.empty(view.get_shape(), dtype=dtype, device="meta")
+                else:
+                    state[key] = f.get_tensor(key)
+            return state
     except Exception as err:  # safetensors' own errors do not name the file
         raise CheckpointError(f"{path}: not a readable safetensors file ({' '.join(str(err).split())})") from None
+
+
+_SAFETENSORS_DTYPES = {"F64": torch.float64, "F32": torch.float32, "F16": torch.float16, "BF16": torch.bfloat16,
+                       "I64": torch.int64, "I32": torch.int32, "U8": torch.uint8, "BOOL": torch.bool}
 
 
 # --- model folders --------------------------------------------------------------------------
@@ -60,7 +80,12 @@ def _umask() -> int:
     return mask
 
 
-def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
+ENCODER_KEYS = ("vq.encoders.", "vq.quant_convs.", "vq.codebooks.")  # what only encoding (edits) needs
+
+
+def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: bool = False) -> MatFuseModel:
+    """`lazy_encoders`: the VQ encoders' weights are read from the file when something is first
+    encoded (an edit), not at load: generation never needs them (97M of the official 565M)."""
     folder = Path(folder)
     for name in (CONFIG_NAME, WEIGHTS_NAME):
         if not (folder / name).is_file():
@@ -71,8 +96,29 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None) -> MatFuseModel:
         raise CheckpointError(f"{folder / CONFIG_NAME}: {err}") from None
     with torch.device("meta"):  # no random initialisation to throw away: the weights are the file's tensors
         model = MatFuseModel(config, clip_dir=clip_dir)
-    load_state(model, _read_safetensors(folder / WEIGHTS_NAME), source=str(folder / WEIGHTS_NAME), assign=True)
+    weights = folder / WEIGHTS_NAME
+    if not lazy_encoders:
+        load_state(model, _read_safetensors(weights), source=str(weights), assign=True)
+        return model.eval()
+    state = _read_safetensors(weights, skip=ENCODER_KEYS)
+    own = model.state_dict()
+    check_keys(own, state, str(weights))
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items() if not v.is_meta}, strict=False,
+                          assign=True)
+    stamp = _stamp(weights)
+
+    def read_encoders() -> dict:
+        if _stamp(weights) != stamp:
+            raise CheckpointError(f"{weights}: changed since the model was loaded; load the model again")
+        encoders = _read_safetensors(weights, only=ENCODER_KEYS)
+        return {k.removeprefix("vq."): v for k, v in encoders.items()}
+    model.vq.defer_encoders(read_encoders)
     return model.eval()
+
+
+def _stamp(path: Path) -> tuple:
+    info = path.stat()
+    return info.st_ino, info.st_size, info.st_mtime_ns
 
 
 def load_state(model: MatFuseModel, state: dict, source: str, assign: bool = False) -> None:

@@ -23,6 +23,7 @@ from ..textures import read_image, read_maps
 from . import checkpoint
 from .backends import resolve_backend, unet_backend
 from .config import PRESETS
+from .feature_cache import CachedUNet
 from .matfuse import MatFuseModel, circular_padding
 from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback
 
@@ -54,7 +55,8 @@ def cpu_has_bf16() -> bool | None:
 
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
-                 model_id: str = "", decode_tile: int | None = DECODE_TILE, backend: str = "auto"):
+                 model_id: str = "", decode_tile: int | None = DECODE_TILE, backend: str = "auto",
+                 feature_cache: int = 0):
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
         self.device = resolve_device(device)
@@ -65,6 +67,7 @@ class MatFusePipeline:
         self.model = model.to(self.device).eval()
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
+        self.feature_cache = feature_cache  # N > 1: the whole UNet every N-th step (model/feature_cache.py)
         self.batch_size = batch_size
         self.decode_tile = decode_tile  # None: decode every map whole
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
@@ -79,7 +82,8 @@ class MatFusePipeline:
         folder = DEFAULT_MODEL if name_or_folder == "default" else Path(name_or_folder)
         if name_or_folder == "default" and not (folder / checkpoint.WEIGHTS_NAME).is_file():
             raise FileNotFoundError(f"no default model is shipped in {folder} yet; pass a model folder")
-        return cls(checkpoint.from_pretrained(folder, clip_dir=clip_dir), model_id=str(name_or_folder), **kwargs)
+        model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True)  # read at a first edit
+        return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @property
     def resolution_step(self) -> int:
@@ -129,7 +133,8 @@ class MatFusePipeline:
         with padding:
             with self._autocast(), torch.no_grad():
                 callback = inpainting_callback(model, inpaint) if inpaint is not None else None
-                denoise = guided_denoiser(model, cond, uncond, guidance, self._unet)
+                unet = CachedUNet(model, self.feature_cache) if self.feature_cache > 1 else self._unet
+                denoise = guided_denoiser(model, cond, uncond, guidance, unet)
                 x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
             decoded = torch.cat([model.from_latent(x[None].float(), tile=self.decode_tile) for x in x0])

@@ -7,6 +7,8 @@ decoder that outputs all 12 channels. The diffusion model works on the quantized
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 import torch.nn.functional as F
 from diffusers.models.autoencoders.vae import Decoder, Encoder
@@ -80,14 +82,35 @@ class MultiEncoderVQ(nn.Module):
         elif config.padding != "zeros":
             raise ValueError(f"VQ padding must be 'zeros' or 'replicate', got {config.padding!r}")
 
+    def defer_encoders(self, read: Callable[[], dict]) -> None:
+        """Leave the encoders, quant convs and codebooks unread until something is encoded or the
+        state is saved: their memory is allocated but never touched (so not resident) till then.
+        `read()` returns their tensors keyed as in this module's state_dict."""
+        for part in (self.encoders, self.quant_convs, self.codebooks):
+            part.to_empty(device="cpu")
+        self._read_encoders = read
+        self.register_state_dict_pre_hook(lambda module, *_: module._load_deferred())
+
+    def _load_deferred(self) -> None:
+        read = getattr(self, "_read_encoders", None)
+        if read is None:
+            return
+        own = dict(self.named_parameters()) | dict(self.named_buffers())
+        with torch.no_grad():
+            for key, value in read().items():  # a failed read leaves them deferred, never half-used
+                own[key].copy_(value)
+        self._read_encoders = None
+
     def pre_quant(self, maps: torch.Tensor) -> torch.Tensor:
         """maps (B, 12, H, W) in [-1, 1] -> h (B, latent_channels, H/8, W/8), one slice per map."""
+        self._load_deferred()
         c = self.config.in_channels
         return torch.cat([conv(enc(maps[:, c * i:c * (i + 1)]))
                           for i, (enc, conv) in enumerate(zip(self.encoders, self.quant_convs))], dim=1)
 
     def quantize(self, h: torch.Tensor):
         """-> (quantized latent like h, summed codebook loss, indices (4, B*h*w))."""
+        self._load_deferred()
         parts, losses, indices = [], [], []
         for part, codebook in zip(self.config.latent_slices, self.codebooks):
             zq, loss, idx = codebook(h[:, part])
