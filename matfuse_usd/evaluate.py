@@ -224,7 +224,7 @@ def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 3
     report = {"model": str(model_folder), "vq": evaluate_vq(pipe.model.vq.cpu().float(), vq_count)}
     pipe.model.to(pipe.device)
     report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)
-    report["generation"].update(backend=pipe.backend, feature_cache=pipe.feature_cache)
+    report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache)
     if out:
         Path(out).write_text(json.dumps(report, indent=2) + "\n")
     return report

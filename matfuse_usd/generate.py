@@ -113,7 +113,7 @@ def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
 
 def _speed(pipe) -> dict:
     """What provenance records of how the UNet ran."""
-    speed = {"backend": "eager" if pipe.feature_cache > 1 else pipe.backend}
+    speed = {"backend": pipe.unet_backend}
     if pipe.feature_cache > 1:
         speed["featureCache"] = pipe.feature_cache
     return speed

@@ -86,6 +86,11 @@ class MatFusePipeline:
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @property
+    def unet_backend(self) -> str:
+        """Where the UNet runs when sampling: feature caching runs it eagerly."""
+        return "eager" if self.feature_cache > 1 else self.backend
+
+    @property
     def resolution_step(self) -> int:
         return self.model.config.vq.downsample
 
