@@ -46,13 +46,16 @@ def median_time(call, runs):
 
 print(f"model {args.model} ({pipe.model_id}), device {pipe.device}, backend {pipe.backend}, "
       f"threads {torch.get_num_threads()}")
-reference = None
+reference, medians = None, {}
 for sampler, steps in (("ddim", 50), ("ddim", 12), ("dpmpp-2m", 12), ("dpmpp-2m", 10), ("unipc", 10)):
     request = dataclasses.replace(base, sampler=sampler, steps=steps)
     med, lo, hi = median_time(lambda: pipe(request, progress=False), args.runs)
     reference = reference or med
+    medians[sampler, steps] = med
     print(f"{sampler:>9} {steps:>2} steps: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}) over {args.runs} runs, "
           f"{reference / med:.1f}x DDIM-50")
+default = medians["dpmpp-2m", 12]
+print(f"target: the default (dpmpp-2m 12) <= 1.0 s: {default:.2f} s, {'met' if default <= 1.0 else 'missed'}")
 
 # Feature caching (DeepCache) runs the UNet eagerly: compared with the eager UNet without it.
 eager = MatFusePipeline.from_pretrained(args.model, device=args.device, backend="eager")
@@ -69,4 +72,5 @@ scene = [dataclasses.replace(base, sampler="dpmpp-2m", steps=12, seed=s) for s i
 one_by_one, _, _ = median_time(lambda: [pipe(r, progress=False) for r in scene], 1)
 batched, _, _ = median_time(lambda: pipe(scene, progress=False), 1)
 print(f"{args.batch} requests, dpmpp-2m 12 steps: one by one {one_by_one:.1f} s, batched {batched:.1f} s "
-      f"({one_by_one / batched:.2f}x; batch size {pipe.batch_size})")
+      f"({one_by_one / batched:.2f}x; batch size {pipe.batch_size}); target >= 2x: "
+      f"{'met' if one_by_one / batched >= 2 else 'missed'}")

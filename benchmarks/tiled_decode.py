@@ -58,12 +58,15 @@ def main():
         return
     print(f"model {args.model}, tile {args.tile} px, median of {args.runs} decodes, 1 material")
     for size in args.sizes:
-        for tile in (0, args.tile):
+        for tile in (0, args.tile) if size > args.tile else (0,):  # maps no larger than a tile decode whole
             out = subprocess.run([sys.executable, __file__, "--model", args.model, "--runs", str(args.runs),
                                   "--child", str(size), str(tile), "-"], capture_output=True, text=True, check=True)
             r = json.loads(out.stdout.strip().splitlines()[-1])
             mode = f"tiled {tile}" if tile else "whole"
-            error = f", max |tiled - whole| {r['error']:.1e}" if r["error"] is not None else ""
+            error = ""
+            if r["error"] is not None:
+                error = (f", max |tiled - whole| {r['error']:.1e} (<= 1e-3: "
+                         f"{'met' if r['error'] <= 1e-3 else 'missed'})")
             print(f"{size:>5}^2 {mode:>9}: {r['seconds']:.2f} s, peak RSS {r['peak_gb']:.2f} GB "
                   f"(decode {r['working_gb']:.2f} GB){error}")
 
