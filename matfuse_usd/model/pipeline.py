@@ -26,6 +26,7 @@ from .config import PRESETS
 from .feature_cache import CachedUNet
 from .matfuse import MatFuseModel, circular_padding
 from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback
+from .windows import WindowedUNet
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
@@ -56,7 +57,7 @@ def cpu_has_bf16() -> bool | None:
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = "", decode_tile: int | None = DECODE_TILE, backend: str = "auto",
-                 feature_cache: int = 0):
+                 feature_cache: int = 0, window: int | None = None):
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
         self.device = resolve_device(device)
@@ -68,6 +69,10 @@ class MatFusePipeline:
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
         self.feature_cache = feature_cache  # N > 1: the whole UNet every N-th step (model/feature_cache.py)
+        # Latent pixels: wider latents are sampled over overlapping windows, a quarter of one
+        # overlapping (model/windows.py). None: the whole latent at once (the default for now: at
+        # 512^2 the shipped model's windows of 32 were 1.5x slower and showed faint seams).
+        self.window = window
         self.batch_size = batch_size
         self.decode_tile = decode_tile  # None: decode every map whole
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
@@ -138,7 +143,11 @@ class MatFusePipeline:
         with padding:
             with self._autocast(), torch.no_grad():
                 callback = inpainting_callback(model, inpaint) if inpaint is not None else None
-                unet = CachedUNet(model, self.feature_cache) if self.feature_cache > 1 else self._unet
+                unet = self._unet
+                if self.window and latent > self.window:  # one window at a time (feature caching: whole latents)
+                    unet = WindowedUNet(unet, self.window, self.window // 4, wrap=tileable)
+                elif self.feature_cache > 1:
+                    unet = CachedUNet(model, self.feature_cache)
                 denoise = guided_denoiser(model, cond, uncond, guidance, unet)
                 x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
