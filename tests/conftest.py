@@ -16,6 +16,12 @@ VEHICLES = USD_WG / "full_assets" / "Vehicles" / "USD_Mini_Car_Kit" / "assets" /
 TEXCOORD = USD_WG / "test_assets" / "TextureCoordinateTest" / "TextureCoordinateTest.usda"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def private_cache(tmp_path_factory):
+    """Exported ONNX graphs go to a cache of this test session's own (its subprocesses inherit it)."""
+    os.environ["MATFUSE_CACHE_DIR"] = str(tmp_path_factory.mktemp("cache"))
+
+
 @pytest.fixture
 def example_scene(tmp_path) -> Path:
     """A private copy of the examples folder (scene, request files, material folders)."""

@@ -10,10 +10,10 @@ from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
 
-def test_onnx_unet_matches_eager_for_each_shape_and_padding():
+def test_onnx_unet_matches_eager_for_each_shape_and_padding(tmp_path):
     torch.manual_seed(0)
     model = MatFuseModel(tiny()).eval()
-    onnx = OnnxUNet(model)
+    onnx = OnnxUNet(model, cache=tmp_path)
     with torch.no_grad():
         for batch, side in ((2, 8), (3, 12)):
             x, sketch = torch.randn(batch, 12, side, side), torch.randn(batch, 4, side, side)
@@ -49,3 +49,27 @@ def test_a_material_from_either_backend_is_the_same(tiny_model):
     maps = onnx(request, progress=False)
     for name, image in eager.items():
         assert abs(getattr(maps, name) - image).max() < 1e-3, name
+
+
+def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
+    """A second process (here: object) runs the cached graph without exporting; a damaged entry is
+    exported again; without a writable cache folder it exports to a temporary one."""
+    from matfuse_usd.model import backends
+    torch.manual_seed(0)
+    model = MatFuseModel(tiny()).eval()
+    inputs = (torch.randn(2, 12, 8, 8), torch.tensor([500, 500]), torch.randn(2, 4, 8, 8), torch.randn(2, 3, 64))
+    with torch.no_grad():
+        first = OnnxUNet(model, cache=tmp_path)(*inputs)
+        entries = list((tmp_path / "onnx").iterdir())
+        assert len(entries) == 1 and (entries[0] / "unet.onnx").is_file()
+        exports = []
+        real_export = backends._export
+        monkeypatch.setattr(backends, "_export", lambda *a: exports.append(a) or real_export(*a))
+        assert torch.equal(OnnxUNet(model, cache=tmp_path)(*inputs), first)
+        assert exports == []
+        (entries[0] / "unet.onnx").write_bytes(b"damaged")
+        torch.testing.assert_close(OnnxUNet(model, cache=tmp_path)(*inputs), first)
+        assert len(exports) == 1
+        blocked = tmp_path / "file"
+        blocked.write_text("not a folder")
+        torch.testing.assert_close(OnnxUNet(model, cache=blocked)(*inputs), first)

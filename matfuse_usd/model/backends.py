@@ -3,18 +3,27 @@
     unet = unet_backend(model, "onnx")   # (latent, t, sketch_feat, context) -> output, as model.denoise
 
 `onnx` exports the model's own UNet for each new set of input shapes and padding mode (a tileable
-request exports with circular padding) and keeps the sessions for the pipeline's life; an export
-takes about 2 s for the shipped model. benchmarks/backends.py measures every backend against eager
-(channels_last and torch.compile too, which did not win by the 1.2x a backend must).
+request exports with circular padding). An export takes 2-4 s, more than it saves on a few
+materials, so exported graphs are kept in a cache folder ($MATFUSE_CACHE_DIR, else
+$XDG_CACHE_HOME/matfuse_usd or ~/.cache/matfuse_usd; the newest CACHE_ENTRIES are kept) under a
+key of the UNet's weights, the shapes and the library versions: a machine pays for each once.
+benchmarks/backends.py measures every backend against eager (channels_last and torch.compile too,
+which did not win by the 1.2x a backend must).
 """
 
 from __future__ import annotations
 
+import hashlib
+import inspect
+import json
+import os
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
 from typing import Callable
 
+import diffusers
 import torch
 from torch import nn
 
@@ -34,16 +43,31 @@ class _Forward(nn.Module):
         return self.function(self.module, *inputs)
 
 
+CACHE_ENTRIES = 16  # the shipped UNet is about 43 MB a graph
+
+
 def export_onnx(module: nn.Module, function: Callable, inputs: tuple, path: Path) -> Callable[..., torch.Tensor]:
     """Export `function(module, *inputs)` at these input shapes to `path`; -> a function running it
     in ONNX Runtime on torch tensors, with as many threads as torch uses."""
-    import onnxruntime
+    _export(module, function, inputs, path)
+    return _session(path, len(inputs))
 
-    names = [f"input{i}" for i in range(len(inputs))]
+
+def _export(module: nn.Module, function: Callable, inputs: tuple, path: Path) -> None:
     with warnings.catch_warnings():  # the tracer warns of every shape-dependent branch it fixes
         warnings.simplefilter("ignore")
-        torch.onnx.export(_Forward(module, function).eval(), inputs, str(path), input_names=names,
+        torch.onnx.export(_Forward(module, function).eval(), inputs, str(path), input_names=_names(len(inputs)),
                           output_names=["output"], dynamo=False)
+
+
+def _names(count: int) -> list[str]:
+    return [f"input{i}" for i in range(count)]
+
+
+def _session(path: Path, count: int) -> Callable[..., torch.Tensor]:
+    import onnxruntime
+
+    names = _names(count)
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = torch.get_num_threads()
     # Idle threads sleep rather than spin: between UNet calls torch needs the same cores.
@@ -56,12 +80,21 @@ def export_onnx(module: nn.Module, function: Callable, inputs: tuple, path: Path
     return run
 
 
-class OnnxUNet:
-    """model.denoise in ONNX Runtime: one exported graph per input shapes and padding mode."""
+def cache_dir() -> Path:
+    if os.environ.get("MATFUSE_CACHE_DIR"):
+        return Path(os.environ["MATFUSE_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "matfuse_usd"
 
-    def __init__(self, model: MatFuseModel):
+
+class OnnxUNet:
+    """model.denoise in ONNX Runtime: one exported graph per input shapes and padding mode, kept in
+    the cache folder (or, where it cannot be written, a temporary one for this object's life)."""
+
+    def __init__(self, model: MatFuseModel, cache: Path | None = None):
         self.model = model
-        self.folder = tempfile.TemporaryDirectory(prefix="matfuse-onnx-")
+        self.cache = (cache or cache_dir()) / "onnx"
+        self._weights: str | None = None  # sha256 of the UNet's tensors, at the first export
+        self._scratch: tempfile.TemporaryDirectory | None = None
         self.sessions: dict[tuple, Callable] = {}
 
     def __call__(self, latent, t, sketch_feat, context) -> torch.Tensor:
@@ -69,9 +102,56 @@ class OnnxUNet:
         circular = any(m.padding_mode == "circular" for m in self.model.unet.modules() if isinstance(m, nn.Conv2d))
         key = tuple(tuple(x.shape) for x in inputs) + (circular,)
         if key not in self.sessions:
-            path = Path(self.folder.name) / f"unet{len(self.sessions)}.onnx"
-            self.sessions[key] = export_onnx(self.model, MatFuseModel.denoise, inputs, path)
+            self.sessions[key] = self._load_or_export(inputs, key)
         return self.sessions[key](*inputs).to(latent.device)
+
+    def _load_or_export(self, inputs: tuple, key: tuple) -> Callable:
+        entry = self._entry(key)
+        graph = entry / "unet.onnx"
+        if graph.is_file():
+            try:
+                session = _session(graph, len(inputs))
+                os.utime(entry)  # recently used: pruned last
+                return session
+            except Exception:  # a damaged entry is exported again
+                shutil.rmtree(entry, ignore_errors=True)
+        partial = entry.with_name(f".{entry.name}.{os.getpid()}.tmp")  # a folder: large graphs come in parts
+        try:
+            partial.mkdir(parents=True, exist_ok=True)
+            _export(self.model, MatFuseModel.denoise, inputs, partial / "unet.onnx")
+            os.replace(partial, entry)  # fails, harmlessly, where another process got there first
+        except OSError:
+            pass
+        finally:
+            shutil.rmtree(partial, ignore_errors=True)
+        if not graph.is_file():  # no cache folder to be had: a temporary one for this object's life
+            self._scratch = self._scratch or tempfile.TemporaryDirectory(prefix="matfuse-onnx-")
+            return export_onnx(self.model, MatFuseModel.denoise, inputs,
+                               Path(self._scratch.name) / f"unet{len(self.sessions)}.onnx")
+        _prune(self.cache)
+        return _session(graph, len(inputs))
+
+    def _entry(self, key: tuple) -> Path:
+        if self._weights is None:
+            digest = hashlib.sha256()
+            for name, tensor in self.model.unet.state_dict().items():
+                digest.update(name.encode())
+                digest.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy())
+            self._weights = digest.hexdigest()
+        blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__,
+                           "diffusers": diffusers.__version__, "denoise": inspect.getsource(MatFuseModel.denoise)})
+        return self.cache / hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+def _prune(folder: Path) -> None:
+    """Keep the CACHE_ENTRIES most recently used graphs."""
+    try:
+        entries = sorted((p for p in folder.iterdir() if not p.name.startswith(".")),
+                         key=lambda p: p.stat().st_mtime, reverse=True)
+    except OSError:
+        return
+    for stale in entries[CACHE_ENTRIES:]:
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 # Exporting holds the UNet two or three times over and ONNX Runtime keeps its own copy: the official
