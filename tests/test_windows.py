@@ -45,3 +45,8 @@ def test_tileable_windows_tile(tiny_model):
     maps = pipe(MaterialRequest(prompt="tiles", resolution=192, steps=4, seed=3, tileable=True), progress=False)
     for name, image in maps.items():
         assert seam_ratio(image) < 1.05, name  # 1.15-2.33 per map for the same request not tileable
+
+
+def test_windows_refuse_feature_caching(tiny_model):
+    with pytest.raises(ValueError, match="feature caching and window diffusion cannot be combined"):
+        MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", window=8, feature_cache=2)

@@ -100,11 +100,7 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
     if not lazy_encoders:
         load_state(model, _read_safetensors(weights), source=str(weights), assign=True)
         return model.eval()
-    state = _read_safetensors(weights, skip=ENCODER_KEYS)
-    own = model.state_dict()
-    check_keys(own, state, str(weights))
-    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items() if not v.is_meta}, strict=False,
-                          assign=True)
+    load_state(model, _read_safetensors(weights, skip=ENCODER_KEYS), source=str(weights), assign=True)
     stamp = _stamp(weights)
 
     def read_encoders() -> dict:
@@ -123,10 +119,12 @@ def _stamp(path: Path) -> tuple:
 
 def load_state(model: MatFuseModel, state: dict, source: str, assign: bool = False) -> None:
     """Strict load with a clear error listing missing / unexpected keys and shape mismatches.
-    `assign`: the model's tensors become the state's (a model built on the meta device)."""
+    `assign`: the model's tensors become the state's (a model built on the meta device). Meta tensors
+    in `state` stand for weights read later (lazy encoders): checked, not loaded."""
     own = model.state_dict()
     check_keys(own, state, source)
-    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True, assign=assign)
+    loaded = {k: v.to(own[k].dtype) for k, v in state.items() if not v.is_meta}
+    model.load_state_dict(loaded, strict=len(loaded) == len(state), assign=assign)
 
 
 def check_keys(own: dict, state: dict, source: str) -> None:

@@ -73,6 +73,8 @@ class MatFusePipeline:
         # overlapping (model/windows.py). None: the whole latent at once (the default for now: at
         # 512^2 the shipped model's windows of 32 were 1.5x slower and showed faint seams).
         self.window = window
+        if window and feature_cache > 1:  # the cached deep features would be one window's
+            raise ValueError("feature caching and window diffusion cannot be combined yet")
         self.batch_size = batch_size
         self.decode_tile = decode_tile  # None: decode every map whole
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
@@ -144,7 +146,7 @@ class MatFusePipeline:
             with self._autocast(), torch.no_grad():
                 callback = inpainting_callback(model, inpaint) if inpaint is not None else None
                 unet = self._unet
-                if self.window and latent > self.window:  # one window at a time (feature caching: whole latents)
+                if self.window and latent > self.window:  # the UNet sees one window at a time
                     unet = WindowedUNet(unet, self.window, self.window // 4, wrap=tileable)
                 elif self.feature_cache > 1:
                     unet = CachedUNet(model, self.feature_cache)
