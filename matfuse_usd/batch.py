@@ -56,6 +56,8 @@ class BatchOptions:
     steps: int | None = None
     guidance: float | None = None
     sampler: str | None = None
+    resolution: int | None = None
+    extent: float | None = None
     device: str = "auto"
     backend: str = "auto"
     feature_cache: int = 0
@@ -175,7 +177,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         if scan.errors:
             return _done(report, "ERR", f"{len(scan.errors)} invalid request(s): {report.errors[0]}", start)
         return _done(report, "SKIP", "no requests", start)
-    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
+    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler,
+                          resolution=options.resolution, extent=options.extent)
     requests = [overrides.apply(r) for r in scan.requests]
     try:
         keys = [cache_key(r, r.model, options.feature_cache) for r in requests]

@@ -10,7 +10,7 @@ import traceback
 from pathlib import Path
 
 from .errors import UsageError
-from .request import MAX_GUIDANCE, MAX_SEED, MAX_STEPS, SAMPLERS
+from .request import DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS, SAMPLERS
 from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -53,8 +53,9 @@ def _cmd_generate(args) -> int:
         raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "
                          "slower than fp32); use --dtype fp32")
 
-    result = generate_scene(args.scene, args.out, Overrides(args.model, args.steps, args.guidance, args.seed,
-                                                            args.sampler),
+    overrides = Overrides(args.model, args.steps, args.guidance, args.seed, args.sampler, args.resolution,
+                          args.extent)
+    result = generate_scene(args.scene, args.out, overrides,
                             device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
                             progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels,
                             backend=args.backend, feature_cache=args.feature_cache)
@@ -110,7 +111,7 @@ def _cmd_batch(args) -> int:
     from .batch import BatchOptions, run_batch
 
     options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, sampler=args.sampler,
-                           device=args.device, backend=args.backend, feature_cache=args.feature_cache,
+                           resolution=args.resolution, extent=args.extent, device=args.device, backend=args.backend, feature_cache=args.feature_cache,
                            force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz)
     reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
@@ -123,6 +124,14 @@ def _add_backend(parser) -> None:
     parser.add_argument("--feature-cache", type=_int_in(0, 100), default=0, metavar="N",
                         help="N > 1: run the whole UNet every N-th step only, the shallow layers in between "
                              "(DeepCache; faster, slightly different; runs the UNet eagerly)")
+
+
+def _add_size(parser) -> None:
+    parser.add_argument("--resolution", type=_int_in(8, None, 8), metavar="PX",
+                        help="map size in pixels, a multiple of 8 (wins over matfuse:resolution; not for edits)")
+    parser.add_argument("--extent", type=_real_in(0, MAX_EXTENT, open_low=True),
+                        help="surface covered, in model tiles across a side: 1 = the 256 px preview's material "
+                             "at any --resolution (wins over matfuse:extent; not for edits)")
 
 
 def _int_in(lo: int, hi: int | None = None, multiple: int = 1):
@@ -140,14 +149,16 @@ def _int_in(lo: int, hi: int | None = None, multiple: int = 1):
     return parse
 
 
-def _real_in(lo: float, hi: float):
+def _real_in(lo: float, hi: float, open_low: bool = False):
+    """An argparse type: a finite number in lo..hi (above lo when `open_low`)."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value) or not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{text} is not a finite number in {lo:g}..{hi:g}")
+        if not math.isfinite(value) or not lo <= value <= hi or (open_low and value == lo):
+            span = f"above {lo:g} and at most {hi:g}" if open_low else f"in {lo:g}..{hi:g}"
+            raise argparse.ArgumentTypeError(f"{text} is not a finite number {span}")
         return value
     return parse
 
@@ -278,7 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = commands.add_parser("requests", help="list the material requests of a scene and their errors")
     p.add_argument("scene")
-    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=DEFAULT_MAX_RESOLUTION,
+                   help=f"resolution cap (default {DEFAULT_MAX_RESOLUTION})")
     p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
                    help=f"largest sketch, image or mask in pixels (default {DEFAULT_MAX_IMAGE_PIXELS} = 8192^2)")
     p.set_defaults(run=_cmd_requests)
@@ -303,10 +315,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE),
                    help="guidance scale (wins over matfuse:guidanceScale)")
     p.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
+    _add_size(p)
     p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
     p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32")
     _add_backend(p)
-    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=2048, help="resolution cap (default 2048)")
+    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=DEFAULT_MAX_RESOLUTION,
+                   help=f"resolution cap (default {DEFAULT_MAX_RESOLUTION})")
     p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
                    help="largest sketch, image or mask in pixels (default 8192^2)")
     p.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
@@ -351,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_int_in(1, MAX_STEPS))
     p.add_argument("--sampler", choices=SAMPLERS)
     p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE))
+    _add_size(p)
     p.add_argument("--device", type=_device, default="auto")
     _add_backend(p)
     p.set_defaults(run=_cmd_batch)

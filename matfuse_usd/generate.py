@@ -13,7 +13,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import RequestError
-from .request import MaterialRequest
+from .request import DEFAULT_MAX_RESOLUTION, MaterialRequest
 from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
 from .usd.requests import read_requests
 from .usd.scene import composition_warnings, open_scene
@@ -31,10 +31,14 @@ class Overrides:
     guidance: float | None = None
     seed: int | None = None
     sampler: str | None = None
+    resolution: int | None = None
+    extent: float | None = None
 
     def apply(self, request: MaterialRequest) -> MaterialRequest:
         changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed,
-                   "sampler": self.sampler}
+                   "sampler": self.sampler, "resolution": self.resolution, "extent": self.extent}
+        if request.is_edit:  # an edit keeps its source maps' size and density
+            changes.update(resolution=None, extent=None)
         return dataclasses.replace(request, **{k: v for k, v in changes.items() if v is not None})
 
 
@@ -47,7 +51,7 @@ class GenerateResult:
 
 
 def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides = Overrides(),
-                   device: str = "auto", dtype: str = "fp32", max_resolution: int = 2048,
+                   device: str = "auto", dtype: str = "fp32", max_resolution: int = DEFAULT_MAX_RESOLUTION,
                    progress: bool = True, pipelines: dict | None = None,
                    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, backend: str = "auto",
                    feature_cache: int = 0) -> GenerateResult:
@@ -58,9 +62,15 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
     source = stage.GetRootLayer().realPath
     out = check_output_dir(out_dir, source)  # before any work: a bad --out costs nothing
     scan = read_requests(stage, max_resolution=max_resolution, max_image_pixels=max_image_pixels)
-    requests = [overrides.apply(r) for r in scan.requests]
     result = GenerateResult(output=None, errors=list(scan.errors),
                             warnings=[*composition_warnings(stage), *map(str, scan.warnings)])
+    requests = []
+    for request in map(overrides.apply, scan.requests):
+        try:
+            request.validate(max_resolution)  # an overridden resolution still meets the cap
+            requests.append(request)
+        except RequestError as err:
+            result.errors.append(err.at(file=source, prim=request.prim_path))
     if requests:
         check_space(out, needed_bytes([r.resolution for r in requests]))
     generated, errors = run_requests(requests, pipelines, device=device, dtype=dtype, progress=progress,
@@ -106,7 +116,8 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
 
 def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     """What the Material's customData["matfuse"] records of how it was made."""
-    return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps,
+    size = {} if request.is_edit else {"resolution": request.resolution, "extent": request.extent}  # edits: the source's
+    return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps, **size,
             "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__,
             "prim": request.prim_path, "prompt": request.prompt, **extra}
 

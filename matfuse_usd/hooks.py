@@ -28,6 +28,8 @@ class ProcessOptions:
     steps: int | None = None
     guidance: float | None = None
     sampler: str | None = None  # ddim, dpmpp-2m or unipc
+    resolution: int | None = None  # map size in pixels (not for edits)
+    extent: float | None = None  # surface covered, in model tiles (not for edits)
     device: str = "auto"
     backend: str = "auto"  # where the UNet runs: auto, eager or onnx
     feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
@@ -65,7 +67,8 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     result = ProcessResult()
     scan = read_requests(stage)
     result.errors += scan.errors
-    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler)
+    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler,
+                          resolution=options.resolution, extent=options.extent)
     requests = [overrides.apply(r) for r in scan.requests]
     generated, errors = run_requests(requests, pipelines, device=options.device, backend=options.backend,
                                      feature_cache=options.feature_cache, progress=options.progress,

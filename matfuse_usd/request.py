@@ -13,7 +13,8 @@ from .errors import RequestError
 from .maps import MAP_NAMES
 
 MAX_PALETTE_COLOURS = 5
-DEFAULT_MAX_RESOLUTION = 2048
+DEFAULT_MAX_RESOLUTION = 4096
+MAX_EXTENT = 64.0  # model tiles across the map's side
 MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2**32 + 7 give the same noise
 MAX_GUIDANCE = 100.0
 MAX_STEPS = 1000
@@ -22,7 +23,8 @@ SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one function f
 # samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.
 DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 12
 
-__all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_SEED", "SAMPLERS"]
+__all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_EXTENT", "MAX_SEED",
+           "SAMPLERS"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,11 @@ class MaterialRequest:
     Paths are absolute files on disk. `palette` colours are sRGB-encoded in [0, 1], as the
     model sees them. `edit_maps` names the maps to regenerate from `edit_source_maps`;
     `edit_mask` restricts regeneration to its white pixels.
+
+    `resolution` is the maps' size in pixels; `extent` how much surface they cover, in model tiles
+    (the model's native size, 256 px for the shipped one) across a side: extent 1 at 2048 px is the
+    material of 256 px at eight times the texel density; extent 8 at 2048 px is eight tiles' worth
+    at the native density. Edits keep the source maps' size and density (extent is not used).
     """
 
     prompt: str = ""
@@ -40,6 +47,7 @@ class MaterialRequest:
     image: str | None = None
     seed: int = 0
     resolution: int = 256
+    extent: float = 1.0
     steps: int = DEFAULT_STEPS
     guidance_scale: float = 5.0
     sampler: str = DEFAULT_SAMPLER
@@ -76,6 +84,8 @@ class MaterialRequest:
             fail("matfuse:resolution", f"{self.resolution} is not a positive multiple of 8")
         if max_resolution is not None and self.resolution > max_resolution:
             fail("matfuse:resolution", f"{self.resolution} is above the cap of {max_resolution}")
+        if not _is_real(self.extent) or not 0 < self.extent <= MAX_EXTENT:
+            fail("matfuse:extent", f"{self.extent} is not above 0 and at most {MAX_EXTENT:g}")
         if not 1 <= self.steps <= MAX_STEPS:
             fail("matfuse:steps", f"{self.steps} is not between 1 and {MAX_STEPS}")
         if not _is_real(self.guidance_scale) or not 0 <= self.guidance_scale <= MAX_GUIDANCE:

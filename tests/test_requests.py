@@ -129,6 +129,20 @@ def test_resolution_above_cap(tmp_path):
     assert read_requests(stage, max_resolution=2048).requests
 
 
+def test_extent_is_read_as_a_number(tmp_path):
+    stage, _ = scene_with(tmp_path, lambda s, b: set_attr(b, "extent", Sdf.ValueTypeNames.Int, 4))
+    (request,) = read_requests(stage).requests
+    assert request.extent == 4.0 and isinstance(request.extent, float)
+    stage, _ = scene_with(tmp_path, lambda s, b: None, name="default.usda")
+    assert read_requests(stage).requests[0].extent == 1.0  # the schema's fallback
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, 65.0, float("nan")])
+def test_extent_out_of_range(tmp_path, value):
+    err = one_error(tmp_path, lambda s, b: set_attr(b, "extent", Sdf.ValueTypeNames.Float, value))
+    assert err.attribute == "matfuse:extent"
+
+
 def test_unknown_edit_map(tmp_path):
     def author(stage, box):
         set_attr(box, "edit:maps", Sdf.ValueTypeNames.TokenArray, ["albedo"])

@@ -42,7 +42,8 @@ def test_one_window_over_the_whole_latent_is_the_plain_unet(tiny_model):
 
 def test_tileable_windows_tile(tiny_model):
     pipe = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager", window=8)
-    maps = pipe(MaterialRequest(prompt="tiles", resolution=192, steps=4, seed=3, tileable=True), progress=False)
+    maps = pipe(MaterialRequest(prompt="tiles", resolution=192, extent=3.0, steps=4, seed=3,
+                                    tileable=True), progress=False)
     for name, image in maps.items():
         assert seam_ratio(image) < 1.05, name  # 1.15-2.33 per map for the same request not tileable
 

@@ -10,7 +10,7 @@ from torch import nn
 
 from .conditions import ClipPromptTowers, OfflinePromptTowers, PaletteEncoder, SketchEncoder
 from .config import MatFuseConfig, UNetConfig
-from .tiled_decode import tiled_decode
+from .tiled_vq import tiled_decode, tiled_pre_quant
 from .vq import MultiEncoderVQ
 
 
@@ -70,10 +70,15 @@ class MatFuseModel(nn.Module):
         scheduler.final_alpha_cumprod = scheduler.alphas_cumprod[0]
         return scheduler
 
-    def to_latent(self, maps: torch.Tensor) -> torch.Tensor:
+    def to_latent(self, maps: torch.Tensor, tile: int | None = None) -> torch.Tensor:
         """maps (B, 12, H, W) -> the diffusion latent: the quantized VQ latent times scale_factor (LDM's
-        scale_by_std: unit variance, so the noise schedule means what it says)."""
-        return self.vq.encode(maps) * self.config.schedule.scale_factor
+        scale_by_std: unit variance, so the noise schedule means what it says). Encoded in tiles of
+        `tile` map pixels when the maps are larger than that (as `from_latent`)."""
+        if tile and max(maps.shape[-2:]) > tile:
+            latent = self.vq.quantize(tiled_pre_quant(self.vq, maps, tile))[0]
+        else:
+            latent = self.vq.encode(maps)
+        return latent * self.config.schedule.scale_factor
 
     def from_latent(self, latent: torch.Tensor, tile: int | None = None) -> torch.Tensor:
         """The diffusion latent -> maps (B, 12, H, W); decoded in tiles of `tile` map pixels when the

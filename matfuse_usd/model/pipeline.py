@@ -24,6 +24,7 @@ from . import checkpoint
 from .backends import resolve_backend, unet_backend
 from .config import PRESETS
 from .feature_cache import CachedUNet
+from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
 from .matfuse import MatFuseModel, circular_padding
 from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback
 from .windows import WindowedUNet
@@ -57,7 +58,7 @@ def cpu_has_bf16() -> bool | None:
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = "", decode_tile: int | None = DECODE_TILE, backend: str = "auto",
-                 feature_cache: int = 0, window: int | None = None):
+                 feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH):
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
         self.device = resolve_device(device)
@@ -76,7 +77,8 @@ class MatFusePipeline:
         if window and feature_cache > 1:  # the cached deep features would be one window's
             raise ValueError("feature caching and window diffusion cannot be combined yet")
         self.batch_size = batch_size
-        self.decode_tile = decode_tile  # None: decode every map whole
+        self.decode_tile = decode_tile  # None: decode (and encode) every map whole
+        self.detail_strength = detail_strength  # of maps above their structure pass's size (model/highres.py)
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self.model_id = model_id or model.config.name
 
@@ -115,20 +117,27 @@ class MatFusePipeline:
         return results[0] if single else results
 
     def _batch_key(self, r: MaterialRequest):
-        return (self._resolution(r), r.steps, r.tileable, r.sampler)
+        return (self._resolution(r), self.structure_size(r), r.steps, r.tileable, r.sampler)
 
     def _resolution(self, r: MaterialRequest) -> int:
         if r.is_edit:  # edits run at the source maps' size so that kept pixels come back unchanged
             return read_maps(r.edit_source_maps).resolution[0]
         return r.resolution
 
+    def structure_size(self, r: MaterialRequest) -> int:
+        """Map pixels of the pass that lays the material out: its extent at the model's native texel
+        density. Edits sample at their source's size."""
+        if r.is_edit:
+            return self._resolution(r)
+        return structure_size(r.resolution, r.extent, self.model.config.resolution, self.resolution_step)
+
     # --- one batch -----------------------------------------------------------------------
     @torch.no_grad()
     def _generate(self, batch: list[MaterialRequest], progress: bool) -> list[MaterialMaps]:
         model, dev = self.model, self.device
-        size, steps, tileable, sampler = self._batch_key(batch[0])
-        if size % self.resolution_step:
-            raise ValueError(f"{batch[0].prim_path or 'request'}: resolution {size} is not a multiple of "
+        final_size, size, steps, tileable, sampler = self._batch_key(batch[0])
+        if final_size % self.resolution_step:
+            raise ValueError(f"{batch[0].prim_path or 'request'}: resolution {final_size} is not a multiple of "
                              f"{self.resolution_step}")
         latent = size // self.resolution_step
         c_lat = model.config.vq.latent_channels
@@ -153,13 +162,27 @@ class MatFusePipeline:
                 denoise = guided_denoiser(model, cond, uncond, guidance, unet)
                 x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
-            decoded = torch.cat([model.from_latent(x[None].float(), tile=self.decode_tile) for x in x0])
-            decoded = decoded.clamp(-1, 1).cpu()
+            decoded = [model.from_latent(x[None].float(), tile=self.decode_tile).clamp(-1, 1) for x in x0]
         out = []
-        for r, packed, source in zip(batch, decoded, sources):
-            maps = _normalise_normals(MaterialMaps.from_packed(packed))
+        for i, (r, packed, source) in enumerate(zip(batch, decoded, sources)):
+            if final_size > size:  # detail at the final size, over the structure just made
+                packed = self._add_detail(r, packed, final_size, cond.select(i), uncond.select(i))
+            elif final_size < size:
+                packed = resize_maps(packed, final_size, tileable)
+            maps = _normalise_normals(MaterialMaps.from_packed(packed[0].cpu()))
             out.append(_composite_edit(r, maps, source, size) if source is not None else maps)
         return out
+
+    def _add_detail(self, r: MaterialRequest, coarse: torch.Tensor, size: int, cond: Conditioning,
+                    uncond: Conditioning) -> torch.Tensor:
+        latent = size // self.resolution_step
+        # The request's third noise stream (the first is the structure's, the second an edit's).
+        noise = torch.randn((1, self.model.config.vq.latent_channels, latent, latent),
+                            generator=torch.Generator().manual_seed(r.seed + 2))
+        with self._autocast():
+            return add_detail(self.model, self._unet, coarse, size, cond, uncond, r.guidance_scale, r.sampler,
+                              r.steps, noise.to(self.device), r.tileable, self.detail_strength,
+                              self.decode_tile).clamp(-1, 1)
 
     def _autocast(self):
         if self.dtype == torch.float32:

@@ -6,7 +6,10 @@
 
 Each sampler is one function with the same signature; diffusers' schedulers do the arithmetic, on
 the model's own noise schedule (the checkpoint's alphas) and prediction type (noise or velocity).
-`callback(i, t, x) -> x` runs before every step.
+`callback(i, t, x) -> x` runs before every step. With `init` (a latent) and `strength` < 1 a sampler
+starts part-way (SDEdit: Meng et al. 2022, "SDEdit: Guided Image Synthesis and Editing with Stochastic
+Differential Equations"): `x` is then the noise added to `init` at the first step kept, and only the
+last `strength` of the steps run.
 """
 
 from __future__ import annotations
@@ -29,6 +32,10 @@ Callback = Callable[[int, torch.Tensor, torch.Tensor], torch.Tensor]  # (step, t
 class Conditioning:
     context: torch.Tensor  # (B, 3, D): [image, text, palette] tokens
     sketch_feat: torch.Tensor  # (B, 4, h, w): sketch features concatenated to the latent
+
+    def select(self, i: int) -> "Conditioning":
+        """The i-th sample's conditioning, batch dimension kept."""
+        return Conditioning(self.context[i:i + 1], self.sketch_feat[i:i + 1])
 
 
 @dataclass
@@ -74,31 +81,32 @@ def inpainting_callback(model: MatFuseModel, inpaint: Inpainting) -> Callback:
 
 # --- samplers ---------------------------------------------------------------------------------
 def sample_ddim(model: MatFuseModel, denoise: Denoiser, x: torch.Tensor, steps: int,
-                callback: Callback | None = None, progress: bool = True) -> torch.Tensor:
+                callback: Callback | None = None, progress: bool = True, **start) -> torch.Tensor:
     """Deterministic DDIM, eta 0 (Song, Meng & Ermon 2021), the paper's sampler: timesteps
     1, 21, ..., 981 for 50 steps, ending on the checkpoint's alpha_0. x (B, C, h, w) noise -> x_0."""
-    return _run(model.scheduler(), denoise, x, steps, callback, progress, "DDIM", eta=0.0)
+    return _run(model.scheduler(), denoise, x, steps, callback, progress, "DDIM", **start, eta=0.0)
 
 
 def sample_dpmpp_2m(model: MatFuseModel, denoise: Denoiser, x: torch.Tensor, steps: int,
-                    callback: Callback | None = None, progress: bool = True, karras: bool = False) -> torch.Tensor:
+                    callback: Callback | None = None, progress: bool = True, karras: bool = False,
+                    **start) -> torch.Tensor:
     """DPM-Solver++(2M), the second-order multistep solver of the diffusion ODE in data prediction
     (Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling"); `karras`: the noise levels
     of Karras et al. 2022. First order on the last step, as the paper recommends for few steps."""
     scheduler = DPMSolverMultistepScheduler(**_schedule(model), algorithm_type="dpmsolver++", solver_order=2,
                                             use_karras_sigmas=karras, lower_order_final=True,
                                             final_sigmas_type="zero", timestep_spacing="trailing")
-    return _run(scheduler, denoise, x, steps, callback, progress, "DPM++ 2M")
+    return _run(scheduler, denoise, x, steps, callback, progress, "DPM++ 2M", **start)
 
 
 def sample_unipc(model: MatFuseModel, denoise: Denoiser, x: torch.Tensor, steps: int,
-                 callback: Callback | None = None, progress: bool = True) -> torch.Tensor:
+                 callback: Callback | None = None, progress: bool = True, **start) -> torch.Tensor:
     """UniPC, a unified predictor-corrector of order 2 in data prediction (Zhao et al. 2023,
     "UniPC: A Unified Predictor-Corrector Framework for Fast Sampling of Diffusion Models")."""
     scheduler = UniPCMultistepScheduler(**_schedule(model), solver_order=2, predict_x0=True, solver_type="bh2",
                                         lower_order_final=True, final_sigmas_type="zero",
                                         timestep_spacing="trailing")
-    return _run(scheduler, denoise, x, steps, callback, progress, "UniPC")
+    return _run(scheduler, denoise, x, steps, callback, progress, "UniPC", **start)
 
 
 SAMPLERS = {"ddim": sample_ddim, "dpmpp-2m": sample_dpmpp_2m, "unipc": sample_unipc}
@@ -115,9 +123,18 @@ def _schedule(model: MatFuseModel) -> dict:
 
 
 def _run(scheduler, denoise: Denoiser, x: torch.Tensor, steps: int, callback: Callback | None, progress: bool,
-         name: str, **step_kwargs) -> torch.Tensor:
+         name: str, init: torch.Tensor | None = None, strength: float = 1.0, **step_kwargs) -> torch.Tensor:
     scheduler.set_timesteps(steps)
-    for i, t in enumerate(tqdm(scheduler.timesteps, desc=name, disable=not progress, leave=False)):
+    timesteps = scheduler.timesteps
+    if init is not None:  # SDEdit: skip the noisiest steps, start from init noised to the first one kept
+        if not 0 < strength <= 1:
+            raise ValueError(f"strength must be in (0, 1], got {strength}")
+        first = min(round(len(timesteps) * (1 - strength)), len(timesteps) - 1)
+        timesteps = timesteps[first:]
+        if hasattr(scheduler, "set_begin_index"):  # multistep solvers count steps from here
+            scheduler.set_begin_index(first)
+        x = scheduler.add_noise(init, x, timesteps[:1])
+    for i, t in enumerate(tqdm(timesteps, desc=name, disable=not progress, leave=False)):
         if callback is not None:
             x = callback(i, t, x)
         x = scheduler.step(denoise(x, t), t, x, **step_kwargs).prev_sample

@@ -31,12 +31,14 @@ class Codebook(nn.Module):
         self.embedding = nn.Embedding(n_embed, dim)
         nn.init.uniform_(self.embedding.weight, -1.0 / n_embed, 1.0 / n_embed)
 
-    def indices(self, z: torch.Tensor) -> torch.Tensor:
-        """z (B, C, H, W) -> (B*H*W,) codebook rows by argmin |z|^2 + |e|^2 - 2 z.e (first on ties)."""
+    def indices(self, z: torch.Tensor, chunk: int = 16384) -> torch.Tensor:
+        """z (B, C, H, W) -> (B*H*W,) codebook rows by argmin |z|^2 + |e|^2 - 2 z.e (first on ties),
+        `chunk` vectors at a time (a 4096^2 map's whole distance matrix would take 4 GB)."""
         flat = z.permute(0, 2, 3, 1).reshape(-1, z.shape[1])
         e = self.embedding.weight
-        d = flat.pow(2).sum(1, keepdim=True) + e.pow(2).sum(1) - 2 * flat @ e.t()
-        return d.argmin(dim=1)
+        e_sq = e.pow(2).sum(1)
+        return torch.cat([(part.pow(2).sum(1, keepdim=True) + e_sq - 2 * part @ e.t()).argmin(dim=1)
+                          for part in flat.split(chunk)])
 
     def forward(self, z: torch.Tensor):
         """-> (quantized z with straight-through gradient, codebook + commitment loss, indices)."""

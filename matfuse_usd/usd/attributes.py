@@ -33,6 +33,7 @@ ATTRIBUTES = {
     "image": ("asset",),
     "seed": INT,
     "resolution": INT,
+    "extent": REAL,
     "steps": INT,
     "guidanceScale": REAL,
     "sampler": STRINGS,

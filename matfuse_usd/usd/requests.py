@@ -16,8 +16,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from ..errors import printable
 from ..maps import MAP_NAMES
-from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_GUIDANCE, MAX_PALETTE_COLOURS,
-                       MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
+from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_EXTENT, MAX_GUIDANCE,
+                       MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
                          unknown_properties)
 from .schema import NAMESPACE, SCHEMA_NAME
@@ -92,6 +92,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         image=reader.image_file("image"),
         seed=reader.number("seed", 0, 0, MAX_SEED),
         resolution=reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
+        extent=float(reader.number("extent", 1.0, 0.0, MAX_EXTENT)),  # validate() refuses 0
         steps=reader.number("steps", DEFAULT_STEPS, 1, MAX_STEPS),
         guidance_scale=float(reader.number("guidanceScale", 5.0, 0.0, MAX_GUIDANCE)),
         sampler=str(reader.get("sampler", DEFAULT_SAMPLER)),
@@ -272,6 +273,7 @@ def describe(request: MaterialRequest) -> str:
             parts.append(f"{name}={printable(Path(getattr(request, name)).name)}")
     if request.is_edit:
         parts.append(f"edit={request.edit_source}[{','.join(request.edit_maps)}]")
-    parts.append(f"{request.resolution}px seed={request.seed} {request.sampler} steps={request.steps} "
+    extent = f" extent={request.extent:g}" if request.extent != 1.0 and not request.is_edit else ""
+    parts.append(f"{request.resolution}px{extent} seed={request.seed} {request.sampler} steps={request.steps} "
                  f"guidance={request.guidance_scale:g}{' tileable' if request.tileable else ''}")
     return " ".join(parts)

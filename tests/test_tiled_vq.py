@@ -1,11 +1,12 @@
-"""Tiled VQ decoding equals the whole decode: zero, replicate and circular padding, mid attention."""
+"""Tiled VQ decoding and encoding equal the whole decode and encode: zero, replicate and circular
+padding, mid attention."""
 
 import contextlib
 
 import pytest
 import torch
 
-from matfuse_usd.model import tiled_decode as tiled
+from matfuse_usd.model import tiled_vq as tiled
 from matfuse_usd.model.config import small, tiny
 from matfuse_usd.model.matfuse import circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
@@ -34,21 +35,35 @@ def test_tiles_decode_what_the_whole_latent_decodes(config, wrap):
             assert (tiled.tiled_decode(vq, latent, tile) - whole).abs().max() < 1e-4
 
 
+# Not circular with zeros padding: there the whole encoder's downsamplers pad right and bottom with
+# zeros even under circular_padding, while tiles see the wrapped pixels (the truly periodic result).
+@pytest.mark.parametrize("config, wrap", [(tiny, False), (small, False), (small, True)],
+                         ids=["zeros-padding-mid-attention", "replicate-padding", "replicate-circular"])
+def test_tiles_encode_what_the_whole_maps_encode(config, wrap):
+    vq = _vq(config())
+    maps = torch.rand(2, 12, 104, 80) * 2 - 1  # neither side a multiple of the tile
+    with torch.no_grad(), (circular_padding(vq) if wrap else contextlib.nullcontext()):
+        whole = vq.pre_quant(maps)
+        for tile in (32, 48):
+            assert (tiled.tiled_pre_quant(vq, maps, tile) - whole).abs().max() < 1e-4
+
+
 def test_a_halo_one_pixel_short_shows_at_the_seams(monkeypatch):
-    """The halo is what makes the tiles agree: the check above could not pass without it."""
+    """The halo is what makes the tiles agree: the checks above could not pass without it."""
     vq = _vq(small())
-    latent = torch.randn(1, 12, 12, 12)
+    latent, maps = torch.randn(1, 12, 12, 12), torch.rand(1, 12, 96, 96) * 2 - 1
     halo = tiled._halo
-    monkeypatch.setattr(tiled, "_halo", lambda stage: halo(stage) - 1)
+    monkeypatch.setattr(tiled, "_halo", lambda stage, align=1: max(halo(stage, align) - align, 0))
     with torch.no_grad():
         assert (tiled.tiled_decode(vq, latent, 16) - vq.decode(latent)).abs().max() > 1e-3
+        assert (tiled.tiled_pre_quant(vq, maps, 32) - vq.pre_quant(maps)).abs().max() > 1e-3
 
 
 def test_the_pipeline_decodes_large_maps_in_tiles(tiny_model, monkeypatch):
     calls = []
     monkeypatch.setattr("matfuse_usd.model.matfuse.tiled_decode",
                         lambda *a: calls.append(a[2]) or tiled.tiled_decode(*a))
-    request = MaterialRequest(prompt="slate", resolution=128, steps=2, seed=4)
+    request = MaterialRequest(prompt="slate", resolution=128, extent=2.0, steps=2, seed=4)  # one pass
     whole = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", decode_tile=None)(request, progress=False)
     assert calls == []
     in_tiles = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", decode_tile=64)(request, progress=False)

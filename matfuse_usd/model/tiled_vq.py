@@ -1,13 +1,19 @@
-"""Tiled VQ decoding: the decoder's working memory is that of one tile, whatever the map's size.
+"""Tiled VQ encoding and decoding: the working memory is that of one tile, whatever the map's size.
 
-The decoder's convolutions are local, but its GroupNorms are not: each normalises with statistics of
-the whole map, so naively decoded tiles disagree at their seams. Here the tiles share exact
-statistics instead. The decoder runs in stages: the 1x1 post-quant conv, conv_in and the middle block
+The convolutions are local, but the GroupNorms are not: each normalises with statistics of the whole
+map, so naively processed tiles disagree at their seams. Here the tiles share exact statistics
+instead. The decoder runs in stages: the 1x1 post-quant conv, conv_in and the middle block
 (whose attention is global) at the latent's size, untiled; then one stage per up block (the previous
 block's upsampler and this block's resnets; the last also norm_out and conv_out), each over tiles
 with a halo that covers the stage's receptive field. Within a stage, each GroupNorm's statistics are
 summed over every tile's core in one pass that stops at that norm; the pass after the last norm
 writes the stage's output. The result is the untiled decode up to float rounding (~1e-6).
+
+Each map's encoder runs the same way, mirrored: one tiled stage per down block that has a
+downsampler (conv_in, its resnets and the downsampler), then the rest (the last block, the middle
+block, norm_out, conv_out and the quant conv) at the latent's size, untiled. Tiles and halos of an
+encoder stage start on even pixels, so that every tile's stride-2 downsampler samples the pixels the
+whole map's does.
 
 Cost: one pass per GroupNorm of a stage, each cut short at its norm: about 3x the untiled decode on
 the shipped model. What stays in memory is each stage's input and the output maps; the largest
@@ -17,6 +23,7 @@ stage input is half the map's size at the last up block's width.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import torch
 import torch.nn.functional as F
@@ -62,9 +69,9 @@ class _SharedNorms:
         if self.target not in (None, norm):
             raise RuntimeError("tiles of one stage reached different GroupNorms first")
         self.target = norm
-        s = x.shape[-2] // self.tile_size[0]  # this activation's scale relative to the stage input
+        s = Fraction(x.shape[-2], self.tile_size[0])  # this activation's scale relative to the stage input
         (y, x_) = self.core
-        core = x[..., y.start * s:y.stop * s, x_.start * s:x_.stop * s].double()
+        core = x[..., int(y.start * s):int(y.stop * s), int(x_.start * s):int(x_.stop * s)].double()
         groups = core.reshape(x.shape[0], norm.num_groups, -1)  # (B, G, C/G * h * w)
         total, total_sq = groups.sum(-1), groups.square().sum(-1)
         self.total = total if self.total is None else self.total + total
@@ -95,13 +102,43 @@ def tiled_decode(vq: MultiEncoderVQ, latent: torch.Tensor, tile: int = 512) -> t
     circular = any(isinstance(m, nn.Conv2d) and m.padding_mode == "circular" for m in decoder.modules())
     x = decoder.mid_block(decoder.conv_in(vq.post_quant_conv(latent)), None)
     final_scale = vq.config.downsample  # map pixels per latent pixel
-    for stage, scale in _stages(decoder):
+    for stage, scale in _decoder_stages(decoder):
         core = max(1, tile // (final_scale // scale))  # stage-input pixels per tile side
         x = _run_stage(stage, x, core, _halo(stage), circular)
     return x
 
 
-def _stages(decoder) -> list[tuple[list[nn.Module], int]]:
+def tiled_pre_quant(vq: MultiEncoderVQ, maps: torch.Tensor, tile: int = 512) -> torch.Tensor:
+    """maps (B, 12, H, W) -> `vq.pre_quant(maps)` (B, latent_channels, H/8, W/8), each map's encoder
+    run in tiles of about `tile` map pixels. H and W must be multiples of the VQ's downsampling."""
+    vq._load_deferred()
+    c = vq.config.in_channels
+    parts = []
+    for i, (encoder, quant_conv) in enumerate(zip(vq.encoders, vq.quant_convs)):
+        circular = any(isinstance(m, nn.Conv2d) and m.padding_mode == "circular" for m in encoder.modules())
+        x = maps[:, c * i:c * (i + 1)]
+        stages, rest = _encoder_stages(encoder)
+        for k, stage in enumerate(stages):
+            core = max(2, tile >> k) // 2 * 2  # stage-input pixels per tile side, even
+            x = _run_stage(stage, x, core, _halo(stage, align=2), circular)
+        for module in rest:
+            x = module(x, None) if isinstance(module, ResnetBlock2D) else module(x)
+        parts.append(quant_conv(x))
+    return torch.cat(parts, dim=1)
+
+
+def _encoder_stages(encoder) -> tuple[list[list[nn.Module]], list[nn.Module]]:
+    """(the tiled stages, one per down block with a downsampler; what follows, at the latent's size)."""
+    stages, current = [], [encoder.conv_in]
+    for block in encoder.down_blocks:
+        current += list(block.resnets)
+        if block.downsamplers:
+            stages.append(current + list(block.downsamplers))
+            current = []
+    return stages, current + [encoder.mid_block, encoder.conv_norm_out, encoder.conv_act, encoder.conv_out]
+
+
+def _decoder_stages(decoder) -> list[tuple[list[nn.Module], int]]:
     """The decoder after its middle block as (modules, scale of the stage input over the latent)."""
     stages, previous, scale = [], [], 1
     for block in decoder.up_blocks:
@@ -112,17 +149,19 @@ def _stages(decoder) -> list[tuple[list[nn.Module], int]]:
     return stages
 
 
-def _halo(stage: list[nn.Module]) -> int:
-    """Stage-input pixels a tile needs around its core: every k x k conv reaches k // 2 pixels at its
-    own resolution, which is finer than the stage input's after an upsampler."""
+def _halo(stage: list[nn.Module], align: int = 1) -> int:
+    """Stage-input pixels a tile needs around its core, rounded up to a multiple of `align`: every
+    k x k conv reaches k // 2 pixels at its own resolution, which is finer than the stage input's
+    after an upsampler; a strided one (a downsampler, padded on one side only) reaches k - 1."""
     reach, factor = 0.0, 1
     for module in stage:
         for m in module.modules():
             if isinstance(m, nn.Conv2d):
-                reach += (m.kernel_size[0] // 2) / factor
+                k = m.kernel_size[0]
+                reach += (k - 1 if m.stride[0] > 1 else k // 2) / factor
         if isinstance(module, Upsample2D):
             factor *= 2
-    return math.ceil(reach)
+    return math.ceil(reach / align) * align
 
 
 def _run_stage(stage: list[nn.Module], x: torch.Tensor, core: int, halo: int, circular: bool) -> torch.Tensor:
@@ -152,11 +191,14 @@ def _run_stage(stage: list[nn.Module], x: torch.Tensor, core: int, halo: int, ci
                     result = forward(piece)
                 except _Stop:
                     continue
-                s = result.shape[-2] // piece.shape[-2]
+                s = Fraction(result.shape[-2], piece.shape[-2])  # 2 after an upsampler, 1/2 after a downsampler
+
+                def at(v: int) -> int:
+                    return int(v * s)
                 if out is None:
-                    out = result.new_empty(*result.shape[:2], height * s, width * s)
-                out[..., y0 * s:y1 * s, x0 * s:x1 * s] = result[..., cy * s:(cy + y1 - y0) * s,
-                                                                cx * s:(cx + x1 - x0) * s]
+                    out = result.new_empty(*result.shape[:2], at(height), at(width))
+                out[..., at(y0):at(y1), at(x0):at(x1)] = result[..., at(cy):at(cy + y1 - y0),
+                                                                at(cx):at(cx + x1 - x0)]
             if norms.target is None:
                 return out
             norms.freeze(x.dtype)

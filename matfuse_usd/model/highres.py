@@ -1,0 +1,84 @@
+"""Maps larger than the model's native tile, in two passes: structure first, detail after.
+
+The material's layout comes from a pass at the model's native texel density (`structure_size`: the
+request's extent in native tiles), so a 256^2 preview and its 2048^2 final are the same material. Its
+maps are then resized to the requested size (`resize_maps`), encoded again, and detail is added by
+a short diffusion from part-way (SDEdit: Meng et al. 2022) over overlapping windows of the native
+size (MultiDiffusion, model/windows.py), which wrap around for tileable maps. The UNet never sees
+more than one window, the VQ runs in tiles (model/tiled_vq.py): memory follows the map, not the
+square of it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from fractions import Fraction
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+
+from .matfuse import MatFuseModel, circular_padding
+from .sampling import SAMPLERS, Conditioning, guided_denoiser
+from .windows import WindowedUNet
+
+DETAIL_STRENGTH = 0.5  # the share of the sampler's steps the detail pass runs
+
+
+def structure_size(resolution: int, extent: float, native: int, step: int) -> int:
+    """Map pixels of the structure pass: `extent` native tiles at the native density, a multiple
+    of `step` (the VQ's downsampling)."""
+    return max(step, round(extent * native / step) * step)
+
+
+def resize_maps(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
+    """packed maps (B, C, h, h) -> (B, C, size, size): bicubic up, area average down. With `wrap` the
+    upsampling reads across the edges, so tileable maps stay tileable."""
+    h = packed.shape[-1]
+    if size == h:
+        return packed
+    if size < h:
+        return F.interpolate(packed, size=(size, size), mode="area")
+    scale = Fraction(size, h)
+    # A pad of whole input pixels that is also whole output pixels: bicubic reaches 2 input pixels.
+    pad = scale.denominator * math.ceil(2 / scale.denominator)
+    padded = F.pad(packed, (pad,) * 4, mode="circular" if wrap else "replicate")
+    crop = int(pad * scale)
+    up = F.interpolate(padded, size=(size + 2 * crop,) * 2, mode="bicubic", align_corners=False)
+    return up[..., crop:crop + size, crop:crop + size].clamp(-1, 1)
+
+
+@torch.no_grad()
+def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: int, cond: Conditioning,
+               uncond: Conditioning, guidance: float, sampler: str, steps: int, noise: torch.Tensor,
+               tileable: bool, strength: float = DETAIL_STRENGTH, tile: int | None = 512) -> torch.Tensor:
+    """The detail pass of one material: coarse packed maps (1, 12, h, h) in [-1, 1] -> (1, 12, size,
+    size). `cond` and `uncond` are the structure pass's, sketch features at its latent size; `noise`
+    (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's)."""
+    wrap = circular_padding(model.vq) if tileable else contextlib.nullcontext()
+    with wrap:
+        init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile)
+    latent = init.shape[-1]
+
+    def at_size(c: Conditioning) -> Conditioning:  # the sketch features of each window's part
+        return Conditioning(c.context, F.interpolate(c.sketch_feat, size=(latent, latent), mode="bilinear",
+                                                     align_corners=False))
+    window = model.config.resolution // model.config.vq.downsample
+    windowed = WindowedUNet(unet, window, window // 4, wrap=tileable)  # no circular convs: windows wrap
+    denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, windowed)
+    x0 = SAMPLERS[sampler](model, denoise, noise.to(init), steps, progress=False, init=init, strength=strength)
+    with circular_padding(model.vq.decoder) if tileable else contextlib.nullcontext():
+        detailed = model.from_latent(x0, tile=tile)
+    return keep_structure(detailed, coarse, tileable)
+
+
+def keep_structure(detailed: torch.Tensor, coarse: torch.Tensor, wrap: bool) -> torch.Tensor:
+    """The detail pass's frequencies above what the coarse maps can hold, over the coarse maps'
+    own: detailed - up(down(detailed)) + up(coarse). The VQ's round trip and the pass itself drift
+    colours and shapes a little; this keeps the layout and colours of the structure pass (a box
+    downsample of the result is the coarse maps again, up to the resampling filters)."""
+    h = coarse.shape[-1]
+    detailed -= resize_maps(resize_maps(detailed, h, wrap), detailed.shape[-1], wrap)
+    detailed += resize_maps(coarse, detailed.shape[-1], wrap)
+    return detailed.clamp_(-1, 1)
