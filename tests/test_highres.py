@@ -65,7 +65,7 @@ def test_sampling_from_part_way_with_a_perfect_denoiser_returns_its_target(sampl
 
 @pytest.fixture(scope="module")
 def pipe(tiny_model):
-    return MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager", decode_tile=64)
+    return MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager", vq_tile=64)
 
 
 def test_a_larger_map_of_extent_one_is_the_native_material_with_more_texels(pipe):

@@ -64,9 +64,9 @@ def test_the_pipeline_decodes_large_maps_in_tiles(tiny_model, monkeypatch):
     monkeypatch.setattr("matfuse_usd.model.matfuse.tiled_decode",
                         lambda *a: calls.append(a[2]) or tiled.tiled_decode(*a))
     request = MaterialRequest(prompt="slate", resolution=128, extent=2.0, steps=2, seed=4)  # one pass
-    whole = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", decode_tile=None)(request, progress=False)
+    whole = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", vq_tile=None)(request, progress=False)
     assert calls == []
-    in_tiles = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", decode_tile=64)(request, progress=False)
+    in_tiles = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", vq_tile=64)(request, progress=False)
     assert calls == [64]
     for name, image in whole.items():
         assert abs(getattr(in_tiles, name) - image).max() < 1e-3, name

@@ -40,15 +40,23 @@ class ProceduralSample:
     seed: int
 
 
-def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2) -> ProceduralSample:
-    """One sample; the same seed (and size) gives the same sample."""
+def procedural_maps(seed: int, size: int = 256, family: str | None = None):
+    """-> (maps, height (size, size), surface, family): the seed's material alone, without renders;
+    the same layout at any size (the families are drawn in texture units; a family's bump is its
+    height range in texels at 256 px, so it is scaled to keep the surface's slopes at other sizes)."""
     rng = np.random.default_rng(seed)
     family = family or FAMILY_NAMES[int(rng.integers(len(FAMILY_NAMES)))]
     surface = FAMILIES[family](rng, size)
     height = np.clip(surface.height, 0, 1).astype(np.float32)
-    maps = MaterialMaps(diffuse=np.clip(surface.albedo, 0, 1), normal=height_to_normal(height, surface.bump),
+    maps = MaterialMaps(diffuse=np.clip(surface.albedo, 0, 1), normal=height_to_normal(height, surface.bump * size / 256),
                         roughness=np.clip(surface.roughness, 0.02, 1)[..., None],
                         specular=np.clip(surface.specular, 0, 1))
+    return maps, height, surface, family
+
+
+def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2) -> ProceduralSample:
+    """One sample; the same seed (and size) gives the same sample."""
+    maps, height, surface, family = procedural_maps(seed, size, family)
     packed = torch.from_numpy(maps.to_packed())[None]
     gen = torch.Generator().manual_seed(seed)
     images = []

@@ -32,7 +32,7 @@ from .windows import WindowedUNet
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
 FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
-DECODE_TILE = 512  # map pixels; larger maps are decoded in tiles (model/tiled_decode.py)
+VQ_TILE = 1024  # map pixels; larger maps are encoded and decoded in tiles (model/tiled_vq.py)
 
 
 def resolve_device(device: str = "auto") -> torch.device:
@@ -57,7 +57,7 @@ def cpu_has_bf16() -> bool | None:
 
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
-                 model_id: str = "", decode_tile: int | None = DECODE_TILE, backend: str = "auto",
+                 model_id: str = "", vq_tile: int | None = VQ_TILE, backend: str = "auto",
                  feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH):
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
@@ -77,7 +77,7 @@ class MatFusePipeline:
         if window and feature_cache > 1:  # the cached deep features would be one window's
             raise ValueError("feature caching and window diffusion cannot be combined yet")
         self.batch_size = batch_size
-        self.decode_tile = decode_tile  # None: decode (and encode) every map whole
+        self.vq_tile = vq_tile  # None: decode (and encode) every map whole
         self.detail_strength = detail_strength  # of maps above their structure pass's size (model/highres.py)
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self.model_id = model_id or model.config.name
@@ -162,7 +162,7 @@ class MatFusePipeline:
                 denoise = guided_denoiser(model, cond, uncond, guidance, unet)
                 x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
-            decoded = [model.from_latent(x[None].float(), tile=self.decode_tile).clamp(-1, 1) for x in x0]
+            decoded = [model.from_latent(x[None].float(), tile=self.vq_tile).clamp(-1, 1) for x in x0]
         out = []
         for i, (r, packed, source) in enumerate(zip(batch, decoded, sources)):
             if final_size > size:  # detail at the final size, over the structure just made
@@ -182,7 +182,7 @@ class MatFusePipeline:
         with self._autocast():
             return add_detail(self.model, self._unet, coarse, size, cond, uncond, r.guidance_scale, r.sampler,
                               r.steps, noise.to(self.device), r.tileable, self.detail_strength,
-                              self.decode_tile).clamp(-1, 1)
+                              self.vq_tile).clamp(-1, 1)
 
     def _autocast(self):
         if self.dtype == torch.float32:

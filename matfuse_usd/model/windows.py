@@ -5,7 +5,9 @@ The UNet sees windows of at most `size` latent pixels (the model's native tile b
 memory and its attention stay those of one window whatever the map's size. Where windows overlap
 their outputs are blended, with weights that ramp down towards each window's edges: MultiDiffusion's
 least-squares fusion, which every sampler here can take since each step is linear in the UNet's
-output. With `wrap` (tileable requests) windows run across the edges and the result tiles.
+output. With `wrap` (tileable requests) windows run across the edges and the result tiles, and the
+window grid moves by a fraction of a stride at every call (as noise rolling in TileGen and ControlMat
+moves it), so no pixel line is a window edge at every step.
 """
 
 from __future__ import annotations
@@ -19,17 +21,24 @@ import torch
 class WindowedUNet:
     """A function like `model.denoise` running `unet` over overlapping windows of the latent."""
 
-    def __init__(self, unet: Callable, size: int, overlap: int, wrap: bool, windows_per_call: int = 4):
+    def __init__(self, unet: Callable, size: int, overlap: int, wrap: bool, windows_per_call: int = 4,
+                 roll: bool = True):
         if not 0 <= overlap < size:
             raise ValueError(f"window overlap must be in 0..{size - 1}, got {overlap}")
         self.unet, self.size, self.overlap, self.wrap = unet, size, overlap, wrap
         self.windows_per_call = windows_per_call
+        self.roll = roll and wrap  # only wrapping windows can move without uncovering an edge
+        self.calls = 0
 
     def __call__(self, latent, t, sketch_feat, context) -> torch.Tensor:
         height, width = latent.shape[-2:]
         if height <= self.size and width <= self.size:
             return self.unet(latent, t, sketch_feat, context)
-        rows, cols = (self._window_rows(n) for n in (height, width))
+        # Successive calls shift the grid by multiples of the golden ratio's fraction of a stride:
+        # evenly spread shifts, whatever the number of steps. The first call's grid is offset by half.
+        shift = (0.5 + 0.618034 * self.calls) % 1.0 if self.roll else 0.5
+        self.calls += 1
+        rows, cols = (self._window_rows(n, shift) for n in (height, width))
         windows = [(r, c) for r in rows for c in cols]
         ramp = self._ramp(len(rows[0]), len(cols[0]), latent)
         out = weight = None
@@ -46,14 +55,15 @@ class WindowedUNet:
                 _accumulate(weight, ramp, r, c)
         return out / weight
 
-    def _window_rows(self, n: int) -> list[torch.Tensor]:
-        """The latent rows (or columns) of each window along a side of n pixels."""
+    def _window_rows(self, n: int, shift: float = 0.5) -> list[torch.Tensor]:
+        """The latent rows (or columns) of each window along a side of n pixels; wrapping windows
+        start `shift` of a stride after the wrap edge."""
         size, stride = min(self.size, n), self.size - self.overlap
         if n <= self.size:
             return [torch.arange(n)]
-        if self.wrap:
+        if self.wrap:  # evenly spread, all the way round
             count = math.ceil(n / stride)
-            starts = [round(i * n / count) for i in range(count)]  # evenly spread, all the way round
+            starts = [round((i + shift) * n / count) for i in range(count)]
         else:
             count = math.ceil((n - size) / stride) + 1
             starts = [round(i * (n - size) / (count - 1)) for i in range(count)] if count > 1 else [0]

@@ -1,0 +1,226 @@
+"""Production resolution: memory, cost per pixel, consistency, detail and seams of two-pass generation.
+
+    python benchmarks/highres.py [--sizes 1024 2048 4096] [--runs 3] [--runs-large 1] [--families leather bricks]
+                                 [--strength 0.5] [--vq-tile 1024] [--model default]
+
+Shipped model, 2 threads, tileable requests of extent 1 (the 256^2 material at more texels) from a
+procedural family's prompt. Every run is its own process (a fresh seed each, so its peak RSS is its
+own and the quality figures average over seeds); one 512^2 warm-up exports the window-sized ONNX
+graph first. Prints per size the median seconds and peak RSS, then the quality figures, each against
+issue 18's targets, met or missed:
+- peak RSS <= 4 GB at 2048^2 and <= 6 GB at 4096^2; seconds per pixel at 2048^2 and 4096^2 <= 1.5x
+  that of 1024^2;
+- consistency: the diffuse box-downsampled to 256^2 within RMSE 0.06 of the 256^2 material;
+- detail: mean gradient magnitude of the diffuse and normal >= 1.5x that of the 256^2 material
+  upsampled bicubically, and within +-30 % of the family's procedural maps rendered at the same size
+  (held-out seeds);
+- seams: seam ratio <= 1.2 across the wrap edges and <= 1.1 along every window boundary (mean
+  |difference| across the pixel line where a window starts or ends, over the mean across all lines).
+  The wrap seam of the 256^2 preview and of the procedural maps are printed beside it: families laid
+  out on a grid (bricks, planks, tiles) have a mortar line or gap on the wrap edge by design, which
+  the ratio cannot tell from a seam.
+The figures of the time and memory table come from the first family.
+`--raw` reports the detail pass without `keep_structure` (how far the pass alone drifts).
+"""
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+TARGET_RSS_GB = {2048: 4.0, 4096: 6.0}
+TARGET_PER_PIXEL = 1.5  # x the seconds per pixel at 1024^2
+TARGET_RMSE, TARGET_DETAIL, TARGET_GT_BAND, TARGET_WRAP, TARGET_WINDOW = 0.06, 1.5, 0.30, 1.2, 1.1
+HELD_OUT_SEED = 1_000_000
+
+
+def gradient(image) -> float:
+    """Mean gradient magnitude (central differences, per channel, averaged)."""
+    import numpy as np
+    img = np.asarray(image, dtype=np.float32)
+    gy, gx = np.gradient(img, axis=(0, 1))
+    return float(np.sqrt(gx * gx + gy * gy).mean())
+
+
+def line_differences(image):
+    """Mean |difference| across each pixel line: (rows, cols); [i] is between lines i-1 and i."""
+    import numpy as np
+    img = np.asarray(image, dtype=np.float32)
+    img = img if img.ndim == 3 else img[..., None]
+    return (np.abs(img - np.roll(img, 1, axis=0)).mean(axis=(1, 2)),
+            np.abs(img - np.roll(img, 1, axis=1)).mean(axis=(0, 2)))
+
+
+def boundary_ratio(image, lines, structure=None) -> float:
+    """Largest mean |difference| across one of `lines` (pixel indices, both axes) over the mean
+    across every line. With `structure` (the same map without the detail pass, at the same size),
+    each line's difference is first divided by the structure's there: what the windows add to an
+    edge the material already has, as a mortar line on a window boundary."""
+    import numpy as np
+    rows, cols = line_differences(image)
+    if structure is not None:
+        s_rows, s_cols = line_differences(structure)
+        rows, cols = rows / np.maximum(s_rows, 1e-6), cols / np.maximum(s_cols, 1e-6)
+    overall = (np.median(rows) + np.median(cols)) / 2 if structure is not None else (rows.mean() + cols.mean()) / 2
+    return float(max(max(rows[i], cols[i]) for i in lines) / overall)
+
+
+def window_lines(size: int, model) -> list[int]:
+    """The pixel lines where a window of the detail pass starts or ends (wrapping windows)."""
+    from matfuse_usd.model.windows import WindowedUNet
+    step = model.config.vq.downsample
+    window = model.config.resolution // step
+    rows = WindowedUNet(None, window, window // 4, wrap=True)._window_rows(size // step)
+    return sorted({int(r[0]) * step % size for r in rows} | {(int(r[-1]) + 1) * step % size for r in rows})
+
+
+def child(args) -> None:
+    import numpy as np
+    import torch
+
+    from matfuse_usd.evaluate import family_prompt
+    from matfuse_usd.model import highres
+    from matfuse_usd.model.pipeline import MatFusePipeline
+    from matfuse_usd.model.tiling import seam_ratio
+    from matfuse_usd.request import MaterialRequest
+    torch.set_num_threads(2)
+    if args.raw:
+        highres.keep_structure = lambda detailed, coarse, wrap: detailed.clamp_(-1, 1)
+    pipe = MatFusePipeline.from_pretrained(args.model, device="cpu", detail_strength=args.strength,
+                                           vq_tile=args.vq_tile)
+    request = MaterialRequest(prompt=family_prompt(args.family), seed=args.seed, resolution=args.size)
+    start = time.perf_counter()
+    final = pipe(request, progress=False)
+    seconds = time.perf_counter() - start
+    rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    out = {"size": args.size, "seed": args.seed, "seconds": seconds, "rss_gb": rss_gb}
+    if not args.quality:
+        print(json.dumps(out))
+        return
+
+    import cv2
+
+    from matfuse_usd.data.procedural import procedural_maps
+    size, native = args.size, pipe.model.config.resolution
+    preview = pipe(MaterialRequest(prompt=request.prompt, seed=args.seed, resolution=native), progress=False)
+    f = size // native
+    down = final.diffuse.reshape(native, f, native, f, 3).mean((1, 3))
+    out["rmse"] = float(np.sqrt(((down - preview.diffuse) ** 2).mean()))
+    truth = procedural_maps(HELD_OUT_SEED + args.seed, size, family=args.family)[0]
+    lines = window_lines(size, pipe.model)
+    for name in ("diffuse", "normal"):
+        image = getattr(final, name)
+        bicubic = cv2.resize(getattr(preview, name), (size, size), interpolation=cv2.INTER_CUBIC)
+        out[f"{name}_gradient"] = gradient(image)
+        out[f"{name}_gradient_bicubic"] = gradient(bicubic)
+        out[f"{name}_gradient_truth"] = gradient(getattr(truth, name))
+    out["wrap_seam"] = max(seam_ratio(image) for _, image in final.items())
+    out["wrap_seam_preview"] = max(seam_ratio(image) for _, image in preview.items())
+    out["wrap_seam_truth"] = max(seam_ratio(image) for _, image in truth.items())
+    out["window_seam"] = max(boundary_ratio(image, lines) for _, image in final.items())
+    out["window_seam_excess"] = max(
+        boundary_ratio(image, lines, cv2.resize(getattr(preview, name), (size, size), interpolation=cv2.INTER_CUBIC))
+        for name, image in final.items())
+    print(json.dumps(out))
+
+
+def run_child(args, size: int, seed: int, quality: bool) -> dict:
+    command = [sys.executable, __file__, "--child", "--size", str(size), "--seed", str(seed), "--model", args.model,
+               "--family", args.family, "--strength", str(args.strength), "--vq-tile", str(args.vq_tile)]
+    command += ["--quality"] if quality else []
+    command += ["--raw"] if args.raw else []
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode:
+        raise SystemExit(f"{size}^2 seed {seed} failed:\n{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--sizes", type=int, nargs="+", default=[1024, 2048, 4096])
+    p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--runs-large", type=int, help="runs at 4096^2 and above (default --runs)")
+    p.add_argument("--families", nargs="+", default=["leather", "bricks"])
+    p.add_argument("--family", help=argparse.SUPPRESS)
+    p.add_argument("--strength", type=float, default=0.5)
+    p.add_argument("--vq-tile", type=int, default=1024)
+    p.add_argument("--model", default="default")
+    p.add_argument("--raw", action="store_true", help="without keep_structure")
+    p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--size", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--quality", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        return child(args)
+
+    args.family = args.families[0]
+    run_child(args, 512, 0, quality=False)  # warm-up: the window graph's ONNX export
+    by_family = {}
+    for family in args.families:
+        args.family = family
+        by_family[family] = results = {}
+        for size in args.sizes:
+            runs = args.runs_large if size >= 4096 and args.runs_large else args.runs
+            results[size] = []
+            for seed in range(runs):
+                results[size].append(run_child(args, size, seed, quality=True))
+                print(json.dumps({"family": family, **results[size][-1]}), flush=True)
+    print(f"\nstrength {args.strength}, VQ tile {args.vq_tile}{', raw' if args.raw else ''}")
+    speed_table(by_family[args.families[0]], args.families[0])
+    for family, results in by_family.items():
+        quality_table(results, family)
+
+
+def speed_table(results: dict, family: str) -> None:
+    print(f"\n{family}: size   runs  seconds (median)  s per Mpx  peak RSS GB (median)")
+    per_pixel = {}
+    for size, rs in results.items():
+        seconds = statistics.median(r["seconds"] for r in rs)
+        rss = statistics.median(r["rss_gb"] for r in rs)
+        per_pixel[size] = seconds / size ** 2
+        target = f"  (target <= {TARGET_RSS_GB[size]:g}: {verdict(rss <= TARGET_RSS_GB[size])})" \
+            if size in TARGET_RSS_GB else ""
+        print(f"{'':<{len(family) + 2}}{size:<6} {len(rs):<5} {seconds:<17.1f} {per_pixel[size] * 1e6:<10.2f} {rss:.2f}{target}")
+    if 1024 in per_pixel:
+        for size in (2048, 4096):
+            if size in per_pixel:
+                ratio = per_pixel[size] / per_pixel[1024]
+                print(f"seconds per pixel {size}^2 / 1024^2: {ratio:.2f} (target <= {TARGET_PER_PIXEL}: "
+                      f"{verdict(ratio <= TARGET_PER_PIXEL)})")
+
+
+
+def quality_table(results: dict, family: str) -> None:
+    print(f"\n{family}\nsize   RMSE to 256^2   diffuse grad: /bicubic /truth   normal grad: /bicubic /truth   "
+          "wrap seam (preview, truth)  window seam (over structure)")
+    for size, rs in results.items():
+        def mean(key):
+            return statistics.mean(r[key] for r in rs)
+        ratios = {}
+        for name in ("diffuse", "normal"):
+            ratios[name] = (mean(f"{name}_gradient") / mean(f"{name}_gradient_bicubic"),
+                            mean(f"{name}_gradient") / mean(f"{name}_gradient_truth"))
+        rmse, wrap, window = mean("rmse"), max(r["wrap_seam"] for r in rs), max(r["window_seam"] for r in rs)
+        excess = max(r["window_seam_excess"] for r in rs)
+        wrap_refs = f"({max(r['wrap_seam_preview'] for r in rs):.2f}, {max(r['wrap_seam_truth'] for r in rs):.2f})"
+        print(f"{size:<6} {rmse:<15.4f} {ratios['diffuse'][0]:>22.2f} {ratios['diffuse'][1]:>6.2f} "
+              f"{ratios['normal'][0]:>22.2f} {ratios['normal'][1]:>6.2f}   {wrap:<5.2f} {wrap_refs:<21} {window:.2f} ({excess:.2f})")
+        checks = [("consistency", rmse <= TARGET_RMSE)]
+        for name, (bicubic, truth) in ratios.items():
+            checks += [(f"{name} detail vs bicubic", bicubic >= TARGET_DETAIL),
+                       (f"{name} detail vs truth", abs(truth - 1) <= TARGET_GT_BAND)]
+        checks += [("wrap seam", wrap <= TARGET_WRAP), ("window seams", window <= TARGET_WINDOW),
+                   ("window seams over structure", excess <= TARGET_WINDOW)]
+        print("       " + ", ".join(f"{name} {verdict(ok)}" for name, ok in checks))
+
+
+if __name__ == "__main__":
+    main()
