@@ -1,7 +1,7 @@
 """Production resolution: memory, cost per pixel, consistency, detail and seams of two-pass generation.
 
     python benchmarks/highres.py [--sizes 1024 2048 4096] [--runs 3] [--runs-large 1] [--families leather bricks]
-                                 [--strength 0.5] [--vq-tile 1024] [--model default]
+                                 [--strength 0.3] [--vq-tile 1024] [--model default]
 
 Shipped model, 2 threads, tileable requests of extent 1 (the 256^2 material at more texels) from a
 procedural family's prompt. Every run is its own process (a fresh seed each, so its peak RSS is its
@@ -13,9 +13,12 @@ issue 18's targets, met or missed:
 - consistency: the diffuse box-downsampled to 256^2 within RMSE 0.06 of the 256^2 material;
 - detail: mean gradient magnitude of the diffuse and normal >= 1.5x that of the 256^2 material
   upsampled bicubically, and within +-30 % of the family's procedural maps rendered at the same size
-  (held-out seeds);
+  (held-out seeds); in brackets the same ratio to the truth of the 256^2 material itself, which says
+  how much of a miss the model has at its native size already;
 - seams: seam ratio <= 1.2 across the wrap edges and <= 1.1 along every window boundary (mean
-  |difference| across the pixel line where a window starts or ends, over the mean across all lines).
+  |difference| across the pixel line where a window of the first step starts or ends, over the
+  mean across all lines; in brackets the same over as many lines half a stride away, the control:
+  the largest of that many lines is above 1 on a seamless map too).
   The wrap seam of the 256^2 preview and of the procedural maps are printed beside it: families laid
   out on a grid (bricks, planks, tiles) have a mortar line or gap on the wrap edge by design, which
   the ratio cannot tell from a seam.
@@ -54,27 +57,26 @@ def line_differences(image):
             np.abs(img - np.roll(img, 1, axis=1)).mean(axis=(0, 2)))
 
 
-def boundary_ratio(image, lines, structure=None) -> float:
+def boundary_ratio(image, lines) -> float:
     """Largest mean |difference| across one of `lines` (pixel indices, both axes) over the mean
-    across every line. With `structure` (the same map without the detail pass, at the same size),
-    each line's difference is first divided by the structure's there: what the windows add to an
-    edge the material already has, as a mortar line on a window boundary."""
-    import numpy as np
+    across every line."""
     rows, cols = line_differences(image)
-    if structure is not None:
-        s_rows, s_cols = line_differences(structure)
-        rows, cols = rows / np.maximum(s_rows, 1e-6), cols / np.maximum(s_cols, 1e-6)
-    overall = (np.median(rows) + np.median(cols)) / 2 if structure is not None else (rows.mean() + cols.mean()) / 2
+    overall = (rows.mean() + cols.mean()) / 2
     return float(max(max(rows[i], cols[i]) for i in lines) / overall)
 
 
-def window_lines(size: int, model) -> list[int]:
-    """The pixel lines where a window of the detail pass starts or ends (wrapping windows)."""
+def window_lines(size: int, model, offset: float = 0.0) -> list[int]:
+    """The pixel lines where a window of the detail pass's first step starts or ends (wrapping
+    windows); with `offset` (a fraction of the stride) as many lines as evenly spaced, away from the
+    first step's window edges: the control (the windows roll, so later steps' edges fall anywhere),
+    what the largest of that many lines gives where the first step put no edge."""
     from matfuse_usd.model.windows import WindowedUNet
     step = model.config.vq.downsample
     window = model.config.resolution // step
+    shift = round(offset * (window - window // 4)) * step
     rows = WindowedUNet(None, window, window // 4, wrap=True)._window_rows(size // step)
-    return sorted({int(r[0]) * step % size for r in rows} | {(int(r[-1]) + 1) * step % size for r in rows})
+    edges = {int(r[0]) * step % size for r in rows} | {(int(r[-1]) + 1) * step % size for r in rows}
+    return sorted((e + shift) % size for e in edges)
 
 
 def child(args) -> None:
@@ -110,6 +112,7 @@ def child(args) -> None:
     down = final.diffuse.reshape(native, f, native, f, 3).mean((1, 3))
     out["rmse"] = float(np.sqrt(((down - preview.diffuse) ** 2).mean()))
     truth = procedural_maps(HELD_OUT_SEED + args.seed, size, family=args.family)[0]
+    truth_native = procedural_maps(HELD_OUT_SEED + args.seed, native, family=args.family)[0]
     lines = window_lines(size, pipe.model)
     for name in ("diffuse", "normal"):
         image = getattr(final, name)
@@ -117,13 +120,14 @@ def child(args) -> None:
         out[f"{name}_gradient"] = gradient(image)
         out[f"{name}_gradient_bicubic"] = gradient(bicubic)
         out[f"{name}_gradient_truth"] = gradient(getattr(truth, name))
+        out[f"{name}_gradient_preview"] = gradient(getattr(preview, name))
+        out[f"{name}_gradient_truth_native"] = gradient(getattr(truth_native, name))
     out["wrap_seam"] = max(seam_ratio(image) for _, image in final.items())
     out["wrap_seam_preview"] = max(seam_ratio(image) for _, image in preview.items())
     out["wrap_seam_truth"] = max(seam_ratio(image) for _, image in truth.items())
     out["window_seam"] = max(boundary_ratio(image, lines) for _, image in final.items())
-    out["window_seam_excess"] = max(
-        boundary_ratio(image, lines, cv2.resize(getattr(preview, name), (size, size), interpolation=cv2.INTER_CUBIC))
-        for name, image in final.items())
+    control = window_lines(size, pipe.model, offset=0.5)
+    out["window_seam_control"] = max(boundary_ratio(image, control) for _, image in final.items())
     print(json.dumps(out))
 
 
@@ -149,7 +153,7 @@ def main() -> None:
     p.add_argument("--runs-large", type=int, help="runs at 4096^2 and above (default --runs)")
     p.add_argument("--families", nargs="+", default=["leather", "bricks"])
     p.add_argument("--family", help=argparse.SUPPRESS)
-    p.add_argument("--strength", type=float, default=0.5)
+    p.add_argument("--strength", type=float, default=0.3)
     p.add_argument("--vq-tile", type=int, default=1024)
     p.add_argument("--model", default="default")
     p.add_argument("--raw", action="store_true", help="without keep_structure")
@@ -199,26 +203,27 @@ def speed_table(results: dict, family: str) -> None:
 
 
 def quality_table(results: dict, family: str) -> None:
-    print(f"\n{family}\nsize   RMSE to 256^2   diffuse grad: /bicubic /truth   normal grad: /bicubic /truth   "
-          "wrap seam (preview, truth)  window seam (over structure)")
+    print(f"\n{family}\nsize   RMSE to 256^2   diffuse grad: /bicubic /truth (256^2)   "
+          "normal grad: /bicubic /truth (256^2)   wrap seam (preview, truth)  window seam (over structure)")
     for size, rs in results.items():
         def mean(key):
             return statistics.mean(r[key] for r in rs)
-        ratios = {}
+        ratios, native = {}, {}
         for name in ("diffuse", "normal"):
             ratios[name] = (mean(f"{name}_gradient") / mean(f"{name}_gradient_bicubic"),
                             mean(f"{name}_gradient") / mean(f"{name}_gradient_truth"))
+            native[name] = mean(f"{name}_gradient_preview") / mean(f"{name}_gradient_truth_native")
         rmse, wrap, window = mean("rmse"), max(r["wrap_seam"] for r in rs), max(r["window_seam"] for r in rs)
-        excess = max(r["window_seam_excess"] for r in rs)
+        control = max(r["window_seam_control"] for r in rs)
         wrap_refs = f"({max(r['wrap_seam_preview'] for r in rs):.2f}, {max(r['wrap_seam_truth'] for r in rs):.2f})"
-        print(f"{size:<6} {rmse:<15.4f} {ratios['diffuse'][0]:>22.2f} {ratios['diffuse'][1]:>6.2f} "
-              f"{ratios['normal'][0]:>22.2f} {ratios['normal'][1]:>6.2f}   {wrap:<5.2f} {wrap_refs:<21} {window:.2f} ({excess:.2f})")
+        print(f"{size:<6} {rmse:<15.4f} {ratios['diffuse'][0]:>15.2f} {ratios['diffuse'][1]:>6.2f} "
+              f"({native['diffuse']:.2f}) {ratios['normal'][0]:>14.2f} {ratios['normal'][1]:>6.2f} "
+              f"({native['normal']:.2f})   {wrap:<5.2f} {wrap_refs:<21} {window:.2f} ({control:.2f})")
         checks = [("consistency", rmse <= TARGET_RMSE)]
         for name, (bicubic, truth) in ratios.items():
             checks += [(f"{name} detail vs bicubic", bicubic >= TARGET_DETAIL),
                        (f"{name} detail vs truth", abs(truth - 1) <= TARGET_GT_BAND)]
-        checks += [("wrap seam", wrap <= TARGET_WRAP), ("window seams", window <= TARGET_WINDOW),
-                   ("window seams over structure", excess <= TARGET_WINDOW)]
+        checks += [("wrap seam", wrap <= TARGET_WRAP), ("window seams", window <= TARGET_WINDOW)]
         print("       " + ", ".join(f"{name} {verdict(ok)}" for name, ok in checks))
 
 

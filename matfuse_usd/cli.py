@@ -100,9 +100,11 @@ def _cmd_eval(args) -> int:
     import json
 
     from .evaluate import evaluate
+    if args.real_only and not args.real:
+        raise UsageError("--real-only needs --real FOLDER")
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
                       device=args.device, sampler=args.sampler, backend=args.backend,
-                      feature_cache=args.feature_cache)
+                      feature_cache=args.feature_cache, real=args.real, real_only=args.real_only)
     print(json.dumps(report, indent=2))
     return EXIT_OK
 
@@ -180,13 +182,6 @@ def _model(text: str) -> str:
     return str(folder)
 
 
-def _seeds(text: str) -> str:
-    start, colon, stop = text.partition(":")
-    if not (colon and start.isdigit() and stop.isdigit() and int(start) < int(stop)):
-        raise argparse.ArgumentTypeError(f"{text!r} is not START:STOP (whole numbers, START < STOP)")
-    return text
-
-
 def _shard(text: str) -> tuple[int, int]:
     index, _, count = text.partition("/")
     try:
@@ -208,70 +203,27 @@ def _cmd_convert_checkpoint(args) -> int:
 
 
 def _cmd_train(args) -> int:
+    from .train.config import LDMTrainConfig, VQTrainConfig
+    try:
+        config = (VQTrainConfig if args.stage == "vq" else LDMTrainConfig).from_namespace(args)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     if args.stage == "vq":
         from .train.vq import train_vq
-        train_vq(args)
+        train_vq(config)
     else:
         from .train.ldm import train_ldm
-        train_ldm(args)
+        train_ldm(config)
     return EXIT_OK
 
 
 def _add_train_parser(commands) -> None:
+    from .train.config import LDMTrainConfig, VQTrainConfig, add_arguments
     p = commands.add_parser("train", help="train the VQ-GAN or the diffusion model (torchrun-ready)")
     stages = p.add_subparsers(dest="stage", required=True, metavar="STAGE")
-    for stage, text in (("vq", "the multi-encoder VQ-GAN"), ("ldm", "the conditioned latent diffusion UNet")):
-        t = stages.add_parser(stage, help=f"train {text}; resumes from OUT/state.pt")
-        t.add_argument("--out", required=True, help="run folder (checkpoint, losses.csv, losses.png)")
-        t.add_argument("--data", default="procedural", help="'procedural' or a dataset folder")
-        t.add_argument("--layout", choices=("matfuse", "matsynth"), default="matfuse", help="dataset folder layout")
-        t.add_argument("--train-seeds", type=_seeds, default="0:1000", help="procedural seeds START:STOP")
-        t.add_argument("--size", type=int, default=256, help="procedural map size")
-        t.add_argument("--steps", type=int, default=1000, help="total steps (a resumed run continues to it)")
-        t.add_argument("--batch", type=int, default=8, help="batch size per process")
-        t.add_argument("--lr", type=float, default=2e-4)
-        t.add_argument("--warmup", type=int, default=100, help="linear warm-up steps")
-        t.add_argument("--seed", type=int, default=0)
-        t.add_argument("--bf16", action="store_true", help="bf16 autocast")
-        t.add_argument("--device", default="auto")
-        t.add_argument("--log-every", type=int, default=10)
-        t.add_argument("--save-every", type=int, default=100)
-        t.add_argument("--config", help="model preset or config.json (default: vq: the --init run's or model's, "
-                                        "else small; ldm: small, the VQ part always from --vq)")
-        t.add_argument("--init", help=f"start a new run from the {'VQ' if stage == 'vq' else 'UNet and condition'}"
-                                      " weights of a run or model folder (fine-tuning; tensors whose name or "
-                                      "shape differ start fresh)")
-        if stage == "vq":
-            t.add_argument("--crop", type=int, default=64, help="random crop size")
-            t.add_argument("--render-weight", type=float, default=1.0)
-            t.add_argument("--colour-weight", type=float, default=0.0,
-                           help="weight of the L1 between 8x8-block mean colours of the diffuse maps")
-            t.add_argument("--disc-start", type=int, default=50001, help="step the PatchGAN switches on")
-            t.add_argument("--disc-weight", type=float, default=0.5)
-            t.add_argument("--perceptual-weights", help="local VGG16 state dict (torchvision layout)")
-            t.add_argument("--perceptual-weight", type=float, default=1.0)
-            t.add_argument("--restart-every", type=int, default=200, help="re-seed unused codes every N steps")
-            t.add_argument("--legacy-commitment", action="store_true",
-                           help="beta on the codebook term, as the official checkpoint was trained")
-            t.add_argument("--train", choices=("all", "decoder"), default="all",
-                           help="'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)")
-        else:
-            t.add_argument("--vq", required=True, help="VQ run folder (its state.pt) or a model folder")
-            t.add_argument("--ema", type=float, default=0.999, help="EMA decay of the saved weights")
-            t.add_argument("--scale-factor", default="auto",
-                           help="latent scale for the diffusion model; 'auto' = 1 / std of the latents (LDM)")
-            t.add_argument("--flip-copies", action="store_true", help="also encode flipped copies once")
-            t.add_argument("--prediction", choices=("epsilon", "v_prediction"), default="epsilon",
-                           help="what the UNet learns to output, for a new run: the noise (the paper's) "
-                                "or the velocity v")
-            t.add_argument("--high-noise-weight", type=float, default=1.0,
-                           help="cap of the 1/alpha_t loss weight (1 = the paper's plain noise MSE)")
-            t.add_argument("--tileable", action="store_true",
-                           help="train the UNet with wrap-around padding, as tileable sampling runs it "
-                                "(for seamless training materials)")
-        t.add_argument("--model-out", help="write the finished model folder here (vq: with --train decoder, "
-                                           "the --init model folder with the new decoder)")
-        t.add_argument("--fp16-weights", action="store_true", help="store the model folder's weights in fp16")
+    for stage, text, config in (("vq", "the multi-encoder VQ-GAN", VQTrainConfig),
+                                ("ldm", "the conditioned latent diffusion UNet", LDMTrainConfig)):
+        add_arguments(stages.add_parser(stage, help=f"train {text}; resumes from OUT/state.pt"), config)
     p.set_defaults(run=_cmd_train)
 
 
@@ -348,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_int_in(1, MAX_STEPS), default=25, help="sampling steps for the generated samples")
     p.add_argument("--sampler", choices=SAMPLERS, default="ddim")
     p.add_argument("--device", type=_device, default="auto")
+    p.add_argument("--real", metavar="FOLDER",
+                   help="also evaluate a folder of real materials (official layout: one folder per material)")
+    p.add_argument("--real-only", action="store_true", help="with --real: skip the procedural figures")
     _add_backend(p)
     p.set_defaults(run=_cmd_eval)
 

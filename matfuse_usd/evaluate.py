@@ -10,6 +10,9 @@
   beside it, the held-out material's own figure (the sketch came from a render under other light).
 - Text adherence: accuracy of a family classifier (trained here on procedural maps and blurs) on materials
   generated from family prompts.
+- `--real FOLDER`: the VQ figures, and the palette and sketch figures, on a folder of real materials
+  in the official layout (one folder per material: diffuse, normal, roughness, specular, optionally
+  sketch.png), at the model's native size. Real materials have no family labels, so no text figure.
 Each conditional figure stands next to the same figure for unconditional samples, and the text
 figure next to the classifier's accuracy on held-out materials and on their VQ round trips.
 """
@@ -76,10 +79,15 @@ def _round_trip(vq, maps: MaterialMaps) -> MaterialMaps:
 
 @torch.no_grad()
 def evaluate_vq(vq, count: int = 32, size: int = 256, seed: int = HELD_OUT_SEED) -> dict:
+    return vq_figures(vq, (generate(s, size).maps for s in range(seed, seed + count)))
+
+
+@torch.no_grad()
+def vq_figures(vq, materials) -> dict:
+    """Per map: the VQ round trip's RMSE beside the mean-colour floor and 1 px / 2 px blurs; render RMSE."""
     rows = {name: {"vq": [], "mean_colour": [], "blur_1px": [], "blur_2px": []} for name in MAP_NAMES}
     renders = []
-    for s in range(seed, seed + count):
-        maps = generate(s, size).maps
+    for maps in materials:
         recon = _round_trip(vq, maps)
         for name in MAP_NAMES:
             x, y = getattr(maps, name), getattr(recon, name)
@@ -216,15 +224,85 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
             "sampler": sampler, "guidance": guidance}
 
 
+def real_materials(folder: str | Path) -> list[Path]:
+    """The material folders under `folder` (or `folder` itself): those holding the four maps."""
+    from .textures import TextureError, find_map_files
+    folder = Path(folder)
+    found = []
+    for candidate in [folder, *sorted(p for p in folder.iterdir() if p.is_dir())] if folder.is_dir() else []:
+        try:
+            find_map_files(candidate)
+            found.append(candidate)
+        except TextureError:
+            continue
+    if not found:
+        raise FileNotFoundError(f"{folder}: no material folders (diffuse, normal, roughness and specular maps)")
+    return found
+
+
+def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5.0, sampler: str = "ddim") -> dict:
+    """The VQ, palette and sketch figures on real materials (see the module's docstring)."""
+    import tempfile
+
+    from .textures import read_image, read_maps, write_image
+    folders = real_materials(folder)
+    size = pipe.model.config.resolution
+    materials = [_at_size(read_maps(f), size) for f in folders]
+    report = {"materials": [f.name for f in folders], "size": size,
+              "vq": vq_figures(pipe.model.vq.cpu().float(), materials)}
+    pipe.model.to(pipe.device)
+    base = dict(resolution=size, steps=steps, guidance_scale=guidance, sampler=sampler)
+    palettes = [extract_palette(m.diffuse) for m in materials]
+    with tempfile.TemporaryDirectory() as tmp:
+        sketches, requests = [], []
+        for i, (f, m) in enumerate(zip(folders, materials)):
+            own = f / "sketch.png"
+            sketch = extract_sketch(_render(m)) if not own.is_file() else cv2.resize(
+                read_image(own)[..., 0], (size, size), interpolation=cv2.INTER_NEAREST)
+            sketches.append((sketch > 0.5).astype(np.float32))
+            write_image(Path(tmp) / f"sketch_{i}.png", sketches[-1])
+            requests += [MaterialRequest(palette=tuple(map(tuple, palettes[i])), seed=i, **base),
+                         MaterialRequest(sketch=str(Path(tmp) / f"sketch_{i}.png"), seed=i, **base),
+                         MaterialRequest(seed=i, **base)]
+        out = pipe(requests, progress=False)
+    by_palette, by_sketch, unconditional = out[0::3], out[1::3], out[2::3]
+    figures = {
+        "palette_delta_e": [palette_delta_e(p, g.diffuse) for p, g in zip(palettes, by_palette)],
+        "palette_delta_e_unconditional": [palette_delta_e(p, g.diffuse) for p, g in zip(palettes, unconditional)],
+        "palette_delta_e_vq_round_trip": [palette_delta_e(p, _round_trip(pipe.model.vq, m).diffuse)
+                                          for p, m in zip(palettes, materials)],
+        "sketch_edge_f1": [edge_f1(k, extract_sketch(_render(g))) for k, g in zip(sketches, by_sketch)],
+        "sketch_edge_f1_unconditional": [edge_f1(k, extract_sketch(_render(g))) for k, g in zip(sketches, unconditional)],
+        "sketch_edge_f1_ground_truth": [edge_f1(k, extract_sketch(_render(m))) for k, m in zip(sketches, materials)],
+    }
+    report["generation"] = {k: float(np.mean(v)) for k, v in figures.items()}
+    report["generation"].update(steps=steps, sampler=sampler, guidance=guidance)
+    return report
+
+
+def _at_size(maps: MaterialMaps, size: int) -> MaterialMaps:
+    if maps.resolution == (size, size):
+        return maps
+    interpolation = cv2.INTER_AREA if max(maps.resolution) > size else cv2.INTER_CUBIC
+    return maps.replace(**{name: cv2.resize(image, (size, size), interpolation=interpolation)
+                           for name, image in maps.items()})
+
+
 def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
              steps: int = 25, device: str = "auto", sampler: str = "ddim", backend: str = "auto",
-             feature_cache: int = 0) -> dict:
+             feature_cache: int = 0, real: str | Path | None = None, real_only: bool = False) -> dict:
+    """The procedural figures, and with `real` those of a folder of real materials (`real_only`:
+    those alone)."""
     from .model.pipeline import MatFusePipeline
     pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend, feature_cache=feature_cache)
-    report = {"model": str(model_folder), "vq": evaluate_vq(pipe.model.vq.cpu().float(), vq_count)}
-    pipe.model.to(pipe.device)
-    report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)
-    report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache)
+    report = {"model": str(model_folder)}
+    if not real_only:
+        report["vq"] = evaluate_vq(pipe.model.vq.cpu().float(), vq_count)
+        pipe.model.to(pipe.device)
+        report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)
+        report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache)
+    if real is not None:
+        report["real"] = {"folder": str(real), **evaluate_real(pipe, real, steps=steps, sampler=sampler)}
     if out:
         Path(out).write_text(json.dumps(report, indent=2) + "\n")
     return report

@@ -75,6 +75,19 @@ class MaterialMaps:
     def replace(self, **maps) -> "MaterialMaps":
         return MaterialMaps(**{name: maps.get(name, arr) for name, arr in self.items()})
 
+    def downsampled(self, size: int) -> "MaterialMaps":
+        """At most `size` pixels a side, by area averaging (for display: a 4096^2 material in a
+        contact sheet cell); normals renormalised. Smaller maps are returned as they are."""
+        h, w = self.resolution
+        if max(h, w) <= size:
+            return self
+        import cv2
+        shape = (max(1, round(w * size / max(h, w))), max(1, round(h * size / max(h, w))))
+        small = {name: cv2.resize(arr, shape, interpolation=cv2.INTER_AREA) for name, arr in self.items()}
+        n = small["normal"] * 2 - 1
+        small["normal"] = n / np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-6) * 0.5 + 0.5
+        return MaterialMaps(**small)
+
     # --- the model's packed tensor -------------------------------------------------------
     def to_packed(self) -> np.ndarray:
         """(12, H, W) float32 in [-1, 1], the order the model was trained on."""

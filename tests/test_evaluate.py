@@ -41,3 +41,30 @@ def test_generation_figures_come_out_of_a_tiny_model():
     for key in ("palette_delta_e", "palette_delta_e_unconditional", "sketch_edge_f1", "text_family_accuracy"):
         assert np.isfinite(report[key]) and report[key] >= 0, key
     assert 0 <= report["text_family_accuracy"] <= 1 and 0 <= report["sketch_edge_f1"] <= 1
+
+
+def test_eval_real_on_the_shared_real_materials(tiny_model, tmp_path):
+    """`eval --real FOLDER --real-only` on the three real materials, tiny model: the figures' shape
+    (a random model's values mean nothing), through the CLI a user runs."""
+    import json
+    import subprocess
+    import sys
+
+    from .conftest import FIXTURES, REPO
+    out = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "eval", "--model", tiny_model, "--real",
+                          FIXTURES / "real-materials", "--real-only", "--steps", "1", "--sampler", "dpmpp-2m",
+                          "--out", tmp_path / "eval.json"], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads((tmp_path / "eval.json").read_text())
+    real = report["real"]
+    assert "vq" not in report and real["materials"] == ["asphalt_floor", "castle_brick", "old_wood_floor"]
+    for name in ("diffuse", "normal", "roughness", "specular"):
+        figures = real["vq"][name]
+        assert all(np.isfinite(figures[k]) and figures[k] >= 0 for k in ("vq", "mean_colour", "blur_1px", "blur_2px"))
+    for name in ("diffuse", "normal"):  # real maps have detail a blur loses (their specular may be constant)
+        assert 0 < real["vq"][name]["blur_1px"] < real["vq"][name]["blur_2px"]
+    assert 0 <= real["generation"]["sketch_edge_f1_ground_truth"] <= 1
+    assert np.isfinite(real["generation"]["palette_delta_e"])
+    refused = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "eval", "--real-only"],
+                             capture_output=True, text=True, cwd=REPO)
+    assert refused.returncode == 2 and "--real-only needs --real" in refused.stderr

@@ -127,3 +127,19 @@ def test_cli_resolution_and_extent_win_and_are_recorded(tmp_path, tiny_model):
                               "--extent", "0"], capture_output=True, text=True, cwd=REPO)
     assert refused.returncode == 2 and "--extent" in refused.stderr
 
+
+
+def test_an_edit_above_the_native_size_keeps_its_maps_exactly(pipe, tmp_path):
+    """Edits run at their source's size and density, whatever the extent: kept maps come back as read."""
+    from matfuse_usd.maps import MaterialMaps
+    from matfuse_usd.textures import read_maps, write_maps
+    rng = np.random.default_rng(0)
+    source = MaterialMaps(diffuse=rng.uniform(0, 1, (128, 128, 3)), normal=np.full((128, 128, 3), 0.5) + [0, 0, 0.5],
+                          roughness=rng.uniform(0.4, 0.6, (128, 128, 1)), specular=np.full((128, 128, 3), 0.2))
+    files = {k: str(v) for k, v in write_maps(source, tmp_path, "src").items()}
+    source = read_maps(files)
+    out = pipe(MaterialRequest(prompt="moss", steps=3, extent=1.0, edit_maps=("diffuse",), edit_source_maps=files),
+               progress=False)
+    assert out.resolution == (128, 128)
+    for name in ("normal", "roughness", "specular"):
+        assert np.array_equal(getattr(out, name), getattr(source, name)), name

@@ -186,3 +186,26 @@ def test_unreadable_texture_renders_its_fallback(tmp_path):
     frame = render_stage(Usd.Stage.Open(str(out.root_layer)), 64)
     assert any(diffuse.name in w for w in frame.warnings)
     assert not scene.exists()
+
+
+def test_4k_maps_are_drawn_downsampled_in_thumbnails_and_contact_sheets(example_scene, tmp_path, monkeypatch):
+    import cv2
+
+    from matfuse_usd.preview import sheet
+    from matfuse_usd.preview.shading import MAX_TEXTURE, TextureCache
+    from matfuse_usd.textures import read_maps
+    small = read_maps(EXAMPLES / "materials" / "bricks")
+    big = small.replace(**{name: cv2.resize(image, (4096, 4096), interpolation=cv2.INTER_NEAREST)
+                           for name, image in small.items()})
+    folder = tmp_path / "bricks4k"
+    for name, image in big.items():
+        write_image(folder / f"{name}.png", image)
+    out = import_maps(open_scene(example_scene), folder, "/World/Floor", tmp_path / "out")
+    assert read_image(thumbnail_for_output(out, size=64)).shape == (64, 64, 3)
+    texture = next((tmp_path / "out" / "textures").glob("*diffuse*"))
+    assert TextureCache().read(str(texture)).shape[:2] == (MAX_TEXTURE, MAX_TEXTURE)
+    rendered = []
+    flat_tile = sheet._flat_tile
+    monkeypatch.setattr(sheet, "_flat_tile", lambda maps: rendered.append(maps.resolution) or flat_tile(maps))
+    picture = read_image(sheet.contact_sheet(out.root_layer, tmp_path / "sheet.png"))
+    assert rendered == [(sheet.RENDER_SIZE, sheet.RENDER_SIZE)] and picture.shape[1] == 6 * sheet.CELL

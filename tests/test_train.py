@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 from safetensors.torch import load_file
 
@@ -169,3 +170,17 @@ def test_vq_decoder_fine_tune_keeps_the_latent_space(tmp_path):
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed and all(k.startswith(("vq.decoder.", "vq.post_quant_conv.")) for k in changed), changed
     assert any(k.startswith("vq.decoder.") for k in changed)
+
+
+def test_train_configs_check_their_settings_and_clip_towers_fail_in_one_line(tmp_path):
+    from matfuse_usd.train.config import LDMTrainConfig, VQTrainConfig
+    with pytest.raises(ValueError, match="output folder"):
+        VQTrainConfig()
+    with pytest.raises(ValueError, match="START:STOP"):
+        VQTrainConfig(out=str(tmp_path), train_seeds="9:3")
+    assert LDMTrainConfig(out=str(tmp_path), vq="v").prediction == "epsilon"
+    out = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "train", "ldm", "--out", str(tmp_path / "r"),
+                          "--vq", str(tmp_path), "--config", "official", "--device", "cpu"],
+                         capture_output=True, text=True, cwd=REPO)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1 and "offline prompt towers" in lines[0], out.stderr

@@ -23,7 +23,7 @@ from .matfuse import MatFuseModel, circular_padding
 from .sampling import SAMPLERS, Conditioning, guided_denoiser
 from .windows import WindowedUNet
 
-DETAIL_STRENGTH = 0.5  # the share of the sampler's steps the detail pass runs
+DETAIL_STRENGTH = 0.3  # the share of the sampler's steps the detail pass runs (0.5 invented cells in cells)
 
 
 def structure_size(resolution: int, extent: float, native: int, step: int) -> int:

@@ -19,6 +19,7 @@ from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
 from ..textures import TextureError, read_image
 
 log = logging.getLogger(__name__)
+MAX_TEXTURE = 2048  # texels a side drawn; larger textures (4K maps) are area-averaged down when read
 WRAP_MODES = {"repeat": "repeat", "mirror": "mirror", "clamp": "clamp", "black": "clamp", "useMetadata": "repeat"}
 
 
@@ -61,11 +62,20 @@ class TextureCache:
     def read(self, path: str) -> np.ndarray | None:
         if path not in self.images:
             try:
-                self.images[path] = read_image(path)
+                self.images[path] = _at_most(read_image(path), MAX_TEXTURE)
             except TextureError as err:
                 self.images[path] = None
                 log.warning("%s", err)
         return self.images[path]
+
+
+def _at_most(image: np.ndarray, size: int) -> np.ndarray:
+    h, w = image.shape[:2]
+    if max(h, w) <= size:
+        return image
+    shape = (max(1, round(w * size / max(h, w))), max(1, round(h * size / max(h, w))))
+    small = cv2.resize(image, shape, interpolation=cv2.INTER_AREA)
+    return small if small.ndim == 3 else small[..., None]
 
 
 def surface_for(material: UsdShade.Material | None, cache: TextureCache, fallback_colour=None) -> Surface:

@@ -24,6 +24,7 @@ from .shading import TextureCache, surface_for  # noqa: E402
 from .thumbnail import _look_at, _material, _renderer  # noqa: E402
 
 CELL = 160
+RENDER_SIZE = 2 * CELL  # maps are downsampled to this before the flat render and the sphere
 LABEL = 34
 _INPUTS = {"diffuse": "diffuseColor", "normal": "normal", "roughness": "roughness", "specular": "specularColor"}
 
@@ -110,7 +111,7 @@ def contact_sheet(path: str | Path, out: str | Path) -> Path:
     for r, row in enumerate(rows):
         y = 20 + r * (CELL + LABEL)
         draw.text((4, y + 4), row.label[:110], fill=(240, 240, 240))
-        m = row.maps
+        m = row.maps.downsampled(RENDER_SIZE)  # a 4096^2 material renders as fast as a 256^2 one
         tiles = [m.diffuse, m.normal, np.repeat(m.roughness, 3, axis=2), m.specular, _flat_tile(m), _sphere(m, row.material)]
         for c, tile in enumerate(tiles):
             img = Image.fromarray((np.clip(tile, 0, 1) * 255 + 0.5).astype(np.uint8)).resize((CELL, CELL), Image.LANCZOS)

@@ -13,10 +13,10 @@ def parse_seeds(text: str) -> range:
     return range(int(start), int(stop))
 
 
-def build_dataset(args, crop: int | None):
-    if args.data == "procedural":
-        return ProceduralDataset(parse_seeds(args.train_seeds), size=args.size, crop=crop)
-    return FolderDataset(args.data, layout=args.layout, crop=crop)
+def build_dataset(cfg, crop: int | None):
+    if cfg.data == "procedural":
+        return ProceduralDataset(parse_seeds(cfg.train_seeds), size=cfg.size, crop=crop)
+    return FolderDataset(cfg.data, layout=cfg.layout, crop=crop)
 
 
 def collate(items: list[dict]) -> dict:

@@ -27,6 +27,8 @@ from ..model.checkpoint import from_pretrained, save_pretrained
 from ..model.config import MatFuseConfig
 from ..model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
+from ..errors import UsageError
+from .config import LDMTrainConfig
 from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
                      sync_buffers, warm_start)
 from .data import build_dataset
@@ -129,48 +131,51 @@ def loss_weights(alphas_cumprod: torch.Tensor, cap: float) -> torch.Tensor:
     return (w / w.mean()).float()
 
 
-def train_ldm(args) -> torch.nn.Module:
+def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
-    env = setup_distributed(args.device)
-    run = Path(args.out)
-    torch.manual_seed(args.seed)
+    env = setup_distributed(cfg.device)
+    run = Path(cfg.out)
+    torch.manual_seed(cfg.seed)
     state = load_state(run / "state.pt")
-    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(args.config or "small")
+    config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(cfg.config or "small")
     if not state:
-        config.schedule.prediction_type = args.prediction
-    if config.schedule.prediction_type == "v_prediction" and args.high_noise_weight > 1:
+        config.schedule.prediction_type = cfg.prediction
+    if config.conditions.prompt_encoder != "offline":
+        raise UsageError(f"train ldm trains the offline prompt towers; the {config.name} config uses "
+                         f"{config.conditions.prompt_encoder!r} towers (CLIP stays frozen and is not trained here)")
+    if config.schedule.prediction_type == "v_prediction" and cfg.high_noise_weight > 1:
         raise ValueError("--high-noise-weight is for epsilon prediction: v-prediction's own loss "
                          "already weights the noise error by 1 / a_t")
-    model = load_vq_model(args.vq, config).to(env.device)
+    model = load_vq_model(cfg.vq, config).to(env.device)
     model.vq.requires_grad_(False).eval()
     fingerprint = vq_fingerprint(model.vq)
-    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
+    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
     cache_file = run / "latents.pt"
     cache = load_state(cache_file)
     if cache is not None and cache.get("vq", fingerprint) != fingerprint:  # caches before the check have none
-        raise ValueError(f"{cache_file} was encoded by another VQ than --vq {args.vq}: give the run a new --out")
+        raise ValueError(f"{cache_file} was encoded by another VQ than --vq {cfg.vq}: give the run a new --out")
     if cache is None:
         if env.main:
             print("encoding the dataset once ...", flush=True)
-        cache = precompute(model, build_dataset(args, crop=None), args.flip_copies, env.device, autocast)
+        cache = precompute(model, build_dataset(cfg, crop=None), cfg.flip_copies, env.device, autocast)
         cache["vq"] = fingerprint
         if env.main:
             save_state(cache_file, cache)
     if not state:  # LDM's scale_by_std: diffuse unit-variance latents
         std = float(cache["latents"].float().std())
-        scale = 1.0 / std if args.scale_factor == "auto" else float(args.scale_factor)
+        scale = 1.0 / std if cfg.scale_factor == "auto" else float(cfg.scale_factor)
         model.config.schedule.scale_factor = scale
         if env.main:
             print(f"latent std {std:.4f}; scale_factor {scale:.4f}", flush=True)
     scale = model.config.schedule.scale_factor
     denoiser = Denoiser(model)
     trainable = [p for n, p in denoiser.named_parameters() if not n.startswith("model.vq.")]
-    opt = torch.optim.AdamW(trainable, lr=args.lr, weight_decay=0.01)
-    if not state and args.init:
-        weights = {k: v for k, v in read_model(args.init).items() if not k.startswith("vq.")}
+    opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=0.01)
+    if not state and cfg.init:
+        weights = {k: v for k, v in read_model(cfg.init).items() if not k.startswith("vq.")}
         fresh = [k for k in warm_start(model, weights) if not k.startswith("vq.")]
         if env.main:
-            print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
+            print(f"initialised from {cfg.init}; {len(fresh)} tensors kept their fresh initialisation")
     ema = copy.deepcopy(model).requires_grad_(False)
     step = 0
     if state:
@@ -182,27 +187,27 @@ def train_ldm(args) -> torch.nn.Module:
             print(f"resuming {run} at step {step}")
     net = DDP(denoiser) if env.world > 1 else denoiser
     alphas = model.alphas_cumprod.to(env.device)
-    weights = loss_weights(model.alphas_cumprod, args.high_noise_weight).to(env.device)
-    padding = (lambda: circular_padding(model.unet)) if args.tileable else contextlib.nullcontext
+    weights = loss_weights(model.alphas_cumprod, cfg.high_noise_weight).to(env.device)
+    padding = (lambda: circular_padding(model.unet)) if cfg.tileable else contextlib.nullcontext
     losses = LossLog(run, enabled=env.main, start_step=step)
     n = len(cache["latents"])
     dev = env.device
 
-    while step < args.steps:
-        gen = torch.Generator().manual_seed(hash((args.seed, env.rank, step)) % 2 ** 62)
-        idx = torch.randint(n, (args.batch,), generator=gen)
+    while step < cfg.steps:
+        gen = torch.Generator().manual_seed(hash((cfg.seed, env.rank, step)) % 2 ** 62)
+        idx = torch.randint(n, (cfg.batch,), generator=gen)
         x0 = cache["latents"][idx].to(dev) * scale
-        keep = drop_conditions(args.batch, gen)
+        keep = drop_conditions(cfg.batch, gen)
         sketch = (cache["sketches"][idx].float() * keep["sketch"].view(-1, 1, 1, 1)).to(dev)
         image = (cache["images"][idx] * keep["image"].view(-1, 1, 1, 1)).to(dev)
         palette = (cache["palettes"][idx] * keep["palette"].view(-1, 1, 1)).to(dev)
         text = torch.where(keep["text"][:, None], cache["text"][idx], cache["null_text"][None]).to(dev)
-        t = torch.randint(model.config.schedule.timesteps, (args.batch,), generator=gen).to(dev)
+        t = torch.randint(model.config.schedule.timesteps, (cfg.batch,), generator=gen).to(dev)
         noise = torch.randn(x0.shape, generator=gen).to(dev)
         a = alphas[t].view(-1, 1, 1, 1)
         x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
         for group in opt.param_groups:
-            group["lr"] = lr_at(step, args.lr, args.warmup)
+            group["lr"] = lr_at(step, cfg.lr, cfg.warmup)
         with autocast(), padding():
             out = net(x_t, t, sketch, image, text, palette)
         mse = ((out.float() - model.training_target(x0, noise, t)) ** 2).mean((1, 2, 3))  # (B,)
@@ -213,23 +218,23 @@ def train_ldm(args) -> torch.nn.Module:
         opt.step()
         step += 1
         with torch.no_grad():
-            decay = min(args.ema, (1 + step) / (10 + step))
+            decay = min(cfg.ema, (1 + step) / (10 + step))
             for e, p in zip(ema.parameters(), model.parameters()):
                 e.lerp_(p, 1 - decay)
             for e, b in zip(ema.buffers(), model.buffers()):
                 e.copy_(b)
-        if step % args.log_every == 0 or step == args.steps:
-            logged = {"mse": mse.mean().item(), **({"weighted": loss.item()} if args.high_noise_weight > 1 else {})}
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            logged = {"mse": mse.mean().item(), **({"weighted": loss.item()} if cfg.high_noise_weight > 1 else {})}
             losses.write(step, logged)
             if env.main:
                 print(f"ldm step {step}: " + ", ".join(f"{k} {v:.4f}" for k, v in logged.items()), flush=True)
-        if env.main and (step % args.save_every == 0 or step == args.steps):
+        if env.main and (step % cfg.save_every == 0 or step == cfg.steps):
             save_state(run / "state.pt", {"model": model.state_dict(), "ema": ema.state_dict(),
                                           "opt": opt.state_dict(), "step": step, "config": model.config.to_dict()})
             losses.plot()
-    if env.main and args.model_out:
-        save_pretrained(ema, args.model_out, dtype=torch.float16 if args.fp16_weights else None)
-        print(f"wrote {args.model_out}")
+    if env.main and cfg.model_out:
+        save_pretrained(ema, cfg.model_out, dtype=torch.float16 if cfg.fp16_weights else None)
+        print(f"wrote {cfg.model_out}")
     for module in (model, ema,):
         sync_buffers(module)
     del net  # before the process group goes (see cleanup_distributed)

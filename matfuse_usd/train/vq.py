@@ -26,27 +26,28 @@ from ..model.config import MatFuseConfig, VQConfig
 from ..model.vq import MultiEncoderVQ
 from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
+from .config import VQTrainConfig
 from .data import build_dataset, collate
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
 
 
-def train_vq(args) -> torch.nn.Module:
+def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
-    env = setup_distributed(args.device)
-    run = Path(args.out)
-    torch.manual_seed(args.seed)
+    env = setup_distributed(cfg.device)
+    run = Path(cfg.out)
+    torch.manual_seed(cfg.seed)
     state = load_state(run / "state.pt")
     if state:
         config = MatFuseConfig.from_dict(state["config"])
-    elif args.config or not args.init:
-        config = load_model_config(args.config or "small")
+    elif cfg.config or not cfg.init:
+        config = load_model_config(cfg.config or "small")
     else:  # a fine-tune keeps the --init model's shapes (its codebook size above all)
-        config = read_config(args.init)
+        config = read_config(cfg.init)
     vq = MultiEncoderVQ(config.vq).to(env.device)
     disc = PatchDiscriminator().to(env.device)
-    opt_d = torch.optim.AdamW(disc.parameters(), lr=args.lr, betas=(0.5, 0.9), weight_decay=0.0)
+    opt_d = torch.optim.AdamW(disc.parameters(), lr=cfg.lr, betas=(0.5, 0.9), weight_decay=0.0)
     step = 0
     if state:
         vq.load_state_dict(state["vq"])
@@ -56,51 +57,51 @@ def train_vq(args) -> torch.nn.Module:
         if env.main:
             print(f"resuming {run} at step {step}")
     fresh = []
-    if not state and args.init:
-        fresh = warm_start(vq, read_vq(args.init)[1])
+    if not state and cfg.init:
+        fresh = warm_start(vq, read_vq(cfg.init)[1])
         if env.main:
-            print(f"initialised from {args.init}; {len(fresh)} tensors kept their fresh initialisation")
-    part = state.get("train", "all") if state else args.train
-    if part == "decoder" and not (state or args.init):
+            print(f"initialised from {cfg.init}; {len(fresh)} tensors kept their fresh initialisation")
+    part = state.get("train", "all") if state else cfg.train
+    if part == "decoder" and not (state or cfg.init):
         raise ValueError("train vq --train decoder needs --init: a fresh encoder has no latent space to keep")
-    if args.model_out and (part != "decoder" or not args.init or not (Path(args.init) / "config.json").is_file()):
+    if cfg.model_out and (part != "decoder" or not cfg.init or not (Path(cfg.init) / "config.json").is_file()):
         raise ValueError("train vq --model-out needs --train decoder and --init MODEL_FOLDER: a retrained "
                          "encoder changes the latents the model's diffusion UNet was trained on")
     if part == "decoder":
         for frozen in (vq.encoders, vq.quant_convs, vq.codebooks):
             frozen.requires_grad_(False)
-    opt = torch.optim.AdamW([p for p in vq.parameters() if p.requires_grad], lr=args.lr, betas=(0.5, 0.9),
+    opt = torch.optim.AdamW([p for p in vq.parameters() if p.requires_grad], lr=cfg.lr, betas=(0.5, 0.9),
                             weight_decay=0.0)
     if state:
         opt.load_state_dict(state["opt"])
-    restart_every = args.restart_every if part == "all" else 0  # frozen codebooks keep their codes
+    restart_every = cfg.restart_every if part == "all" else 0  # frozen codebooks keep their codes
     for codebook in vq.codebooks:
-        codebook.legacy = args.legacy_commitment
+        codebook.legacy = cfg.legacy_commitment
     # Codebooks not taken from --init (a fresh run, or a new codebook size) are seeded from the first
     # batch's encoder outputs: codes spread over what the encoder outputs, not a tiny ball at 0.
     fresh_codebooks = [i for i in range(len(vq.codebooks))
-                       if not state and (not args.init or f"codebooks.{i}.embedding.weight" in fresh)]
+                       if not state and (not cfg.init or f"codebooks.{i}.embedding.weight" in fresh)]
     vq_ddp = DDP(vq) if env.world > 1 else vq
     disc_ddp = DDP(disc) if env.world > 1 else disc
-    perceptual = VGGPerceptual(args.perceptual_weights).to(env.device) if args.perceptual_weights else None
+    perceptual = VGGPerceptual(cfg.perceptual_weights).to(env.device) if cfg.perceptual_weights else None
 
-    dataset = build_dataset(args, crop=args.crop)
-    sampler = DistributedSampler(dataset, env.world, env.rank, seed=args.seed) if env.world > 1 else None
-    loader = DataLoader(dataset, batch_size=args.batch, sampler=sampler, shuffle=sampler is None,
+    dataset = build_dataset(cfg, crop=cfg.crop)
+    sampler = DistributedSampler(dataset, env.world, env.rank, seed=cfg.seed) if env.world > 1 else None
+    loader = DataLoader(dataset, batch_size=cfg.batch, sampler=sampler, shuffle=sampler is None,
                         drop_last=True, collate_fn=collate, num_workers=0,
-                        generator=torch.Generator().manual_seed(args.seed + step))
+                        generator=torch.Generator().manual_seed(cfg.seed + step))
     losses = LossLog(run, enabled=env.main, start_step=step)
-    render_gen = torch.Generator().manual_seed(args.seed * 7919 + env.rank + step)
+    render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
-    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if args.bf16 else contextlib.nullcontext
+    autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
     epoch = step // max(len(loader), 1)
-    while step < args.steps:
+    while step < cfg.steps:
         if sampler is not None:
             sampler.set_epoch(epoch)
         dataset.set_epoch(epoch)
         for batch in loader:
-            if step >= args.steps:
+            if step >= cfg.steps:
                 break
             maps = batch["maps"].to(env.device)
             if fresh_codebooks:  # the others keep their --init codes
@@ -109,28 +110,28 @@ def train_vq(args) -> torch.nn.Module:
                 _restart_dead_codes(vq, maps, unseeded, env)
                 fresh_codebooks = []
             for group in opt.param_groups:
-                group["lr"] = lr_at(step, args.lr, args.warmup)
+                group["lr"] = lr_at(step, cfg.lr, cfg.warmup)
             with autocast():
                 recon, codebook_loss, indices = vq_ddp(maps)
             recon = recon.float()
             l1 = per_map_l1(recon, maps)
             rend = rendering_loss(recon, maps, render_gen)
-            loss = l1 + codebook_loss.float() + args.render_weight * rend
+            loss = l1 + codebook_loss.float() + cfg.render_weight * rend
             terms = {"l1": l1.item(), "codebook": codebook_loss.item(), "render": rend.item()}
-            if args.colour_weight:
+            if cfg.colour_weight:
                 colour = colour_l1(recon, maps)
-                loss = loss + args.colour_weight * colour
+                loss = loss + cfg.colour_weight * colour
                 terms["colour"] = colour.item()
             if perceptual is not None:
                 p = perceptual(recon, maps)
-                loss = loss + args.perceptual_weight * p
+                loss = loss + cfg.perceptual_weight * p
                 terms["perceptual"] = p.item()
-            gan_on = step >= args.disc_start
+            gan_on = step >= cfg.disc_start
             if gan_on:  # the local (synced) discriminator, frozen: this term trains the VQ only
                 disc.requires_grad_(False)
                 g_adv = -disc(recon).mean()
                 disc.requires_grad_(True)
-                loss = loss + args.disc_weight * g_adv
+                loss = loss + cfg.disc_weight * g_adv
                 terms["g_adv"] = g_adv.item()
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -148,12 +149,12 @@ def train_vq(args) -> torch.nn.Module:
             if restart_every and step % restart_every == 0:
                 _restart_dead_codes(vq, maps, usage, env)
                 usage.zero_()
-            if step % args.log_every == 0 or step == args.steps:
+            if step % cfg.log_every == 0 or step == cfg.steps:
                 terms["total"] = loss.item()
                 losses.write(step, terms)
                 if env.main:
                     print(f"vq step {step}: " + " ".join(f"{k} {v:.4f}" for k, v in terms.items()), flush=True)
-            if env.main and (step % args.save_every == 0 or step == args.steps):
+            if env.main and (step % cfg.save_every == 0 or step == cfg.steps):
                 save_state(run / "state.pt", {"vq": vq.state_dict(), "disc": disc.state_dict(), "opt": opt.state_dict(),
                                               "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict(),
                                               "train": part})
@@ -163,18 +164,18 @@ def train_vq(args) -> torch.nn.Module:
         sync_buffers(module)
     del vq_ddp, disc_ddp  # before the process group goes (see cleanup_distributed)
     cleanup_distributed()
-    if env.main and args.model_out:
-        _write_model(vq, args)
+    if env.main and cfg.model_out:
+        _write_model(vq, cfg)
     return vq
 
 
-def _write_model(vq: MultiEncoderVQ, args) -> None:
+def _write_model(vq: MultiEncoderVQ, cfg: VQTrainConfig) -> None:
     """The --init model folder with this run's VQ (valid because only the decoder trained)."""
     from ..model.checkpoint import from_pretrained, save_pretrained
-    model = from_pretrained(args.init)
+    model = from_pretrained(cfg.init)
     model.vq.load_state_dict(vq.state_dict())
-    save_pretrained(model, args.model_out, dtype=torch.float16 if args.fp16_weights else None)
-    print(f"wrote {args.model_out}")
+    save_pretrained(model, cfg.model_out, dtype=torch.float16 if cfg.fp16_weights else None)
+    print(f"wrote {cfg.model_out}")
 
 
 @torch.no_grad()

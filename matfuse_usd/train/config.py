@@ -1,0 +1,120 @@
+"""What a training run is told: `VQTrainConfig` and `LDMTrainConfig`.
+
+The command line is built from these fields (`matfuse-usd train vq|ldm --help` lists them with the
+help below), so the Python API and the CLI take the same settings by the same names:
+
+    train_vq(VQTrainConfig(out="runs/vq", steps=20000, crop=128))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+
+def option(default, help: str, **meta):
+    """A field with its command-line help; `choices`, `required` and `parse` (a checking type) go to argparse."""
+    return field(default=default, metadata={"help": help, **meta})
+
+
+def _seeds(text: str) -> str:
+    start, colon, stop = text.partition(":")
+    if not (colon and start.isdigit() and stop.isdigit() and int(start) < int(stop)):
+        raise ValueError(f"{text!r} is not START:STOP (whole numbers, START < STOP)")
+    return text
+
+
+@dataclass
+class TrainConfig:
+    out: str = option("", "run folder (checkpoint, losses.csv, losses.png)", required=True)
+    data: str = option("procedural", "'procedural' or a dataset folder")
+    layout: str = option("matfuse", "dataset folder layout", choices=("matfuse", "matsynth"))
+    train_seeds: str = option("0:1000", "procedural seeds START:STOP", parse=_seeds)
+    size: int = option(256, "procedural map size")
+    steps: int = option(1000, "total steps (a resumed run continues to it)")
+    batch: int = option(8, "batch size per process")
+    lr: float = option(2e-4, "peak learning rate")
+    warmup: int = option(100, "linear warm-up steps")
+    seed: int = option(0, "seed")
+    bf16: bool = option(False, "bf16 autocast")
+    device: str = option("auto", "auto, cpu, cuda")
+    log_every: int = option(10, "log the losses every N steps")
+    save_every: int = option(100, "checkpoint every N steps")
+    model_out: str | None = option(None, "write the finished model folder here (vq with --train decoder: the "
+                                         "--init model folder with the new decoder)")
+    fp16_weights: bool = option(False, "store the model folder's weights in fp16")
+
+    def __post_init__(self):
+        if not self.out:
+            raise ValueError("a training run needs an output folder (out)")
+        _seeds(self.train_seeds)
+
+    @classmethod
+    def from_namespace(cls, namespace) -> "TrainConfig":
+        return cls(**{f.name: getattr(namespace, f.name) for f in fields(cls)})
+
+
+@dataclass
+class VQTrainConfig(TrainConfig):
+    config: str | None = option(None, "model preset or config.json (default: the --init run's or model's, else small)")
+    init: str | None = option(None, "start a new run from the VQ weights of a run or model folder (fine-tuning; "
+                                    "tensors whose name or shape differ start fresh)")
+    crop: int = option(64, "random crop size")
+    render_weight: float = option(1.0, "weight of the rendering loss")
+    colour_weight: float = option(0.0, "weight of the L1 between 8x8-block mean colours of the diffuse maps")
+    disc_start: int = option(50001, "step the PatchGAN switches on")
+    disc_weight: float = option(0.5, "weight of the PatchGAN's loss")
+    perceptual_weights: str | None = option(None, "local VGG16 state dict (torchvision layout)")
+    perceptual_weight: float = option(1.0, "weight of the perceptual loss")
+    restart_every: int = option(200, "re-seed unused codes every N steps")
+    legacy_commitment: bool = option(False, "beta on the codebook term, as the official checkpoint was trained")
+    train: str = option("all", "'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)",
+                        choices=("all", "decoder"))
+
+
+@dataclass
+class LDMTrainConfig(TrainConfig):
+    vq: str = option("", "VQ run folder (its state.pt) or a model folder", required=True)
+    config: str | None = option(None, "model preset or config.json (default small; the VQ part always from --vq)")
+    init: str | None = option(None, "start a new run from the UNet and condition weights of a run or model folder "
+                                    "(fine-tuning; tensors whose name or shape differ start fresh)")
+    ema: float = option(0.999, "EMA decay of the saved weights")
+    scale_factor: str = option("auto", "latent scale for the diffusion model; 'auto' = 1 / std of the latents (LDM)")
+    flip_copies: bool = option(False, "also encode flipped copies once")
+    prediction: str = option("epsilon", "what the UNet learns to output, for a new run: the noise (the paper's) "
+                                        "or the velocity v", choices=("epsilon", "v_prediction"))
+    high_noise_weight: float = option(1.0, "cap of the 1/alpha_t loss weight (1 = the paper's plain noise MSE)")
+    tileable: bool = option(False, "train the UNet with wrap-around padding, as tileable sampling runs it "
+                                   "(for seamless training materials)")
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.vq:
+            raise ValueError("an LDM run needs the VQ it trains on (vq)")
+
+
+def add_arguments(parser, config_class: type[TrainConfig]) -> None:
+    """One `--name` per field of `config_class`, with its default, help and choices."""
+    import argparse
+
+    def checked(parse):
+        def run(text):
+            try:
+                return parse(text)
+            except ValueError as err:
+                raise argparse.ArgumentTypeError(str(err)) from None
+        return run
+
+    for f in fields(config_class):
+        meta, flag = f.metadata, "--" + f.name.replace("_", "-")
+        if isinstance(f.default, bool):
+            parser.add_argument(flag, action="store_true", help=meta["help"])
+            continue
+        kind = type(f.default) if f.default is not None else str
+        kwargs = {"type": checked(meta.get("parse", kind)), "help": meta["help"]}
+        if meta.get("required"):
+            kwargs["required"] = True
+        else:
+            kwargs["default"] = f.default
+        if "choices" in meta:
+            kwargs["choices"] = meta["choices"]
+        parser.add_argument(flag, **kwargs)
