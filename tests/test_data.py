@@ -7,18 +7,24 @@ import pytest
 import torch
 
 from matfuse_usd.data.datasets import DatasetError, FolderDataset, ProceduralDataset, augment
+from matfuse_usd.data.families import DIELECTRIC_SPECULAR
 from matfuse_usd.data.procedural import FAMILY_NAMES, generate, write_sample
+from matfuse_usd.evaluate import family_prompt
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.render.svbrdf import render, sample_lighting
 from matfuse_usd.textures import write_image
 
 # Families whose structure is not aligned with the texture's edges (for those, a pattern edge
 # lying exactly on the wrap skews the seam ratio without being a seam).
-UNALIGNED = ("marble", "cobblestones", "leather", "soil_gravel", "plaster_concrete", "metal_plates")
+UNALIGNED = ("marble", "cobblestones", "leather", "soil_gravel", "plaster_concrete", "metal_plates", "terrazzo",
+             "glazed_ceramic", "asphalt", "bark", "painted_metal", "rusted_metal", "carpet", "velvet", "sand", "grass",
+             "moss", "rock_face")
+METALS = ("metal_plates", "corrugated_metal", "painted_metal", "rusted_metal")
 
 
 def test_families_and_determinism():
-    assert len(FAMILY_NAMES) >= 10
+    assert len(FAMILY_NAMES) >= 25
+    assert len({family_prompt(f) for f in FAMILY_NAMES}) == len(FAMILY_NAMES)  # a caption noun each
     a, b = generate(42, 64), generate(42, 64)
     for name, arr in a.maps.items():
         assert np.array_equal(arr, getattr(b.maps, name))
@@ -27,6 +33,29 @@ def test_families_and_determinism():
     s = generate(7, 128, family="bricks")
     assert "bricks" in s.caption and s.palette.shape == (5, 3) and s.sketch.shape == (128, 128)
     assert s.renders.shape == (2, 128, 128, 3) and set(np.unique(s.sketch)) <= {0.0, 1.0}
+
+
+def test_specular_is_dielectric_except_on_metals():
+    """Real non-metals reflect about 4 % (0.239 encoded) everywhere; metals reflect their colour."""
+    for family in FAMILY_NAMES:
+        speculars = [generate(seed, 64, family=family).maps.specular for seed in range(6)]
+        for spec in speculars:
+            assert np.isfinite(spec).all() and spec.min() >= 0 and spec.max() <= 1
+        if family in METALS:
+            assert any((s.max(axis=2) > 0.5).mean() > 0.05 for s in speculars), family
+        else:
+            assert all(np.ptp(s) == 0 and abs(s.mean() - DIELECTRIC_SPECULAR) < 0.05 for s in speculars), family
+
+
+def test_roughness_follows_the_height():
+    """Cavities (below their neighbourhood) are rougher than crests, in every family with relief."""
+    from scipy.ndimage import uniform_filter
+    from matfuse_usd.data.procedural import procedural_maps
+    for family in ("bricks", "leather", "carpet", "asphalt", "sand"):
+        maps, height, surface, _ = procedural_maps(5, 128, family)
+        cavity = uniform_filter(height, 5, mode="wrap") - height
+        excess = maps.roughness[..., 0] - np.clip(surface.roughness, 0.02, 1)
+        assert np.corrcoef(cavity.ravel(), excess.ravel())[0, 1] > 0.3, family
 
 
 @pytest.mark.parametrize("family", UNALIGNED)

@@ -21,6 +21,7 @@ def value_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
 def fbm(rng: np.random.Generator, size: int, cells: int = 4, octaves: int = 5, persistence: float = 0.5) -> np.ndarray:
     """Fractal sum of value noise, normalised to [0, 1]; `cells` doubles each octave (stays tileable)."""
     total, amp, norm = np.zeros((size, size), np.float32), 1.0, 0.0
+    cells = min(cells, size)  # at least one octave on a texture smaller than the lattice
     for _ in range(octaves):
         if cells > size:
             break

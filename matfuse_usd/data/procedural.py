@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.ndimage import uniform_filter
 from skimage.color import deltaE_cie76, rgb2lab
 
 from ..conditions import extract_palette, extract_sketch, pad_palette
@@ -15,7 +16,7 @@ from ..maps import MaterialMaps
 from ..render.svbrdf import render, sample_lighting
 from ..textures import write_image
 from .families import FAMILIES
-from .noise import height_to_normal
+from .noise import fbm, height_to_normal
 
 FAMILY_NAMES = tuple(FAMILIES)
 # Colour words for captions, matched in Lab to the albedo's dominant colour.
@@ -31,7 +32,7 @@ _COLOUR_WORDS = {
 @dataclass
 class ProceduralSample:
     maps: MaterialMaps
-    height: np.ndarray  # (H, W)
+    height: np.ndarray  # (H, W) the family's layout in [0, 1]; the normal map adds micro relief to it
     family: str
     caption: str
     palette: np.ndarray  # (5, 3) sRGB, the diffuse map's colours
@@ -48,10 +49,24 @@ def procedural_maps(seed: int, size: int = 256, family: str | None = None):
     family = family or FAMILY_NAMES[int(rng.integers(len(FAMILY_NAMES)))]
     surface = FAMILIES[family](rng, size)
     height = np.clip(surface.height, 0, 1).astype(np.float32)
-    maps = MaterialMaps(diffuse=np.clip(surface.albedo, 0, 1), normal=height_to_normal(height, surface.bump * size / 256),
-                        roughness=np.clip(surface.roughness, 0.02, 1)[..., None],
-                        specular=np.clip(surface.specular, 0, 1))
+    detailed, roughness = _micro_detail(rng, surface, height, size)
+    maps = MaterialMaps(diffuse=np.clip(surface.albedo, 0, 1),
+                        normal=height_to_normal(detailed, surface.bump * size / 256),
+                        roughness=np.clip(roughness, 0.02, 1)[..., None], specular=np.clip(surface.specular, 0, 1))
     return maps, height, surface, family
+
+
+def _micro_detail(rng, surface, height, size):
+    """-> (height with micro relief, roughness tied to the height), both (size, size).
+
+    Real materials carry fine normal detail on top of their layout: relief at 16, 32 and 64 cells
+    per texture, `surface.micro` texels deep (at 256 px). Roughness follows the height: cavities,
+    where dirt and wear collect, are rougher; raised, polished spots smoother."""
+    micro = fbm(rng, size, 16, 3, persistence=0.8) - 0.5
+    detailed = height + micro * surface.micro / max(surface.bump, 1e-3)
+    local = uniform_filter(detailed, size=max(3, round(6 * size / 256)) | 1, mode="wrap")
+    roughness = np.asarray(surface.roughness, np.float32) + np.clip(local - detailed, -0.1, 0.1)
+    return detailed.astype(np.float32), roughness
 
 
 def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2) -> ProceduralSample:
@@ -76,7 +91,8 @@ def caption(surface, maps: MaterialMaps) -> str:
         words.append("shiny")
     elif rough > 0.75 and "rough" not in words:
         words.append("rough")
-    return " ".join([*words, colour_word(extract_palette(maps.diffuse, colours=1)[0]), surface.noun])
+    base_colour = maps.to_metallic_roughness()[0]  # a metal's colour is its specular, not its diffuse
+    return " ".join([*words, colour_word(extract_palette(base_colour, colours=1)[0]), surface.noun])
 
 
 def colour_word(rgb) -> str:
