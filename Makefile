@@ -18,6 +18,10 @@ $(STAMP): requirements.txt setup.cfg pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	@# Khronos' glTF-Validator for the tests (npm's registry); without npm those tests say so and skip.
+	@if command -v npm >/dev/null; then \
+		npm install --silent --no-audit --no-fund --prefix $(VENV)/node gltf-validator@2.0.0-dev.3.10; \
+	else echo "npm not found: the glTF-Validator tests will be skipped"; fi
 	touch $(STAMP)
 
 demo: $(STAMP)

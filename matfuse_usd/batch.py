@@ -23,6 +23,7 @@ from typing import NamedTuple
 from filelock import FileLock
 
 from . import __version__
+from .delivery import Delivery
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 CACHE_DIR = ".cache"
@@ -64,6 +65,7 @@ class BatchOptions:
     force: bool = False
     thumbnail: bool = True
     usdz: bool = False
+    delivery: Delivery = field(default_factory=Delivery)  # texture files, MaterialX, glTF
 
 
 class Scene(NamedTuple):
@@ -220,7 +222,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     written = [g.provenance["cacheKey"] for g in generated]
     complete = len(written) == len(keys)  # only a complete output can be found up to date later
     try:
-        output = write_output(stage, out_dir, generated,
+        output = write_output(stage, out_dir, generated, options.delivery,
                               extra_layer_data={"cacheKeys": " ".join(sorted(written))} if complete else {})
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
@@ -254,6 +256,12 @@ def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
     layer = Sdf.Layer.OpenAsAnonymous(str(root))
     recorded = dict(layer.customLayerData.get("matfuse", {})) if layer else {}
     if recorded.get("cacheKeys", "").split() != sorted(keys):
+        return False
+    if recorded.get("delivery", Delivery().signature()) != options.delivery.signature():
+        return False
+    if options.delivery.mtlx and not root.with_suffix(".mtlx").is_file():
+        return False
+    if options.delivery.gltf and not root.with_suffix(".glb").is_file():
         return False
     if options.thumbnail:
         from .preview.thumbnail import has_registered_thumbnail

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
+from .delivery import Delivery
 from .errors import RequestError
 from .request import DEFAULT_MAX_RESOLUTION, MaterialRequest
 from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
@@ -54,7 +55,7 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
                    device: str = "auto", dtype: str = "fp32", max_resolution: int = DEFAULT_MAX_RESOLUTION,
                    progress: bool = True, pipelines: dict | None = None,
                    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, backend: str = "auto",
-                   feature_cache: int = 0) -> GenerateResult:
+                   feature_cache: int = 0, delivery: Delivery = Delivery()) -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
     the run: refused before generating, or a write failed and the previous output stands)."""
     from .usd.output import check_output_dir, check_space
@@ -72,12 +73,12 @@ def generate_scene(scene: str | Path, out_dir: str | Path, overrides: Overrides 
         except RequestError as err:
             result.errors.append(err.at(file=source, prim=request.prim_path))
     if requests:
-        check_space(out, needed_bytes([r.resolution for r in requests]))
+        check_space(out, needed_bytes([r.resolution for r in requests], delivery))
     generated, errors = run_requests(requests, pipelines, device=device, dtype=dtype, progress=progress,
                                      source=source, backend=backend, feature_cache=feature_cache)
     result.errors += errors
     if generated:
-        result.output = write_output(stage, out, generated)
+        result.output = write_output(stage, out, generated, delivery)
         result.lines = [f"{g.request.prim_path} -> {result.output.materials[g.request.prim_path]} "
                         f"({g.seconds:.1f} s)" for g in generated]
     return result

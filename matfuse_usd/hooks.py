@@ -17,6 +17,7 @@ from pathlib import Path
 
 from pxr import Sdf, Usd
 
+from .delivery import Delivery
 from .errors import RequestError
 from .usd.requests import read_requests
 from .usd.writer import author_materials
@@ -34,6 +35,7 @@ class ProcessOptions:
     backend: str = "auto"  # where the UNet runs: auto, eager or onnx
     feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
     texture_dir: str | None = None  # default: textures/ beside the target layer's file
+    delivery: Delivery = field(default_factory=Delivery)  # texture files and the MaterialX network
     thumbnail: bool = True
     thumbnail_size: int = 256
     progress: bool = False
@@ -44,6 +46,7 @@ class ProcessResult:
     materials: dict[str, str] = field(default_factory=dict)  # request prim -> material path
     textures: list[Path] = field(default_factory=list)
     thumbnail: Path | None = None
+    mtlx: Path | None = None  # the MaterialX document, with `delivery.mtlx` and a saved target layer
     errors: list[RequestError] = field(default_factory=list)  # str() of each is one line
 
 
@@ -78,7 +81,8 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
         return result
 
     texture_dir, prefix = _texture_location(layer, options)
-    authored, result.textures, result.materials = author_materials(stage, generated, texture_dir, prefix)
+    authored, result.textures, result.materials = author_materials(stage, generated, texture_dir, prefix,
+                                                                   options.delivery)
     thumbnail_asset = None
     if options.thumbnail:
         result.thumbnail, thumbnail_asset = _thumbnail(stage, authored, layer, texture_dir, prefix, options)
@@ -86,6 +90,10 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
         merge_layer(authored, layer)
         if thumbnail_asset:
             register_thumbnail_in_layer(layer, stage, thumbnail_asset)
+    if options.delivery.mtlx and layer.realPath:  # beside the layer, where its texture paths resolve
+        from .delivery.mtlx import write_document
+        from .usd.writer import materials_document
+        result.mtlx = write_document(materials_document(authored), Path(layer.realPath).with_suffix(".mtlx"))
     return result
 
 

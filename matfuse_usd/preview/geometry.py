@@ -26,6 +26,7 @@ class DrawMesh:
     surface: Surface
     poses: list[np.ndarray]  # world matrices (4, 4), column-vector convention; several for instancers
     path: str
+    material: str = ""  # the bound Material's path ("" for none)
 
 
 def _matrix(m: Gf.Matrix4d) -> np.ndarray:
@@ -106,20 +107,20 @@ def _mesh_draws(mesh: UsdGeom.Mesh, poses, cache: TextureCache, time, warnings) 
         constant_colour, colors = colors[0], None
 
     binding = UsdShade.MaterialBindingAPI(mesh.GetPrim())
-    groups = []  # (surface, triangle mask)
+    groups = []  # (surface, triangle mask, material path)
     covered = np.zeros(len(tris), bool)
     for subset in binding.GetMaterialBindSubsets():
         faces = np.asarray(subset.GetIndicesAttr().Get(time) or [], np.int64)
         mask = np.isin(tri_face, faces) & ~covered
         covered |= mask
         material = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
-        groups.append((cache.surface(material, constant_colour), mask))
+        groups.append((cache.surface(material, constant_colour), mask, str(material.GetPath()) if material else ""))
     if not covered.all():
         material = binding.ComputeBoundMaterial()[0]
-        groups.append((cache.surface(material, constant_colour), ~covered))
+        groups.append((cache.surface(material, constant_colour), ~covered, str(material.GetPath()) if material else ""))
 
     draws = []
-    for surface, mask in groups:
+    for surface, mask, material_path in groups:
         if not mask.any():
             continue
         warnings += [w for w in surface.warnings if w not in warnings]
@@ -131,7 +132,8 @@ def _mesh_draws(mesh: UsdGeom.Mesh, poses, cache: TextureCache, time, warnings) 
             if surface.st_transform is not None:
                 h = np.concatenate([uvs, np.ones((len(uvs), 1), np.float32)], axis=1) @ surface.st_transform.T
                 uvs = h[:, :2].astype(np.float32)
-        draws.append(DrawMesh(positions, normals, uvs, colors, tris[mask], surface, poses, str(mesh.GetPath())))
+        draws.append(DrawMesh(positions, normals, uvs, colors, tris[mask], surface, poses, str(mesh.GetPath()),
+                              material_path))
     return draws
 
 
@@ -251,7 +253,7 @@ def _merged(group: list[DrawMesh]) -> DrawMesh:
     first = group[0]
     return DrawMesh(np.concatenate(positions), np.concatenate(normals), np.concatenate(uvs) if uvs else None,
                     np.concatenate(colors) if colors else None, np.concatenate(triangles), first.surface,
-                    [np.eye(4)], f"{first.path} (+{len(group) - 1} merged)")
+                    [np.eye(4)], f"{first.path} (+{len(group) - 1} merged)", first.material)
 
 
 def _world_size(mesh: DrawMesh) -> float:

@@ -7,13 +7,14 @@ from pathlib import Path
 
 from pxr import Usd, UsdGeom, UsdShade
 
+from ..delivery import Delivery
 from ..request import MaterialRequest, RequestError
 from ..textures import find_map_files, read_maps
 from .writer import GeneratedMaterial, OutputPaths, write_output
 
 
 def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir: str | Path,
-                tileable: bool = True, texture_format: str = "png8") -> OutputPaths:
+                tileable: bool = True, delivery: Delivery = Delivery()) -> OutputPaths:
     prim = stage.GetPrimAtPath(prim_path)
     source = stage.GetRootLayer().realPath
     if not prim:
@@ -34,4 +35,4 @@ def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir:
     request = MaterialRequest(prim_path=str(prim.GetPath()), target=target, tileable=tileable,
                               resolution=maps.resolution[0] // 8 * 8 or 8)
     provenance = {"model": "import-maps", "source": str(Path(maps_dir).resolve()), "requestHash": digest}
-    return write_output(stage, out_dir, [GeneratedMaterial(request, maps, provenance)], texture_format)
+    return write_output(stage, out_dir, [GeneratedMaterial(request, maps, provenance)], delivery)

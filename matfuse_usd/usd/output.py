@@ -25,7 +25,7 @@ from ..textures import TextureError, is_stale_temp
 LOCK_NAME = ".matfuse.lock"
 TEXTURE_DIR = "textures"
 # Files a run writes; only these are ever removed, and only when no root layer refers to them.
-_OWNED_TEXTURE = re.compile(r"^.+_(diffuse|normal|roughness|specular)\.[0-9a-f]{8}\.(png|exr)$")  # in textures/
+_OWNED_TEXTURE = re.compile(r"^.+_(diffuse|basecolor|normal|roughness|specular|metallic)\.[0-9a-f]{8}\.(png|exr)$")  # in textures/
 _OWNED_LAYER = re.compile(r"^.+\.materials\.[0-9a-f]{8}\.usda$")  # and marked as ours inside
 # Never an output folder: the filesystem's own roots, and anything inside the system's folders.
 _SYSTEM_ROOTS = {"/", "/tmp", "/home", "/root", "/var", "/opt", "/mnt", "/media", "/srv", "/Users", "/Volumes"}

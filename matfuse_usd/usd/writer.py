@@ -28,21 +28,36 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from .. import __version__
 from ..errors import OutputError, RequestError
+from ..delivery import Delivery
+from ..delivery.textures import delivered_textures
 from ..maps import MaterialMaps
 from ..request import MaterialRequest
-from ..textures import (TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file, temp_path,
-                        write_maps)
+from ..textures import (WRITE_FORMATS, TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file,
+                        temp_path, write_image)
 from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files,
                      space_error)
 
 
-# map name: (UsdPreviewSurface input, its type, UsdUVTexture output, its type, sourceColorSpace)
-_MAP_WIRING = {
+# texture name: (UsdPreviewSurface input, its type, UsdUVTexture output, its type, sourceColorSpace)
+_TEXTURE_WIRING = {
     "diffuse": ("diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", Sdf.ValueTypeNames.Float3, "sRGB"),
+    "basecolor": ("diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", Sdf.ValueTypeNames.Float3, "sRGB"),
     "normal": ("normal", Sdf.ValueTypeNames.Normal3f, "rgb", Sdf.ValueTypeNames.Float3, "raw"),
     "roughness": ("roughness", Sdf.ValueTypeNames.Float, "r", Sdf.ValueTypeNames.Float, "raw"),
     "specular": ("specularColor", Sdf.ValueTypeNames.Color3f, "rgb", Sdf.ValueTypeNames.Float3, "sRGB"),
+    "metallic": ("metallic", Sdf.ValueTypeNames.Float, "r", Sdf.ValueTypeNames.Float, "raw"),
 }
+_WORKFLOW_TEXTURES = {"specular": ("diffuse", "normal", "roughness", "specular"),
+                      "metallic": ("basecolor", "normal", "roughness", "metallic")}
+# [0, 1] texels to tangent-space [-1, 1]; DirectX files (green down) have their y turned back up.
+_NORMAL_SCALE_BIAS = {"opengl": ((2.0, 2.0, 2.0, 1.0), (-1.0, -1.0, -1.0, 0.0)),
+                      "directx": ((2.0, -2.0, 2.0, 1.0), (-1.0, 1.0, -1.0, 0.0))}
+# MaterialX types -> USD value types, for the mtlx network's inputs.
+_MTLX_TYPES = {"filename": Sdf.ValueTypeNames.Asset, "string": Sdf.ValueTypeNames.String,
+               "float": Sdf.ValueTypeNames.Float, "vector2": Sdf.ValueTypeNames.Float2,
+               "vector3": Sdf.ValueTypeNames.Vector3f, "color3": Sdf.ValueTypeNames.Color3f,
+               "surfaceshader": Sdf.ValueTypeNames.Token}
+_DELIVERY_KEY = "matfuseDelivery"  # customData: how a Material's textures were written (`delivery_record`)
 _SHADER_PREFIX = "MatFuse"  # our shaders' names, so filling an existing Material never collides
 MAX_STEM = 48  # texture file stems longer than this are cut and given a hash (file names stay short)
 
@@ -62,6 +77,7 @@ class OutputPaths:
     materials_layer: Path
     textures: list[Path]
     materials: dict[str, str]  # request prim path -> material prim path
+    extras: list[Path] = field(default_factory=list)  # the deliveries beside the USD: .mtlx, .glb
 
 
 def output_paths(source: str | os.PathLike, out_dir: str | os.PathLike) -> tuple[Path, Path]:
@@ -71,43 +87,91 @@ def output_paths(source: str | os.PathLike, out_dir: str | os.PathLike) -> tuple
     return out_dir / f"{stem}.usda", out_dir / f"{stem}.materials.usda"
 
 
-def needed_bytes(resolutions, texture_format: str = "png8") -> int:
-    """An upper bound on what a run with materials of these resolutions writes."""
-    return sum(estimated_bytes(r, texture_format) for r in resolutions) + (1 << 20)
+def needed_bytes(resolutions, delivery: Delivery = Delivery()) -> int:
+    """An upper bound on what a run with materials of these resolutions writes (the four maps'
+    bound for each two texture files a delivery adds, and as much again for a glTF)."""
+    files = len(delivery.texture_names) * (2 if delivery.gltf or delivery.gltf_materials_only else 1)
+    sizes = [delivery.texture_size or r for r in resolutions]
+    return sum(estimated_bytes(r, delivery.texture_format) * files // 4 for r in sizes) + (1 << 20)
 
 
 def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[GeneratedMaterial],
-                 texture_format: str = "png8", extra_layer_data: dict | None = None) -> OutputPaths:
-    """Write textures, the materials layer and the root layer for `stage`'s root layer: all or nothing.
+                 delivery: Delivery = Delivery(), extra_layer_data: dict | None = None) -> OutputPaths:
+    """Write textures, the materials layer and the root layer for `stage`'s root layer: all or nothing;
+    then the delivery's MaterialX document and glTF files beside them.
 
     Raises OutputError when the folder cannot take the output (refused before anything is written)
     or when a write fails (a full disk): the previous output is then left exactly as it was."""
     source = Path(stage.GetRootLayer().realPath).resolve()
     out = check_output_dir(out_dir, source)
     root_path, materials_name = output_paths(source, out)
-    needed = needed_bytes([g.maps.resolution[0] for g in generated], texture_format)
+    needed = needed_bytes([g.maps.resolution[0] for g in generated], delivery)
     check_space(out, needed)
     keep = source_files(source)
     with FileLock(str(out / LOCK_NAME)):
         collect_garbage(out, keep)  # what dead runs left
         try:
             layer, textures, materials = author_materials(stage, generated, out / TEXTURE_DIR, f"./{TEXTURE_DIR}",
-                                                          texture_format)
+                                                          delivery)
             materials_path = _export_atomic(layer, materials_name, content_named=True)
             root = _root_layer([f"./{materials_path.name}", str(source)], stage,
-                               {"materialsLayer": materials_path.name, **(extra_layer_data or {})})
+                               {"materialsLayer": materials_path.name, "delivery": delivery.signature(),
+                                **(extra_layer_data or {})})
             _export_atomic(root, root_path)  # the switch: from here on the output is this run's
+            extras = _write_extras(root_path, layer, delivery, generated, materials)
         except Exception as err:
             collect_garbage(out, keep)  # this run's files: the previous output is left as it was
             if isinstance(err, (OSError, TextureError)):
                 raise space_error(err, out, needed) or OutputError(f"{out}: {err}") from None
             raise
         collect_garbage(out, keep)  # the previous run's files
-    return OutputPaths(root_path, materials_path, textures, materials)
+    return OutputPaths(root_path, materials_path, textures, materials, extras)
+
+
+def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Delivery,
+                  generated: list[GeneratedMaterial], materials: dict[str, str]) -> list[Path]:
+    """OUT/<stem>.mtlx and the glTF files, from the output just written."""
+    extras = []
+    if delivery.mtlx:
+        from ..delivery.mtlx import write_document
+        extras.append(write_document(materials_document(materials_layer), root_path.with_suffix(".mtlx")))
+    made = {materials[g.request.prim_path]: (g.maps, g.request.tileable) for g in generated}
+    if delivery.gltf:
+        from ..delivery.gltf import write_scene_glb
+        extras.append(write_scene_glb(Usd.Stage.Open(str(root_path)), made, root_path.with_suffix(".glb")))
+    if delivery.gltf_materials_only:
+        from ..delivery.gltf import write_material_glb
+        for path, (maps, tileable) in made.items():
+            name = delivery_record(materials_layer, path)["name"]
+            extras.append(write_material_glb(name, maps, tileable, root_path.parent / "materials" / f"{name}.glb"))
+    return extras
+
+
+def delivery_record(layer: Sdf.Layer, material_path: str) -> dict:
+    """How a generated Material's textures were written (customData): its `name` (texture stem,
+    unique in the output), `textures` (name -> asset path), `tileable`, `normalConvention`, `mtlx`."""
+    spec = layer.GetPrimAtPath(material_path)
+    return {k: (dict(v) if hasattr(v, "keys") else v)
+            for k, v in dict(spec.customData.get(_DELIVERY_KEY, {}) if spec else {}).items()}
+
+
+def materials_document(materials_layer: Sdf.Layer):
+    """The MaterialX document of every mtlx network in a materials layer, file paths as the layer
+    names them (relative to its folder)."""
+    from ..delivery.mtlx import document, network
+    networks = {}
+
+    def visit(path):
+        record = delivery_record(materials_layer, path) if path.IsPrimPath() else {}
+        if record.get("mtlx"):
+            files = {name: file.removeprefix("./") for name, file in record["textures"].items()}
+            networks[record["name"]] = network(files, bool(record["tileable"]), record["normalConvention"])
+    materials_layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return document(dict(sorted(networks.items())))
 
 
 def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], texture_dir: Path, texture_prefix: str,
-                     texture_format: str = "png8") -> tuple[Sdf.Layer, list[Path], dict[str, str]]:
+                     delivery: Delivery = Delivery()) -> tuple[Sdf.Layer, list[Path], dict[str, str]]:
     """Textures on disk (content-named), and an anonymous layer holding the materials and bindings
     (`over`s) for `stage`; the layer's customLayerData lists the textures it uses.
 
@@ -123,11 +187,14 @@ def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], textu
     for item in generated:
         req = item.request
         material_path = names.material_path(req)
-        files = write_maps(item.maps, texture_dir, names.texture_stem(material_path), texture_format,
-                           content_named=True)
+        stem, ext = names.texture_stem(material_path), WRITE_FORMATS[delivery.texture_format][0]
+        files = {name: write_image(texture_dir / f"{stem}_{name}.{ext}", pixels, delivery.texture_format,
+                                   content_named=True)
+                 for name, pixels in delivered_textures(item.maps, delivery, req.tileable).items()}
         textures.extend(files.values())
-        material = _author_material(authoring, material_path, files, req.tileable, texture_prefix)
-        material.GetPrim().SetCustomDataByKey("matfuse", {"version": __version__, **item.provenance})
+        material = _author_material(authoring, material_path, files, req.tileable, texture_prefix, delivery, stem)
+        material.GetPrim().SetCustomDataByKey("matfuse", {"version": __version__, **item.provenance,
+                                                          **delivery.provenance()})
         if req.target == "geometry":
             _bind(authoring, req.prim_path, material)
         materials[req.prim_path] = str(material_path)
@@ -163,13 +230,15 @@ def is_output_layer(path: str | os.PathLike, role: str = "root") -> bool:
 
 
 def _author_material(stage: Usd.Stage, path: Sdf.Path, files: dict[str, Path], tileable: bool,
-                     texture_prefix: str = f"./{TEXTURE_DIR}") -> UsdShade.Material:
+                     texture_prefix: str = f"./{TEXTURE_DIR}", delivery: Delivery = Delivery(),
+                     name: str = "") -> UsdShade.Material:
+    """`name`: the material's texture stem, unique in the output (names its MaterialX nodes)."""
     material = UsdShade.Material.Define(stage, path)
 
-    # One UsdPreviewSurface in the specular workflow, as MatFuse's maps describe it.
+    # One UsdPreviewSurface: the specular workflow, as MatFuse's maps describe it, or metallic.
     surface = UsdShade.Shader.Define(stage, path.AppendChild(f"{_SHADER_PREFIX}Surface"))
     surface.CreateIdAttr("UsdPreviewSurface")
-    surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(int(delivery.workflow == "specular"))
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
 
     # Texture coordinates from the mesh's `st` primvar.
@@ -179,21 +248,51 @@ def _author_material(stage: Usd.Stage, path: Sdf.Path, files: dict[str, Path], t
     st_output = st_reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
 
     wrap = "repeat" if tileable else "clamp"
-    for map_name, (surface_input, input_type, channel, channel_type, colour_space) in _MAP_WIRING.items():
-        texture = UsdShade.Shader.Define(stage, path.AppendChild(f"{_SHADER_PREFIX}{map_name.title()}"))
+    for texture_name in _WORKFLOW_TEXTURES[delivery.workflow]:
+        surface_input, input_type, channel, channel_type, colour_space = _TEXTURE_WIRING[texture_name]
+        texture = UsdShade.Shader.Define(stage, path.AppendChild(f"{_SHADER_PREFIX}{texture_name.title()}"))
         texture.CreateIdAttr("UsdUVTexture")
-        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(
-            f"{texture_prefix}/{files[map_name].name}")
+        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"{texture_prefix}/{files[texture_name].name}")
         texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_output)
         texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
         texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
         texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(colour_space)
-        if map_name == "normal":  # [0,1] texels to tangent-space [-1,1]
-            texture.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set((2.0, 2.0, 2.0, 1.0))
-            texture.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set((-1.0, -1.0, -1.0, 0.0))
+        if texture_name == "normal":
+            scale, bias = _NORMAL_SCALE_BIAS[delivery.normal_convention]
+            texture.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(scale)
+            texture.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(bias)
         output = texture.CreateOutput(channel, channel_type)
         surface.CreateInput(surface_input, input_type).ConnectToSource(output)
+    assets = {texture: f"{texture_prefix}/{f.name}" for texture, f in files.items()}
+    if delivery.mtlx:
+        _author_mtlx(stage, material, assets, tileable, delivery.normal_convention)
+    material.GetPrim().SetCustomDataByKey(_DELIVERY_KEY, {
+        "name": name or _identifier(path.name), "textures": assets, "tileable": tileable,
+        "normalConvention": delivery.normal_convention, "mtlx": delivery.mtlx})
     return material
+
+
+def _author_mtlx(stage: Usd.Stage, material: UsdShade.Material, files: dict[str, str], tileable: bool,
+                 normal_convention: str) -> None:
+    """The MaterialX OpenPBR network in the `mtlx` render context, beside the UsdPreviewSurface
+    (which stays the universal `outputs:surface`); the `.mtlx` document is rebuilt from the
+    Material's delivery record (`delivery_record`)."""
+    from ..delivery.mtlx import network
+    nodes = network(files, tileable, normal_convention)
+    shaders = {}
+    for node in nodes:
+        shader = UsdShade.Shader.Define(stage, material.GetPath().AppendChild(f"{_SHADER_PREFIX}Mtlx_{node.name}"))
+        shader.CreateIdAttr(node.nodedef)
+        for name, (kind, value) in node.values.items():
+            attr = shader.CreateInput(name, _MTLX_TYPES[kind])
+            attr.Set(Sdf.AssetPath(value) if kind == "filename" else value)
+            if name == "file":
+                attr.GetAttr().SetColorSpace(node.colorspace or "raw")
+        for name, (kind, upstream) in node.links.items():
+            shader.CreateInput(name, _MTLX_TYPES[kind]).ConnectToSource(shaders[upstream].ConnectableAPI(), "out")
+        shader.CreateOutput("out", _MTLX_TYPES[node.type])
+        shaders[node.name] = shader
+    material.CreateSurfaceOutput("mtlx").ConnectToSource(shaders[nodes[-1].name].ConnectableAPI(), "out")
 
 
 def _bind(stage: Usd.Stage, prim_path: str, material: UsdShade.Material) -> None:
