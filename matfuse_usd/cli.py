@@ -137,6 +137,13 @@ def _cmd_preview(args) -> int:
     return EXIT_OK
 
 
+def _cmd_export(args) -> int:
+    from .delivery.export import export_library
+    for folder in export_library(args.source, args.to):
+        print(f"wrote {folder}")
+    return EXIT_OK
+
+
 def _cmd_eval(args) -> int:
     import json
 
@@ -333,6 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("source", metavar="SCENE_OR_MATERIAL_FOLDER")
     p.add_argument("--out", required=True, help="image file to write (.png)")
     p.set_defaults(run=_cmd_preview)
+
+    p = commands.add_parser("export", help="each generated material as a self-contained folder (maps in both "
+                                           "normal conventions, .mtlx, .glb, preview, material.json)")
+    p.add_argument("source", metavar="OUTPUT_SCENE_OR_MATERIAL_FOLDER")
+    p.add_argument("--to", required=True, metavar="FOLDER", help="library folder; one subfolder per material")
+    p.set_defaults(run=_cmd_export)
 
     p = commands.add_parser("eval", help="evaluate a model on held-out procedural materials")
     p.add_argument("--model", default="default", help="'default' or a model folder")

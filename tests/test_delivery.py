@@ -221,3 +221,35 @@ def test_cli_delivery_flags(example_scene, tmp_path, capsys):
     import OpenImageIO as oiio
     assert oiio.ImageInput.open(str(texture)).spec().format == oiio.UINT16
     assert Delivery(mtlx=True).texture_names == ("diffuse", "basecolor", "normal", "roughness", "specular", "metallic")
+
+
+def test_export_library_from_a_metallic_directx_output(example_scene, tmp_path):
+    import MaterialX as mx
+
+    from matfuse_usd.delivery.export import export_library
+    from matfuse_usd.delivery.mtlx import validate
+    _, out, generated = _scene_output(example_scene, tmp_path / "out",
+                                      Delivery(workflow="metallic", normal_convention="directx"))
+    folders = export_library(out.root_layer, tmp_path / "lib")
+    assert sorted(f.name for f in folders) == sorted(out.materials[g.request.prim_path].rsplit("/", 1)[-1]
+                                                     for g in generated)
+    for g in generated:
+        folder = tmp_path / "lib" / out.materials[g.request.prim_path].rsplit("/", 1)[-1]
+        info = json.loads((folder / "material.json").read_text())
+        assert all((folder / f).is_file() for f in info["files"].values())
+        assert info["provenance"]["workflow"] == "metallic" and info["provenance"]["model"] == "procedural"
+        # Read back through the metallic, DirectX files: the normals exactly, the colours closely.
+        np.testing.assert_allclose(read_image(folder / "normal.png"), g.maps.normal, atol=1.01 / 255)
+        np.testing.assert_allclose(read_image(folder / "normal_directx.png")[..., 1], 1 - g.maps.normal[..., 1],
+                                   atol=1.01 / 255)
+        np.testing.assert_allclose(read_image(folder / "roughness.png")[..., 0], g.maps.roughness[..., 0],
+                                   atol=1.01 / 255)
+        assert np.abs(read_image(folder / "diffuse.png") - g.maps.diffuse).mean() < 0.03
+        doc = mx.createDocument()
+        mx.readFromXmlFile(doc, str(folder / info["files"]["mtlx"]))
+        validate(doc)
+        assert _validate_glb(folder / info["files"]["glb"])["issues"]["numErrors"] == 0
+    again = export_library(out.root_layer, tmp_path / "lib")  # replaces, leaves nothing behind
+    assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == sorted(f.name for f in again)
+    single = export_library(EXAMPLES / "materials" / "bricks", tmp_path / "one")
+    assert [f.name for f in single] == ["bricks"] and (single[0] / "bricks.glb").is_file()

@@ -14,7 +14,7 @@ from . import gl  # noqa: F401
 import pyrender  # noqa: E402
 import trimesh  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
-from pxr import Sdf, Usd, UsdShade  # noqa: E402
+from pxr import Usd, UsdShade  # noqa: E402
 
 from ..errors import SceneError  # noqa: E402
 from ..maps import MAP_NAMES, MaterialMaps  # noqa: E402
@@ -26,7 +26,6 @@ from .thumbnail import _look_at, _material, _renderer  # noqa: E402
 CELL = 160
 RENDER_SIZE = 2 * CELL  # maps are downsampled to this before the flat render and the sphere
 LABEL = 34
-_INPUTS = {"diffuse": "diffuseColor", "normal": "normal", "roughness": "roughness", "specular": "specularColor"}
 
 
 @dataclass
@@ -41,31 +40,15 @@ def rows_from(path: str | Path) -> list[SheetRow]:
     path = Path(path)
     if path.is_dir():
         return [SheetRow(path.name, read_maps(find_map_files(path)))]
+    from ..usd.read_back import generated_materials
     from ..usd.scene import open_scene
     stage = open_scene(path)
     rows = []
-    for prim in stage.Traverse():
-        data = prim.GetCustomDataByKey("matfuse") if prim.IsA(UsdShade.Material) else None
-        if not data:
-            continue
-        material = UsdShade.Material(prim)
-        files = _texture_files(material)
-        if len(files) == 4:
-            label = f"{data.get('prim', prim.GetPath())}  \"{data.get('prompt', '')}\"  {data.get('model', '')}"
-            rows.append(SheetRow(label, read_maps(files), material, stage))
+    for found in generated_materials(stage):
+        data = found.provenance
+        label = f"{data.get('prim', found.material.GetPath())}  \"{data.get('prompt', '')}\"  {data.get('model', '')}"
+        rows.append(SheetRow(label, found.maps, found.material, stage))
     return rows
-
-
-def _texture_files(material: UsdShade.Material) -> dict[str, str]:
-    shader = material.ComputeSurfaceSource()[0]
-    files = {}
-    for name, inp in _INPUTS.items():
-        sources = shader.GetInput(inp).GetConnectedSources()[0] if shader and shader.GetInput(inp) else []
-        for src in sources:
-            asset = UsdShade.Shader(src.source.GetPrim()).GetInput("file").Get()
-            if isinstance(asset, Sdf.AssetPath) and asset.resolvedPath:
-                files[name] = asset.resolvedPath
-    return files
 
 
 def _flat_tile(maps: MaterialMaps) -> np.ndarray:
@@ -97,6 +80,14 @@ def _sphere(maps: MaterialMaps, material: UsdShade.Material | None) -> np.ndarra
     scene.add(pyrender.DirectionalLight(intensity=3.5), pose=_look_at(np.array([-2.0, 2.5, 2.0]), np.zeros(3)))
     color, _ = _renderer(CELL).render(scene)
     return color.astype(np.float32) / 255
+
+
+def material_preview(maps: MaterialMaps) -> np.ndarray:
+    """(CELL, 2 * CELL, 3) sRGB: the flat tile under the SVBRDF renderer and the sphere, side by side."""
+    m = maps.downsampled(RENDER_SIZE)
+    tiles = [Image.fromarray((np.clip(t, 0, 1) * 255 + 0.5).astype(np.uint8)).resize((CELL, CELL), Image.LANCZOS)
+             for t in (_flat_tile(m), _sphere(m, None))]
+    return np.concatenate([np.asarray(t, np.float32) / 255 for t in tiles], axis=1)
 
 
 def contact_sheet(path: str | Path, out: str | Path) -> Path:
