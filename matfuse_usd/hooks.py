@@ -35,7 +35,15 @@ class ProcessOptions:
     backend: str = "auto"  # where the UNet runs: auto, eager or onnx
     feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
     texture_dir: str | None = None  # default: textures/ beside the target layer's file
-    delivery: Delivery = field(default_factory=Delivery)  # texture files and the MaterialX network
+    delivery: Delivery | dict = field(default_factory=Delivery)  # texture files, the MaterialX network (a dict
+    # of Delivery fields is taken too, as pipeline settings come: {"workflow": "metallic", "mtlx": True})
+
+    def __post_init__(self):
+        if isinstance(self.delivery, dict):
+            self.delivery = Delivery(**self.delivery)
+        if self.delivery.gltf or self.delivery.gltf_materials_only:
+            raise ValueError("the hooks write into a layer, not an output folder: glTF comes from "
+                             "`matfuse-usd generate --gltf` or `batch --gltf`")
     thumbnail: bool = True
     thumbnail_size: int = 256
     progress: bool = False

@@ -195,3 +195,18 @@ def test_jobs_run_scenes_in_parallel_processes(tmp_path, tiny_model):
     assert statuses(parallel.stdout) == {"s0.usda": "OK", "s1.usda": "OK"}
     assert batch(lib, "--out", tmp_path / "serial", *args).returncode == 0
     assert tree_digest(tmp_path / "parallel") == tree_digest(tmp_path / "serial")
+
+
+def test_a_new_delivery_rewrites_from_the_cache_and_is_then_up_to_date(tmp_path, tiny_model):
+    lib = copies_of_example(tmp_path / "lib", 1, first_seed=80)
+    args = ["--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--no-thumbnail"]
+    assert batch(lib, *args).returncode == 0
+    delivered = batch(lib, *args, "--mtlx", "--gltf", "--workflow", "metallic")
+    assert delivered.returncode == 0 and statuses(delivered.stdout) == {"s0.usda": "OK"}, delivered.stderr[-2000:]
+    assert "0 generated" in delivered.stdout  # the maps came from the cache: only their files changed
+    scene = tmp_path / "out" / "s0"
+    assert (scene / "s0.mtlx").is_file() and (scene / "s0.glb").is_file()
+    assert any((scene / "textures").glob("Floor_metallic.*.png"))
+    assert not any((scene / "textures").glob("Floor_specular.*.png"))  # the specular run's files collected
+    again = batch(lib, *args, "--mtlx", "--gltf", "--workflow", "metallic")
+    assert statuses(again.stdout) == {"s0.usda": "SKIP"}

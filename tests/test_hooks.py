@@ -104,3 +104,28 @@ def test_pyblish_fails_on_a_bad_request_with_the_validator_message(example_scene
     assert failed and failed[0]["plugin"].__name__ == "ValidateMatFuseRequests"
     assert "matfuse:resolution" in str(failed[0]["error"])
     assert not (tmp_path / "publish" / "scene.materials.usda").exists()  # nothing extracted after a failed validation
+
+
+def test_process_delivers_as_the_pipeline_asks(example_scene, tmp_path, tiny_model):
+    """Delivery settings as a pipeline passes them (a dict): metallic workflow, DirectX normals and the
+    MaterialX document beside the target layer; glTF is refused in one line (no output folder here)."""
+    import MaterialX as mx
+    import pytest
+
+    from matfuse_usd.delivery.mtlx import validate as validate_mtlx
+    active = tmp_path / "look.usda"
+    Sdf.Layer.CreateNew(str(active)).Save()
+    stage = Usd.Stage.Open(str(example_scene))
+    layer = Sdf.Layer.FindOrOpen(str(active))
+    delivery = {"workflow": "metallic", "normal_convention": "directx", "mtlx": True}
+    result = process(stage, layer, ProcessOptions(model=str(tiny_model), steps=2, thumbnail=False, delivery=delivery))
+    assert not result.errors and result.mtlx == tmp_path / "look.mtlx"
+    doc = mx.createDocument()
+    mx.readFromXmlFile(doc, str(result.mtlx))
+    validate_mtlx(doc)
+    assert all((tmp_path / i.getInputValue("file")).is_file() for i in doc.getNodes() if i.getCategory() == "image")
+    floor = layer.GetPrimAtPath("/World/Looks/Floor")
+    assert floor.customData["matfuse"]["workflow"] == "metallic"
+    assert floor.customData["matfuse"]["normalConvention"] == "directx"
+    with pytest.raises(ValueError, match="glTF comes from"):
+        ProcessOptions(delivery={"gltf": True})

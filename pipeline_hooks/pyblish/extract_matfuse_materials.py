@@ -1,7 +1,8 @@
 """Generates the materials into a layer of their own in the staging folder.
 
 context.data: "stagingDir" (default: a 'publish' folder beside the scene), "matfuseOptions" (a dict of
-matfuse_usd.hooks.ProcessOptions fields, e.g. {"model": "/models/matfuse", "steps": 50}).
+matfuse_usd.hooks.ProcessOptions fields, e.g. {"model": "/models/matfuse", "steps": 50,
+"delivery": {"workflow": "metallic", "normal_convention": "directx", "mtlx": True}}).
 """
 
 from pathlib import Path
