@@ -135,7 +135,10 @@ def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Deliver
     if delivery.mtlx:
         from ..delivery.mtlx import write_document
         extras.append(write_document(materials_document(materials_layer), root_path.with_suffix(".mtlx")))
-    made = {materials[g.request.prim_path]: (g.maps, g.request.tileable) for g in generated}
+    from ..delivery.textures import resized
+    size = delivery.texture_size
+    made = {materials[g.request.prim_path]: (resized(g.maps, size, g.request.tileable) if size else g.maps,
+                                             g.request.tileable) for g in generated}
     if delivery.gltf:
         from ..delivery.gltf import write_scene_glb
         extras.append(write_scene_glb(Usd.Stage.Open(str(root_path)), made, root_path.with_suffix(".glb")))
