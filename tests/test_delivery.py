@@ -189,10 +189,21 @@ def test_gltf_scene_validates_and_round_trips(example_scene, tmp_path):
     (VEHICLES, "/vehicleVariant/tractorFullAsset/tractor/geo/tractor/_2_redMax"),
     (TEXCOORD, "/Asset/Scenes/Scene/TopLeftObj/TopLeftMesh/submesh"),
 ])
-def test_usd_wg_assets_to_glb_keep_meshes_and_bounds(tmp_path, scene, prim):
+def test_usd_wg_assets_deliver_to_glb_and_mtlx(tmp_path, scene, prim):
+    """Every delivery at once on real assets: the .glb keeps their meshes and bounds, the .mtlx is
+    valid, the metallic USD adds no validation error (beyond usd-core's unknown ND_ ids)."""
+    import MaterialX as mx
     import trimesh
+
+    from matfuse_usd.delivery.mtlx import validate
     out = import_maps(open_scene(scene), EXAMPLES / "materials" / "bricks", prim, tmp_path / "out",
-                      delivery=Delivery(gltf=True))
+                      delivery=Delivery(gltf=True, mtlx=True, workflow="metallic", normal_convention="directx"))
+    unknown_mtlx = re.compile(r"^MissingShaderIdInRegistry: shaderId 'ND_\w+' specified on shader prim <[^>]+/MatFuseMtlx_")
+    errors = added_errors(Usd.Stage.Open(str(scene)), Usd.Stage.Open(str(out.root_layer)))
+    assert [e for e in errors if not unknown_mtlx.match(e)] == []
+    doc = mx.createDocument()
+    mx.readFromXmlFile(doc, str(out.root_layer.with_suffix(".mtlx")))
+    validate(doc)
     glb = out.root_layer.with_suffix(".glb")
     report = _validate_glb(glb)
     assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
