@@ -123,7 +123,7 @@ def _cmd_thumbnail(args) -> int:
     from .usd.writer import is_output_layer
 
     open_scene(args.scene)  # a clear error for a missing or broken scene
-    image = write_thumbnail(args.scene, args.out, size=args.size, camera=args.camera)
+    image = write_thumbnail(args.scene, args.out, size=args.size, camera=args.camera, exposure=args.exposure)
     print(f"wrote {image}")
     if is_output_layer(args.scene):
         register_thumbnail(args.scene, image)
@@ -334,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="image file to write (.png)")
     p.add_argument("--size", type=_int_in(16, 4096), default=512, help="square size in pixels (16..4096)")
     p.add_argument("--camera", help="camera prim path (default: automatic three-quarter view)")
+    p.add_argument("--exposure", type=_real_in(-64, 64), metavar="EV",
+                   help="exposure in EV applied to the lights as authored (default: metered, the median lit "
+                        "foreground luminance to mid-grey, plus the camera's authored exposure)")
     p.set_defaults(run=_cmd_thumbnail)
 
     p = commands.add_parser("preview", help="contact sheet of the generated materials (maps, tile, sphere)")

@@ -13,11 +13,13 @@ import numpy as np
 from . import gl  # noqa: F401  (sets PYOPENGL_PLATFORM and the Mesa shader cache before OpenGL loads)
 
 import pyrender  # noqa: E402
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdMedia  # noqa: E402
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdMedia  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
 from ..textures import sync_file, temp_path, write_image  # noqa: E402
+from .exposure import BRACKET, merge, metered_ev, to_display  # noqa: E402
 from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up  # noqa: E402
+from .lights import SceneLight, usd_lights  # noqa: E402
 from .shading import Surface, Texture  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -32,10 +34,12 @@ class ThumbnailError(Exception):
 
 @dataclass
 class Frame:
-    image: np.ndarray  # (size, size, 3) float32 sRGB
+    image: np.ndarray  # (size, size, 3) float32 sRGB, tone-mapped
     camera_pose: np.ndarray  # (4, 4) camera to world (Y up)
     yfov: float
     warnings: list[str]
+    linear: np.ndarray | None = None  # (size, size, 3) exposed linear HDR, before the tone curve
+    exposure: float = 0.0  # EV applied to the lights as authored
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3), Y up -> pixel (x, y) positions (N, 2), row 0 at the top."""
@@ -47,8 +51,11 @@ class Frame:
         return np.stack([(x + 1) / 2 * size, (1 - y) / 2 * size], axis=1)
 
 
-def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, max_size: int = MAX_SIZE) -> Frame:
-    """Render the composed stage; warnings (unsupported shaders, unreadable textures) are logged and kept."""
+def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, max_size: int = MAX_SIZE,
+                 exposure: float | None = None) -> Frame:
+    """Render the composed stage in linear HDR, expose it (metered: the median foreground luminance
+    to mid-grey, plus an authored camera `exposure`; or `exposure` EV given) and tone-map it.
+    Warnings (unsupported shaders, unreadable textures) are logged and kept."""
     if not 16 <= size <= max_size:
         raise ThumbnailError(f"--size {size} is outside 16..{max_size}")
     meshes, warnings = stage_meshes(stage)
@@ -58,16 +65,69 @@ def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, m
         log.warning("%s", w)
     if not meshes:
         raise ThumbnailError(f"{stage.GetRootLayer().identifier}: no renderable geometry")
-    scene = pyrender.Scene(bg_color=(*BACKGROUND, 1.0), ambient_light=(0.18, 0.18, 0.18))
+    scene = pyrender.Scene(bg_color=(0.0, 0.0, 0.0, 0.0), ambient_light=(0.0, 0.0, 0.0))
     for mesh in meshes:
         _add_mesh(scene, mesh)
     lo, hi = _bounds(meshes)
-    cam, pose = _camera(stage, camera, lo, hi)
+    cam, pose, camera_ev = _camera(stage, camera, lo, hi)
     scene.add(cam, pose=pose)
-    if not _add_usd_lights(scene, stage):
-        _add_default_rig(scene, pose)
-    color, _ = _renderer(size).render(scene, flags=pyrender.RenderFlags.SHADOWS_DIRECTIONAL)
-    return Frame(color.astype(np.float32) / 255.0, pose, float(cam.yfov), warnings)
+    shot = _Exposures(scene, usd_lights(stage) or _default_rig(pose))
+    ev = exposure if exposure is not None else shot.meter(size) + camera_ev
+    (bright, covered), (dim, _) = shot(size, 2.0 ** ev), shot(size, 2.0 ** ev / BRACKET)
+    linear = merge(bright, dim)
+    image = to_display(linear, covered[..., None].astype(np.float32), BACKGROUND)
+    return Frame(image, pose, float(cam.yfov), warnings, linear, float(ev))
+
+
+class _Exposures:
+    """Renders of one scene with every light (and emission) scaled by a factor: the exposure."""
+
+    def __init__(self, scene: pyrender.Scene, lights: list[SceneLight]):
+        self.scene, self.ambient = scene, np.zeros(3, np.float32)
+        self.lights = []  # (pyrender light, its intensity at scale 1)
+        for light in lights:
+            if light.kind == "ambient":
+                self.ambient += light.colour * light.intensity
+                continue
+            if light.kind == "directional":
+                node = pyrender.DirectionalLight(color=light.colour, intensity=light.intensity)
+            elif light.kind == "point":
+                node = pyrender.PointLight(color=light.colour, intensity=light.intensity)
+            else:  # one-sided area lights: a hemisphere's cone
+                node = pyrender.SpotLight(color=light.colour, intensity=light.intensity, innerConeAngle=np.pi / 4,
+                                          outerConeAngle=np.pi / 2)
+            scene.add(node, pose=light.pose)
+            self.lights.append((node, light.intensity))
+        self.emissive = [(p.material, np.asarray(p.material.emissiveFactor, np.float32))
+                         for m in scene.meshes for p in m.primitives]
+
+    def __call__(self, size: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """(size, size, 3) uint8 gamma-2.2 colour over black, and (size, size) where geometry is
+        (OSMesa reads back no alpha: coverage is the depth buffer's)."""
+        for node, intensity in self.lights:
+            node.intensity = intensity * scale
+        self.scene.ambient_light = self.ambient * scale
+        for material, factor in self.emissive:
+            material.emissiveFactor = factor * scale
+        colour, depth = _renderer(size).render(self.scene, flags=pyrender.RenderFlags.SHADOWS_DIRECTIONAL)
+        return colour, depth > 0
+
+    def meter(self, size: int) -> float:
+        """The EV that keys the median foreground luminance to mid-grey (renders of the frame's
+        size: pyrender binds a scene's meshes to one GL context)."""
+        ev = 0.0
+        for _ in range(4):
+            bright, covered = self(size, 2.0 ** ev)
+            linear = merge(bright, self(size, 2.0 ** ev / BRACKET)[0])
+            step = metered_ev(linear, covered)
+            if step is None:  # black: more light, unless there is none at all
+                if not self.lights and not self.ambient.any() and not any(f.any() for _, f in self.emissive):
+                    return 0.0
+                step = 8.0
+            ev += step
+            if abs(step) < 4:  # the key was inside the bracket: measured, not clipped
+                break
+        return ev
 
 
 _RENDERERS: dict[int, pyrender.OffscreenRenderer] = {}
@@ -177,14 +237,16 @@ def _camera(stage: Usd.Stage, camera_path: str | None, lo, hi):
         up = z_up_to_y_up() if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
         pose = up @ _matrix(UsdGeom.XformCache().GetLocalToWorldTransform(prim))
         near, far = gf.clippingRange.min, gf.clippingRange.max
-        return pyrender.PerspectiveCamera(yfov=float(yfov), znear=max(near, 1e-4), zfar=far, aspectRatio=1.0), pose
+        camera_ev = float(UsdGeom.Camera(prim).GetExposureAttr().Get() or 0.0)
+        return (pyrender.PerspectiveCamera(yfov=float(yfov), znear=max(near, 1e-4), zfar=far, aspectRatio=1.0), pose,
+                camera_ev)
     yfov = np.radians(35.0)
     direction = np.array([1.0, 0.75, 1.2])
     direction /= np.linalg.norm(direction)
     distance = radius / np.sin(yfov / 2) * 1.05
     eye = centre + direction * distance
     return (pyrender.PerspectiveCamera(yfov=yfov, znear=distance / 100, zfar=distance + radius * 4, aspectRatio=1.0),
-            _look_at(eye, centre))
+            _look_at(eye, centre), 0.0)
 
 
 def _look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
@@ -197,39 +259,16 @@ def _look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     return pose
 
 
-def _add_default_rig(scene: pyrender.Scene, camera_pose: np.ndarray) -> None:
-    """Key, fill and rim directional lights placed relative to the camera."""
+def _default_rig(camera_pose: np.ndarray) -> list[SceneLight]:
+    """Key, fill and rim directional lights placed relative to the camera, and a little ambient
+    (so faces away from all three are not black), for stages without lights."""
+    rig = [SceneLight("ambient", np.ones(3, np.float32), 0.15, np.eye(4))]
     for yaw, pitch, intensity in ((-35, -40, 3.0), (50, -15, 1.2), (170, -30, 1.5)):
         rot = _rotation_y(np.radians(yaw)) @ _rotation_x(np.radians(pitch))
         pose = camera_pose.copy()
         pose[:3, :3] = camera_pose[:3, :3] @ rot[:3, :3]
-        scene.add(pyrender.DirectionalLight(color=np.ones(3), intensity=intensity), pose=pose)
-
-
-def _add_usd_lights(scene: pyrender.Scene, stage: Usd.Stage) -> bool:
-    """The scene's distant, sphere and rect lights, approximated; False when it has none."""
-    xforms = UsdGeom.XformCache()
-    up = z_up_to_y_up() if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
-    found = False
-    for prim in stage.Traverse():
-        light = None
-        if prim.IsA(UsdLux.DistantLight):
-            api = UsdLux.DistantLight(prim)
-            light = pyrender.DirectionalLight
-        elif prim.IsA(UsdLux.SphereLight) or prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight):
-            api = UsdLux.LightAPI(prim)
-            light = pyrender.PointLight
-        if light is None:
-            continue
-        lux = UsdLux.LightAPI(prim)
-        intensity = float(lux.GetIntensityAttr().Get() or 1.0) * 2.0 ** float(lux.GetExposureAttr().Get() or 0.0)
-        colour = np.asarray(lux.GetColorAttr().Get() or (1, 1, 1), float)
-        pose = up @ _matrix(xforms.GetLocalToWorldTransform(prim))
-        strength = min(intensity, 50.0) / (1.0 if light is pyrender.DirectionalLight else 0.05)
-        scene.add(light(color=colour, intensity=strength / 10.0 if light is pyrender.PointLight else min(intensity, 10.0)),
-                  pose=pose)
-        found = api is not None or found
-    return found
+        rig.append(SceneLight("directional", np.ones(3, np.float32), intensity, pose))
+    return rig
 
 
 def _rotation_x(a):
@@ -243,10 +282,11 @@ def _rotation_y(a):
 
 
 # --- files and registration -----------------------------------------------------------------
-def write_thumbnail(scene: str | Path, out: str | Path, size: int = 512, camera: str | None = None) -> Path:
+def write_thumbnail(scene: str | Path, out: str | Path, size: int = 512, camera: str | None = None,
+                    exposure: float | None = None) -> Path:
     from ..usd.scene import open_stage_quietly
     stage = open_stage_quietly(str(scene))
-    return write_image(out, render_stage(stage, size, camera).image)
+    return write_image(out, render_stage(stage, size, camera, exposure=exposure).image)
 
 
 def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
