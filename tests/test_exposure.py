@@ -186,3 +186,101 @@ def test_exposure_override(tmp_path, ev):
     b = render_stage(stage, SIZE, exposure=a.exposure + ev)
     lit = a.linear.sum(axis=2) > 0.01
     assert abs(b.linear[lit].sum() / a.linear[lit].sum() - 2 ** ev) < 0.05 * 2 ** ev
+
+
+def _quad_material(stage, path, folder, **textures):
+    """A UsdPreviewSurface on `st` with the given inputs as textures: name -> (pixels, output, transform)."""
+    material = UsdShade.Material.Define(stage, path)
+    surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set((0.5, 0.5, 0.5))
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    reader = UsdShade.Shader.Define(stage, f"{path}/St")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    for name, (pixels, output, scale) in textures.items():
+        write_image(folder / f"{name}.png", pixels)
+        texture = UsdShade.Shader.Define(stage, f"{path}/{name}")
+        texture.CreateIdAttr("UsdUVTexture")
+        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{name}.png")
+        st_source = reader
+        if scale is not None:
+            transform = UsdShade.Shader.Define(stage, f"{path}/{name}Transform")
+            transform.CreateIdAttr("UsdTransform2d")
+            transform.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+            transform.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(scale)
+            st_source = transform
+        texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_source.ConnectableAPI(), "result")
+        kind = Sdf.ValueTypeNames.Float if output in "rgba" else Sdf.ValueTypeNames.Color3f
+        surface.CreateInput(name, kind).ConnectToSource(texture.ConnectableAPI(), output)
+    return material, surface
+
+
+def _quad_stage(folder):
+    folder.mkdir(parents=True, exist_ok=True)
+    stage = Usd.Stage.CreateNew(str(folder / "quad.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    mesh = UsdGeom.Mesh.Define(stage, "/Quad")
+    mesh.CreatePointsAttr([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set(
+        [(0, 0), (1, 0), (1, 1), (0, 1)])
+    camera = UsdGeom.Camera.Define(stage, "/Camera")
+    camera.CreateFocalLengthAttr(50.0)
+    camera.CreateHorizontalApertureAttr(36.0)
+    camera.CreateVerticalApertureAttr(36.0)
+    UsdGeom.XformCommonAPI(camera).SetTranslate((0, 0, 2.2))
+    return stage, mesh
+
+
+def test_opacity_cut_out_and_emissive_textures_show(tmp_path):
+    left_half = np.zeros((32, 32, 1), np.float32)
+    left_half[:, :16] = 1
+    stage, mesh = _quad_stage(tmp_path / "o")
+    material, surface = _quad_material(stage, "/Looks/Cut", tmp_path / "o", opacity=(left_half, "r", None))
+    surface.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    UsdLux.DomeLight.Define(stage, "/Dome")
+    stage.Save()
+    frame = render_stage(stage, SIZE, camera="/Camera")
+    cube = _cube_mask(frame)
+    left, right = cube[:, :SIZE // 2].mean(), cube[:, SIZE // 2:].mean()
+    assert left > 0.5 and right < 0.05, (left, right)  # the cut-out half shows the background
+
+    glow = np.zeros((32, 32, 3), np.float32)
+    glow[8:24, 8:24] = (1.0, 0.4, 0.1)
+    stage, mesh = _quad_stage(tmp_path / "e")
+    material, surface = _quad_material(stage, "/Looks/Glow", tmp_path / "e", emissiveColor=(glow, "rgb", None))
+    surface.GetInput("diffuseColor").Set((0.02, 0.02, 0.02))
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    light = UsdLux.DistantLight.Define(stage, "/Key")
+    light.CreateIntensityAttr(1.0)
+    stage.Save()
+    frame = render_stage(stage, SIZE, camera="/Camera")
+    centre, corner = frame.image[SIZE // 2, SIZE // 2], frame.image[6, 6]
+    assert centre[0] > corner[0] + 0.3 and centre[0] > centre[2]  # the emissive square glows orange
+
+
+def test_each_texture_keeps_its_own_st_transform(tmp_path):
+    from matfuse_usd.preview.shading import Texture, TextureCache, surface_for
+    stripes = np.zeros((32, 32, 3), np.float32)
+    stripes[:, :16] = 1  # left half white
+    stage, mesh = _quad_stage(tmp_path / "t")
+    material, _ = _quad_material(stage, "/Looks/Two", tmp_path / "t", diffuseColor=(stripes, "rgb", None),
+                                 roughness=(stripes[..., :1], "r", (2.0, 1.0)))
+    surface = surface_for(material, TextureCache())
+    assert surface.st_transform is None  # the first texture's (none) sets the mesh's coordinates
+    assert isinstance(surface.roughness, Texture)
+    rough = surface.roughness.texels[..., 0]
+    # Scaled twice along s, the roughness stripes repeat twice across the quad: white, black, white, black.
+    columns = rough.mean(axis=0)
+    assert columns[2] > 0.9 and columns[12] < 0.1 and columns[18] > 0.9 and columns[28] < 0.1, np.round(columns, 2)
+
+
+def test_displacement_is_reported_not_drawn(tmp_path):
+    from matfuse_usd.preview.shading import TextureCache, surface_for
+    stage, mesh = _quad_stage(tmp_path / "d")
+    material, surface = _quad_material(stage, "/Looks/Disp", tmp_path / "d")
+    material.CreateDisplacementOutput().ConnectToSource(surface.ConnectableAPI(), "displacement")
+    assert any("displacement is not drawn" in w for w in surface_for(material, TextureCache()).warnings)

@@ -95,7 +95,7 @@ class _Builder:
             v = np.asarray(texels.reshape(-1, texels.shape[-1]).mean(0) if texels is not None else value, float)
             return np.resize(v, channels).tolist()
         self.gltf.materials.append(gl.Material(name=name, pbrMetallicRoughness=gl.PbrMetallicRoughness(
-            baseColorFactor=[*np.clip(mean(surface.base_color, 3), 0, 1), float(np.clip(surface.opacity, 0, 1))],
+            baseColorFactor=[*np.clip(mean(surface.base_color, 3), 0, 1), float(np.clip(mean(surface.opacity, 1)[0], 0, 1))],
             metallicFactor=float(np.clip(mean(surface.metallic, 1)[0], 0, 1)),
             roughnessFactor=float(np.clip(mean(surface.roughness, 1)[0], 0, 1)))))
         return len(self.gltf.materials) - 1

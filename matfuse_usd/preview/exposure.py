@@ -62,6 +62,7 @@ def metered_ev(linear: np.ndarray, foreground: np.ndarray) -> float | None:
 
 
 def to_display(hdr: np.ndarray, alpha: np.ndarray, background) -> np.ndarray:
-    """Exposed linear HDR -> sRGB, over `background` where `alpha` ((H, W, 1) coverage) is 0."""
-    shown = linear_to_srgb(tone_map(hdr))
+    """Exposed linear HDR, rendered over black (so premultiplied by `alpha`, the (H, W, 1)
+    coverage) -> sRGB over `background`."""
+    shown = linear_to_srgb(tone_map(hdr / np.maximum(alpha, 1e-3)))
     return (shown * alpha + np.asarray(background, np.float32) * (1 - alpha)).astype(np.float32)

@@ -37,8 +37,9 @@ class Surface:
     roughness: float | Texture = 0.5
     normal: Texture | None = None  # tangent-space vectors in [-1, 1]
     occlusion: Texture | None = None
-    opacity: float = 1.0
-    emissive: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+    opacity: float | Texture = 1.0
+    opacity_threshold: float = 0.0  # above 0: a cut-out at this opacity (UsdPreviewSurface), else blended
+    emissive: np.ndarray | Texture = field(default_factory=lambda: np.zeros(3, np.float32))
     varname: str = "st"
     st_transform: np.ndarray | None = None  # (3, 3) on homogeneous st
     warnings: list[str] = field(default_factory=list)
@@ -111,9 +112,14 @@ def surface_for(material: UsdShade.Material | None, cache: TextureCache, fallbac
     occlusion = reader.value("occlusion", None, channels=1)
     surface.occlusion = occlusion if isinstance(occlusion, Texture) else None
     opacity = reader.value("opacity", 1.0, channels=1)
-    surface.opacity = float(opacity) if not isinstance(opacity, Texture) else 1.0
+    surface.opacity = opacity if isinstance(opacity, Texture) else float(opacity)
+    surface.opacity_threshold = float(reader.value("opacityThreshold", 0.0, channels=1) or 0.0)
     emissive = reader.value("emissiveColor", (0.0, 0.0, 0.0), channels=3)
-    surface.emissive = np.asarray(emissive, np.float32) if not isinstance(emissive, Texture) else np.zeros(3, np.float32)
+    surface.emissive = emissive if isinstance(emissive, Texture) else np.asarray(emissive, np.float32)
+    displacement = material.GetDisplacementOutput()
+    if displacement and displacement.HasConnectedSource():
+        surface.warnings.append(f"{material.GetPath()}: displacement is not drawn (the thumbnail shows the surface "
+                                "undisplaced)")
     return surface
 
 
@@ -125,6 +131,7 @@ def _constant(shader: UsdShade.Shader, name: str):
 class _InputReader:
     def __init__(self, shader: UsdShade.Shader, cache: TextureCache, surface: Surface):
         self.shader, self.cache, self.surface = shader, cache, surface
+        self.textured = False  # whether a texture has set the mesh's coordinates yet
 
     def int(self, name: str) -> int:
         inp = self.shader.GetInput(name)
@@ -171,16 +178,20 @@ class _InputReader:
         scale = np.asarray(_input_value(tex, "scale", (1, 1, 1, 1)), np.float32)
         bias = np.asarray(_input_value(tex, "bias", (0, 0, 0, 0)), np.float32)
         rgba = rgba * scale + bias
-        self._st_chain(tex)
+        own = self._st_chain(tex)
+        if not np.allclose(own, self.surface.st_transform if self.surface.st_transform is not None else np.eye(3)):
+            rgba = _resampled(rgba, own @ np.linalg.inv(self.surface.st_transform if self.surface.st_transform
+                                                         is not None else np.eye(3)))
         wrap = tuple(WRAP_MODES.get(str(_input_value(tex, w, "useMetadata")), "repeat") for w in ("wrapS", "wrapT"))
         texture = _pick(rgba, output, channels)
         texture.wrap = wrap
         return texture
 
-    def _st_chain(self, tex: UsdShade.Shader) -> None:
-        """Primvar name and UsdTransform2d of the texture's `st` input (the first texture's win)."""
-        if self.surface.st_transform is not None or self.surface.varname != "st":
-            return
+    def _st_chain(self, tex: UsdShade.Shader) -> np.ndarray:
+        """The texture's UsdTransform2d on `st` ((3, 3), identity without one). The first textured
+        input sets the mesh's primvar and transform (applied to its coordinates, exactly); a
+        texture with a different transform is resampled into that one's space (`_resampled`)."""
+        transform, varname = np.eye(3), None
         st = tex.GetInput("st")
         for attr in (st.GetValueProducingAttributes() if st else []):
             if not UsdShade.Output.IsOutput(attr):
@@ -192,18 +203,35 @@ class _InputReader:
                 r = np.radians(float(_input_value(node, "rotation", 0.0)))
                 t = np.asarray(_input_value(node, "translation", (0, 0)), np.float64)
                 c, sn = np.cos(r), np.sin(r)
-                self.surface.st_transform = np.array([[c * s[0], -sn * s[1], t[0]], [sn * s[0], c * s[1], t[1]],
-                                                      [0, 0, 1]])
+                transform = np.array([[c * s[0], -sn * s[1], t[0]], [sn * s[0], c * s[1], t[1]], [0, 0, 1]])
                 inner = node.GetInput("in")
                 for a in (inner.GetValueProducingAttributes() if inner else []):
                     if UsdShade.Output.IsOutput(a):
-                        self._varname(UsdShade.Shader(a.GetPrim()))
+                        varname = UsdShade.Shader(a.GetPrim())
             elif node_id and node_id.startswith("UsdPrimvarReader"):
-                self._varname(node)
+                varname = node
+        if not self.textured:
+            self.textured = True
+            self.surface.st_transform = None if np.allclose(transform, np.eye(3)) else transform
+            if varname is not None:
+                self._varname(varname)
+        return transform
 
     def _varname(self, reader: UsdShade.Shader) -> None:
         name = _input_value(reader, "varname", "st")
         self.surface.varname = str(name) if name else "st"
+
+
+def _resampled(rgba: np.ndarray, relative: np.ndarray) -> np.ndarray:
+    """Texels as seen through the mesh's coordinates: texel st in the mesh's (transformed) space
+    reads the texture at `relative` @ st, with wrap-around. Row 0 is the image's top, st's v = 1."""
+    h, w = rgba.shape[:2]
+    v, u = (np.mgrid[0:h, 0:w].astype(np.float64) + 0.5)
+    st = np.stack([u / w, 1 - v / h, np.ones_like(u)], axis=-1) @ relative.T
+    map_x = (st[..., 0] * w - 0.5).astype(np.float32)
+    map_y = ((1 - st[..., 1]) * h - 0.5).astype(np.float32)
+    out = cv2.remap(rgba.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    return out.reshape(h, w, -1)
 
 
 def _input_value(shader: UsdShade.Shader, name: str, default):

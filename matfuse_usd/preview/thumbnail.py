@@ -75,7 +75,12 @@ def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, m
     ev = exposure if exposure is not None else shot.meter(size) + camera_ev
     (bright, covered), (dim, _) = shot(size, 2.0 ** ev), shot(size, 2.0 ** ev / BRACKET)
     linear = merge(bright, dim)
-    image = to_display(linear, covered[..., None].astype(np.float32), BACKGROUND)
+    alpha = covered[..., None].astype(np.float32)
+    if shot.see_through:  # where a blended surface lets the clear colour through, the background shows
+        over_white, _ = shot(size, 2.0 ** ev, clear=1.0)
+        seen = 1 - (over_white.astype(np.float32) - bright.astype(np.float32)).mean(axis=2, keepdims=True) / 255
+        alpha = alpha * np.clip(seen, 0, 1)
+    image = to_display(linear, alpha, BACKGROUND)
     return Frame(image, pose, float(cam.yfov), warnings, linear, float(ev))
 
 
@@ -98,17 +103,20 @@ class _Exposures:
                                           outerConeAngle=np.pi / 2)
             scene.add(node, pose=light.pose)
             self.lights.append((node, light.intensity))
-        self.emissive = [(p.material, np.asarray(p.material.emissiveFactor, np.float32))
+        # pyrender adds emissiveFactor^2 (times the texture): factors are the square roots of radiances
+        self.emissive = [(p.material, np.asarray(p.material.emissiveFactor, np.float32) ** 2)
                          for m in scene.meshes for p in m.primitives]
+        self.see_through = any(p.material.alphaMode == "BLEND" for m in scene.meshes for p in m.primitives)
 
-    def __call__(self, size: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
-        """(size, size, 3) uint8 gamma-2.2 colour over black, and (size, size) where geometry is
-        (OSMesa reads back no alpha: coverage is the depth buffer's)."""
+    def __call__(self, size: int, scale: float, clear: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(size, size, 3) uint8 gamma-2.2 colour over a `clear` grey, and (size, size) where
+        geometry is (OSMesa reads back no alpha: coverage is the depth buffer's)."""
+        self.scene.bg_color = np.array([clear, clear, clear, 0.0])
         for node, intensity in self.lights:
             node.intensity = intensity * scale
         self.scene.ambient_light = self.ambient * scale
-        for material, factor in self.emissive:
-            material.emissiveFactor = factor * scale
+        for material, radiance in self.emissive:
+            material.emissiveFactor = np.sqrt(radiance * scale)
         colour, depth = _renderer(size).render(self.scene, flags=pyrender.RenderFlags.SHADOWS_DIRECTIONAL)
         return colour, depth > 0
 
@@ -121,7 +129,7 @@ class _Exposures:
             linear = merge(bright, self(size, 2.0 ** ev / BRACKET)[0])
             step = metered_ev(linear, covered)
             if step is None:  # black: more light, unless there is none at all
-                if not self.lights and not self.ambient.any() and not any(f.any() for _, f in self.emissive):
+                if not self.lights and not self.ambient.any() and not any(e.any() for _, e in self.emissive):
                     return 0.0
                 step = 8.0
             ev += step
@@ -158,13 +166,27 @@ def _texture(texels: np.ndarray, wrap) -> pyrender.Texture:
 
 
 def _material(surface: Surface) -> pyrender.MetallicRoughnessMaterial:
-    kw = {"alphaMode": "BLEND" if surface.opacity < 0.999 else "OPAQUE", "doubleSided": True,
-          "emissiveFactor": surface.emissive.tolist()}
-    if isinstance(surface.base_color, Texture):  # pyrender decodes base colour from sRGB itself
-        kw["baseColorTexture"] = _texture(_u8(linear_to_srgb(surface.base_color.texels[..., :3])), surface.base_color.wrap)
-        kw["baseColorFactor"] = [1.0, 1.0, 1.0, surface.opacity]
+    opacity = surface.opacity
+    see_through = isinstance(opacity, Texture) or opacity < 0.999
+    # pyrender blends but has no alpha test: a cut-out (opacityThreshold) is blended with its
+    # opacity made 0 or 1 at the threshold
+    kw = {"alphaMode": "BLEND" if see_through else "OPAQUE", "doubleSided": True}
+    if surface.opacity_threshold > 0:
+        opacity = (Texture((opacity.texels >= surface.opacity_threshold).astype(np.float32), opacity.wrap)
+                   if isinstance(opacity, Texture) else float(opacity >= surface.opacity_threshold))
+    if isinstance(surface.base_color, Texture) or isinstance(opacity, Texture):  # pyrender decodes sRGB itself
+        colour = _texels(surface.base_color, opacity, 3)
+        alpha = _texels(opacity, surface.base_color, 1)
+        wrap = (surface.base_color if isinstance(surface.base_color, Texture) else opacity).wrap
+        kw["baseColorTexture"] = _texture(_u8(np.concatenate([linear_to_srgb(colour), alpha], axis=2)), wrap)
+        kw["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
     else:
-        kw["baseColorFactor"] = [*np.asarray(surface.base_color, float).tolist()[:3], surface.opacity]
+        kw["baseColorFactor"] = [*np.asarray(surface.base_color, float).tolist()[:3], float(opacity)]
+    if isinstance(surface.emissive, Texture):
+        kw["emissiveTexture"] = _texture(_u8(linear_to_srgb(surface.emissive.texels[..., :3])), surface.emissive.wrap)
+        kw["emissiveFactor"] = [1.0, 1.0, 1.0]
+    else:  # pyrender adds the factor squared
+        kw["emissiveFactor"] = np.sqrt(np.maximum(np.asarray(surface.emissive, float), 0)).tolist()
     textured_mr = isinstance(surface.metallic, Texture) or isinstance(surface.roughness, Texture)
     if textured_mr:  # glTF layout: roughness in G, metallic in B
         ref = surface.metallic if isinstance(surface.metallic, Texture) else surface.roughness
@@ -189,13 +211,28 @@ def _material(surface: Surface) -> pyrender.MetallicRoughnessMaterial:
     return pyrender.MetallicRoughnessMaterial(**kw)
 
 
+def _texels(value, other, channels: int) -> np.ndarray:
+    """(H, W, channels) texels of `value` (a Texture or a constant) at `other`'s size when it is
+    the texture of the two."""
+    if isinstance(value, Texture):
+        texels = value.texels[..., :channels]
+        if isinstance(other, Texture) and other.texels.shape[:2] != texels.shape[:2]:
+            import cv2
+            h, w = other.texels.shape[:2]
+            texels = cv2.resize(texels, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, -1)[..., :channels]
+        return texels
+    h, w = other.texels.shape[:2]
+    return np.broadcast_to(np.resize(np.asarray(value, np.float32), channels), (h, w, channels))
+
+
 def _untextured(surface: Surface) -> Surface:
     """Without texture coordinates a texture cannot be placed: use each texture's mean value."""
     import dataclasses
     mean = lambda x, n: (x.texels[..., :n].reshape(-1, n).mean(0) if n > 1 else float(x.texels[..., 0].mean())) \
         if isinstance(x, Texture) else x  # noqa: E731
     return dataclasses.replace(surface, base_color=mean(surface.base_color, 3), metallic=mean(surface.metallic, 1),
-                               roughness=mean(surface.roughness, 1), normal=None, occlusion=None)
+                               roughness=mean(surface.roughness, 1), normal=None, occlusion=None,
+                               opacity=mean(surface.opacity, 1), emissive=mean(surface.emissive, 3))
 
 
 def _add_mesh(scene: pyrender.Scene, mesh: DrawMesh) -> None:
