@@ -118,11 +118,14 @@ def _cmd_generate(args) -> int:
 
 
 def _cmd_thumbnail(args) -> int:
-    from .preview.thumbnail import register_thumbnail, write_thumbnail
+    from .preview.thumbnail import register_thumbnail, write_thumbnail, write_turntable
     from .usd.scene import open_scene
     from .usd.writer import is_output_layer
 
     open_scene(args.scene)  # a clear error for a missing or broken scene
+    if args.turntable:
+        print(f"wrote {write_turntable(args.scene, args.out, args.turntable, size=args.size, exposure=args.exposure)}")
+        return EXIT_OK
     image = write_thumbnail(args.scene, args.out, size=args.size, camera=args.camera, exposure=args.exposure)
     print(f"wrote {image}")
     if is_output_layer(args.scene):
@@ -133,7 +136,9 @@ def _cmd_thumbnail(args) -> int:
 
 def _cmd_preview(args) -> int:
     from .preview.sheet import contact_sheet
-    print(f"wrote {contact_sheet(args.source, args.out)}")
+    written = contact_sheet(args.source, args.out, per_page=args.per_page)
+    for sheet in written if isinstance(written, list) else [written]:
+        print(f"wrote {sheet}")
     return EXIT_OK
 
 
@@ -337,11 +342,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exposure", type=_real_in(-64, 64), metavar="EV",
                    help="exposure in EV applied to the lights as authored (default: metered, the median lit "
                         "foreground luminance to mid-grey, plus the camera's authored exposure)")
+    p.add_argument("--turntable", type=_int_in(1, 360), metavar="N",
+                   help="N views around the scene at one exposure: a GIF when --out ends in .gif, else a strip")
     p.set_defaults(run=_cmd_thumbnail)
 
     p = commands.add_parser("preview", help="contact sheet of the generated materials (maps, tile, sphere)")
     p.add_argument("source", metavar="SCENE_OR_MATERIAL_FOLDER")
     p.add_argument("--out", required=True, help="image file to write (.png)")
+    p.add_argument("--per-page", type=_int_in(1, 1000), metavar="N",
+                   help="at most N materials a sheet: OUT_001.png, OUT_002.png, ... (default: one sheet)")
     p.set_defaults(run=_cmd_preview)
 
     p = commands.add_parser("export", help="each generated material as a self-contained folder (maps in both "

@@ -209,3 +209,32 @@ def test_4k_maps_are_drawn_downsampled_in_thumbnails_and_contact_sheets(example_
     monkeypatch.setattr(sheet, "_flat_tile", lambda maps: rendered.append(maps.resolution) or flat_tile(maps))
     picture = read_image(sheet.contact_sheet(out.root_layer, tmp_path / "sheet.png"))
     assert rendered == [(sheet.RENDER_SIZE, sheet.RENDER_SIZE)] and picture.shape[1] == 6 * sheet.CELL
+
+
+def test_turntable_and_paged_contact_sheets(example_scene, tmp_path):
+    from PIL import Image
+
+    from matfuse_usd.preview.sheet import CELL, LABEL, contact_sheet
+    from matfuse_usd.data.procedural import procedural_maps
+    from matfuse_usd.preview.thumbnail import write_turntable
+    from matfuse_usd.usd.requests import read_requests
+    from matfuse_usd.usd.scene import open_scene
+    from matfuse_usd.usd.writer import GeneratedMaterial, write_output
+    gif = write_turntable(example_scene, tmp_path / "turn.gif", 4, size=64)
+    with Image.open(gif) as animation:
+        assert animation.n_frames == 4
+        frames = []
+        for i in range(4):
+            animation.seek(i)
+            frames.append(np.asarray(animation.convert("RGB"), np.float32))
+    assert all(np.abs(frames[0] - f).mean() > 2 for f in frames[1:])  # the views differ
+    strip = read_image(write_turntable(example_scene, tmp_path / "turn.png", 3, size=64))
+    assert strip.shape == (64, 192, 3)
+    stage = open_scene(example_scene)
+    requests = read_requests(stage).requests
+    output = write_output(stage, tmp_path / "out", [GeneratedMaterial(r, procedural_maps(i, 64)[0]) for i, r
+                                                    in enumerate(requests)])
+    pages = contact_sheet(output.root_layer, tmp_path / "sheet.png", per_page=2)
+    assert len(requests) == 5 and [p.name for p in pages] == ["sheet_001.png", "sheet_002.png", "sheet_003.png"]
+    heights = [read_image(p).shape[0] for p in pages]
+    assert heights == [(CELL + LABEL) * 2 + 20, (CELL + LABEL) * 2 + 20, (CELL + LABEL) + 20]

@@ -90,19 +90,35 @@ def material_preview(maps: MaterialMaps) -> np.ndarray:
     return np.concatenate([np.asarray(t, np.float32) / 255 for t in tiles], axis=1)
 
 
-def contact_sheet(path: str | Path, out: str | Path) -> Path:
+def contact_sheet(path: str | Path, out: str | Path, per_page: int | None = None) -> Path | list[Path]:
+    """One sheet, or with `per_page` and more materials than that, pages `out` stem_001, _002, ...
+    (returned as a list), each labelled with its page. Maps are downsampled as they are read, so
+    hundreds of 4K materials fit in memory."""
     rows = rows_from(path)
     if not rows:
         raise SceneError(f"{path}: no generated materials (Materials with customData['matfuse']) or maps found")
+    for row in rows:
+        row.maps = row.maps.downsampled(RENDER_SIZE)  # a 4096^2 material renders as fast as a 256^2 one
+    if not per_page or len(rows) <= per_page:
+        return _sheet(rows, out, "")
+    out = Path(out)
+    pages = [rows[i:i + per_page] for i in range(0, len(rows), per_page)]
+    return [_sheet(page, out.with_name(f"{out.stem}_{n:03d}{out.suffix}"), f"page {n} of {len(pages)}")
+            for n, page in enumerate(pages, 1)]
+
+
+def _sheet(rows: list[SheetRow], out: str | Path, title: str) -> Path:
     columns = [*MAP_NAMES, "flat render", "sphere"]
     sheet = Image.new("RGB", (CELL * len(columns), (CELL + LABEL) * len(rows) + 20), (30, 31, 34))
     draw = ImageDraw.Draw(sheet)
     for c, name in enumerate(columns):
         draw.text((c * CELL + 4, 4), name, fill=(220, 220, 220))
+    if title:
+        draw.text((CELL * len(columns) - 90, 4), title, fill=(220, 220, 220))
     for r, row in enumerate(rows):
         y = 20 + r * (CELL + LABEL)
         draw.text((4, y + 4), row.label[:110], fill=(240, 240, 240))
-        m = row.maps.downsampled(RENDER_SIZE)  # a 4096^2 material renders as fast as a 256^2 one
+        m = row.maps
         tiles = [m.diffuse, m.normal, np.repeat(m.roughness, 3, axis=2), m.specular, _flat_tile(m), _sphere(m, row.material)]
         for c, tile in enumerate(tiles):
             img = Image.fromarray((np.clip(tile, 0, 1) * 255 + 0.5).astype(np.uint8)).resize((CELL, CELL), Image.LANCZOS)

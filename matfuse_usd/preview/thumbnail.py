@@ -52,9 +52,10 @@ class Frame:
 
 
 def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, max_size: int = MAX_SIZE,
-                 exposure: float | None = None) -> Frame:
+                 exposure: float | None = None, azimuth: float = 0.0) -> Frame:
     """Render the composed stage in linear HDR, expose it (metered: the median foreground luminance
     to mid-grey, plus an authored camera `exposure`; or `exposure` EV given) and tone-map it.
+    `azimuth` (degrees) turns the automatic view about the vertical through the scene's centre.
     Warnings (unsupported shaders, unreadable textures) are logged and kept."""
     if not 16 <= size <= max_size:
         raise ThumbnailError(f"--size {size} is outside 16..{max_size}")
@@ -69,7 +70,7 @@ def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, m
     for mesh in meshes:
         _add_mesh(scene, mesh)
     lo, hi = _bounds(meshes)
-    cam, pose, camera_ev = _camera(stage, camera, lo, hi)
+    cam, pose, camera_ev = _camera(stage, camera, lo, hi, azimuth)
     scene.add(cam, pose=pose)
     shot = _Exposures(scene, usd_lights(stage) or _default_rig(pose))
     ev = exposure if exposure is not None else shot.meter(size) + camera_ev
@@ -263,7 +264,7 @@ def _bounds(meshes: list[DrawMesh]):
     return pts.min(axis=0), pts.max(axis=0)
 
 
-def _camera(stage: Usd.Stage, camera_path: str | None, lo, hi):
+def _camera(stage: Usd.Stage, camera_path: str | None, lo, hi, azimuth: float = 0.0):
     centre, radius = (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
     if camera_path:
         prim = stage.GetPrimAtPath(camera_path)
@@ -278,7 +279,7 @@ def _camera(stage: Usd.Stage, camera_path: str | None, lo, hi):
         return (pyrender.PerspectiveCamera(yfov=float(yfov), znear=max(near, 1e-4), zfar=far, aspectRatio=1.0), pose,
                 camera_ev)
     yfov = np.radians(35.0)
-    direction = np.array([1.0, 0.75, 1.2])
+    direction = (_rotation_y(np.radians(azimuth))[:3, :3] @ np.array([1.0, 0.75, 1.2]))
     direction /= np.linalg.norm(direction)
     distance = radius / np.sin(yfov / 2) * 1.05
     eye = centre + direction * distance
@@ -324,6 +325,32 @@ def write_thumbnail(scene: str | Path, out: str | Path, size: int = 512, camera:
     from ..usd.scene import open_stage_quietly
     stage = open_stage_quietly(str(scene))
     return write_image(out, render_stage(stage, size, camera, exposure=exposure).image)
+
+
+def write_turntable(scene: str | Path, out: str | Path, frames: int, size: int = 256,
+                    exposure: float | None = None) -> Path:
+    """`frames` views around the scene, at one exposure (the first view's, metered, unless given):
+    an animated GIF when `out` ends in .gif, else a strip of the views side by side."""
+    from PIL import Image
+
+    from ..usd.scene import open_stage_quietly
+    if not 1 <= frames <= 360:
+        raise ThumbnailError(f"--turntable {frames} is outside 1..360")
+    stage = open_stage_quietly(str(scene))
+    first = render_stage(stage, size, exposure=exposure)
+    views = [first.image] + [render_stage(stage, size, exposure=first.exposure, azimuth=360.0 * i / frames).image
+                             for i in range(1, frames)]
+    if str(out).lower().endswith(".gif"):
+        images = [Image.fromarray(_u8(v)) for v in views]
+        tmp = temp_path(out)
+        try:
+            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=120, loop=0)
+            sync_file(tmp)
+            os.replace(tmp, out)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        return Path(out)
+    return write_image(out, np.concatenate(views, axis=1))
 
 
 def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
