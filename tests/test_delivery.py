@@ -218,6 +218,12 @@ def test_usd_wg_assets_deliver_to_glb_and_mtlx(tmp_path, scene, prim):
             corners.append(p @ pose[:3, :3].T + pose[:3, 3])
     corners = np.concatenate(corners) * UsdGeom.GetStageMetersPerUnit(stage)
     np.testing.assert_allclose(loaded.bounds, [corners.min(0), corners.max(0)], rtol=1e-4, atol=1e-5)
+    from matfuse_usd.delivery.export import export_library
+    folder, = export_library(out.root_layer, tmp_path / "library")
+    assert {"material.json", f"{folder.name}.mtlx", f"{folder.name}.glb", "normal_directx.png"} <= \
+        {p.name for p in folder.iterdir()}
+    np.testing.assert_allclose(read_image(folder / "diffuse.png"),
+                               read_image(EXAMPLES / "materials" / "bricks" / "diffuse.png")[..., :3], atol=0.03)
 
 
 def test_cli_delivery_flags(example_scene, tmp_path, capsys):
