@@ -70,7 +70,8 @@ def test_eight_groups_keep_a_colour_shift_through_the_encoder():
     def colour_signal(groups):
         torch.manual_seed(0)
         encoder = MultiEncoderVQ(dataclasses.replace(small().vq, norm_groups=groups)).encoders[0].eval()
-        diffuse = torch.from_numpy(generate(1_000_000, 64).maps.to_packed()[:3])[None]
+        # Woven fabric: mid-range colours the shift does not clamp (a bare metal's near-black would).
+        diffuse = torch.from_numpy(generate(1_000_000, 64, family="woven_fabric").maps.to_packed()[:3])[None]
         shifted = (diffuse + torch.tensor([0.5, 0.0, -0.5]).view(1, 3, 1, 1)).clamp(-1, 1)
         a, b = encoder(diffuse), encoder(shifted)
         return float((b - a).mean((2, 3)).pow(2).mean().sqrt() / a.std((2, 3)).mean())
