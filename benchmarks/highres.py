@@ -15,10 +15,13 @@ issue 18's targets, met or missed:
   upsampled bicubically, and within +-30 % of the family's procedural maps rendered at the same size
   (held-out seeds); in brackets the same ratio to the truth of the 256^2 material itself, which says
   how much of a miss the model has at its native size already;
-- seams: seam ratio <= 1.2 across the wrap edges and <= 1.1 along every window boundary (mean
-  |difference| across the pixel line where a window of the first step starts or ends, over the
-  mean across all lines; in brackets the same over as many lines half a stride away, the control:
-  the largest of that many lines is above 1 on a seamless map too).
+- seams: seam ratio <= 1.2 across the wrap edges and <= 1.1 along every window boundary. A window
+  boundary's ratio is the mean |difference| across the pixel line where a window starts or ends over
+  that across the latent-pixel lines 1 and 2 latent pixels either side (inside the windows, and on
+  the VQ's latent grid like the edge itself). The windows roll, so every sampling step's grid is
+  measured: the figure is the worst step's mean over its edge lines (every map), beside the worst
+  single line; in brackets the same over control lines, 3 or more latent pixels from any edge of
+  that step (what a seamless map gives: the worst of hundreds of lines is above 1 on it too).
   The wrap seam of the 256^2 preview and of the procedural maps are printed beside it: families laid
   out on a grid (bricks, planks, tiles) have a mortar line or gap on the wrap edge by design, which
   the ratio cannot tell from a seam.
@@ -57,26 +60,39 @@ def line_differences(image):
             np.abs(img - np.roll(img, 1, axis=1)).mean(axis=(0, 2)))
 
 
-def boundary_ratio(image, lines) -> float:
-    """Largest mean |difference| across one of `lines` (pixel indices, both axes) over the mean
-    across every line."""
-    rows, cols = line_differences(image)
-    overall = (rows.mean() + cols.mean()) / 2
-    return float(max(max(rows[i], cols[i]) for i in lines) / overall)
+def local_ratios(image, lines, step: int):
+    """Per pixel line of `lines` (indices along both axes): the mean |difference| across it over that
+    across the lines 1 and 2 latent pixels (`step` map pixels) either side: lines on the same grid of
+    the VQ's latent pixels, inside the windows. About 1 where a window edge leaves no seam."""
+    import numpy as np
+    ratios = []
+    for diffs in line_differences(image):
+        n = len(diffs)
+        for i in lines:
+            around = [diffs[(i + k * step) % n] for k in (-2, -1, 1, 2)]
+            ratios.append(diffs[i] / max(float(np.mean(around)), 1e-12))
+    return ratios
 
 
-def window_lines(size: int, model, offset: float = 0.0) -> list[int]:
-    """The pixel lines where a window of the detail pass's first step starts or ends (wrapping
-    windows); with `offset` (a fraction of the stride) as many lines as evenly spaced, away from the
-    first step's window edges: the control (the windows roll, so later steps' edges fall anywhere),
-    what the largest of that many lines gives where the first step put no edge."""
-    from matfuse_usd.model.windows import WindowedUNet
-    step = model.config.vq.downsample
-    window = model.config.resolution // step
-    shift = round(offset * (window - window // 4)) * step
-    rows = WindowedUNet(None, window, window // 4, wrap=True)._window_rows(size // step)
-    edges = {int(r[0]) * step % size for r in rows} | {(int(r[-1]) + 1) * step % size for r in rows}
-    return sorted((e + shift) % size for e in edges)
+def window_seams(maps, grids: list[list[int]], window: int, step: int):
+    """((worst step's mean ratio, worst line's ratio) over the pixel lines where a window starts or
+    ends, for every sampling step's grid (`grids`: each step's window starts, in latent pixels) and
+    every map; the same over the control lines: latent pixel lines 3 or more latent pixels from every
+    edge of that step's grid)."""
+    import numpy as np
+    size = maps.diffuse.shape[0]
+    seams, controls = [], []
+    for starts in grids:
+        edges = sorted({s * step % size for s in starts} | {(s + window) * step % size for s in starts})
+        def distance(line):
+            return min(min(abs(line - e), size - abs(line - e)) for e in edges)
+        middle = [line for line in range(0, size, step) if distance(line) >= 3 * step]
+        for lines, out in ((edges, seams), (middle, controls)):
+            out.append([local_ratios(image, lines, step) for _, image in maps.items()])
+    def summary(per_grid):
+        return (max(max(float(np.mean(r)) for r in per_map) for per_map in per_grid),
+                max(max(max(r) for r in per_map) for per_map in per_grid))
+    return summary(seams), summary(controls)
 
 
 def child(args) -> None:
@@ -87,8 +103,17 @@ def child(args) -> None:
     from matfuse_usd.model import highres
     from matfuse_usd.model.pipeline import MatFusePipeline
     from matfuse_usd.model.tiling import seam_ratio
+    from matfuse_usd.model.windows import WindowedUNet
     from matfuse_usd.request import MaterialRequest
     torch.set_num_threads(2)
+    grids = []  # each UNet call's window starts (latent pixels), rows then columns
+    window_rows = WindowedUNet._window_rows
+
+    def recording(self, n, shift=0.5):
+        rows = window_rows(self, n, shift)
+        grids.append([int(r[0]) for r in rows])
+        return rows
+    WindowedUNet._window_rows = recording
     if args.raw:
         highres.keep_structure = lambda detailed, coarse, wrap: detailed.clamp_(-1, 1)
     pipe = MatFusePipeline.from_pretrained(args.model, device="cpu", detail_strength=args.strength,
@@ -113,7 +138,8 @@ def child(args) -> None:
     out["rmse"] = float(np.sqrt(((down - preview.diffuse) ** 2).mean()))
     truth = procedural_maps(HELD_OUT_SEED + args.seed, size, family=args.family)[0]
     truth_native = procedural_maps(HELD_OUT_SEED + args.seed, native, family=args.family)[0]
-    lines = window_lines(size, pipe.model)
+    step = pipe.model.config.vq.downsample
+    grids = [g for i, g in enumerate(grids[::2]) if g not in grids[::2][:i]]  # one per distinct call
     for name in ("diffuse", "normal"):
         image = getattr(final, name)
         bicubic = cv2.resize(getattr(preview, name), (size, size), interpolation=cv2.INTER_CUBIC)
@@ -125,9 +151,10 @@ def child(args) -> None:
     out["wrap_seam"] = max(seam_ratio(image) for _, image in final.items())
     out["wrap_seam_preview"] = max(seam_ratio(image) for _, image in preview.items())
     out["wrap_seam_truth"] = max(seam_ratio(image) for _, image in truth.items())
-    out["window_seam"] = max(boundary_ratio(image, lines) for _, image in final.items())
-    control = window_lines(size, pipe.model, offset=0.5)
-    out["window_seam_control"] = max(boundary_ratio(image, control) for _, image in final.items())
+    seams, control = window_seams(final, grids, native // step, step)
+    out["window_seam"], out["window_seam_line"] = seams
+    out["window_seam_control"], out["window_seam_line_control"] = control
+    out["window_grids"] = len(grids)
     print(json.dumps(out))
 
 
@@ -204,7 +231,8 @@ def speed_table(results: dict, family: str) -> None:
 
 def quality_table(results: dict, family: str) -> None:
     print(f"\n{family}\nsize   RMSE to 256^2   diffuse grad: /bicubic /truth (256^2)   "
-          "normal grad: /bicubic /truth (256^2)   wrap seam (preview, truth)  window seam (over structure)")
+          "normal grad: /bicubic /truth (256^2)   wrap seam (preview, truth)  window seam (control)  "
+          "worst window line (control)")
     for size, rs in results.items():
         def mean(key):
             return statistics.mean(r[key] for r in rs)
@@ -215,10 +243,12 @@ def quality_table(results: dict, family: str) -> None:
             native[name] = mean(f"{name}_gradient_preview") / mean(f"{name}_gradient_truth_native")
         rmse, wrap, window = mean("rmse"), max(r["wrap_seam"] for r in rs), max(r["window_seam"] for r in rs)
         control = max(r["window_seam_control"] for r in rs)
+        line, line_control = (max(r[k] for r in rs) for k in ("window_seam_line", "window_seam_line_control"))
         wrap_refs = f"({max(r['wrap_seam_preview'] for r in rs):.2f}, {max(r['wrap_seam_truth'] for r in rs):.2f})"
         print(f"{size:<6} {rmse:<15.4f} {ratios['diffuse'][0]:>15.2f} {ratios['diffuse'][1]:>6.2f} "
               f"({native['diffuse']:.2f}) {ratios['normal'][0]:>14.2f} {ratios['normal'][1]:>6.2f} "
-              f"({native['normal']:.2f})   {wrap:<5.2f} {wrap_refs:<21} {window:.2f} ({control:.2f})")
+              f"({native['normal']:.2f})   {wrap:<5.2f} {wrap_refs:<21} {window:.2f} ({control:.2f})  "
+              f"{line:.2f} ({line_control:.2f})")
         checks = [("consistency", rmse <= TARGET_RMSE)]
         for name, (bicubic, truth) in ratios.items():
             checks += [(f"{name} detail vs bicubic", bicubic >= TARGET_DETAIL),

@@ -6,12 +6,16 @@ import contextlib
 import pytest
 import torch
 
+from matfuse_usd.model import checkpoint
 from matfuse_usd.model import tiled_vq as tiled
 from matfuse_usd.model.config import small, tiny
 from matfuse_usd.model.matfuse import circular_padding
-from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.model.pipeline import DEFAULT_MODEL, MatFusePipeline
 from matfuse_usd.model.vq import MultiEncoderVQ
 from matfuse_usd.request import MaterialRequest
+from matfuse_usd.textures import read_maps
+
+from .conftest import FIXTURES
 
 
 def _vq(config):
@@ -70,3 +74,27 @@ def test_the_pipeline_decodes_large_maps_in_tiles(tiny_model, monkeypatch):
     assert calls == [64]
     for name, image in whole.items():
         assert abs(getattr(in_tiles, name) - image).max() < 1e-3, name
+
+
+def test_statistics_tiles_are_a_spread_out_share_of_the_grid():
+    tiles = tiled._statistics_tiles(256, 256, 64, align=2, sample=4)  # of 16 x 16 tiles of 16
+    assert len(tiles) == 64 and all(y1 - y0 == 16 and x1 - x0 == 16 for y0, x0, y1, x1 in tiles)
+    for axis in (0, 1):  # every row and column holds 4
+        assert sorted(t[axis] for t in tiles) == sorted(list(range(0, 256, 16)) * 4)
+    assert tiled._statistics_tiles(48, 256, 64, align=2, sample=4) == tiled._grid(48, 256, 64)  # 3 rows: all
+    assert tiled._statistics_tiles(256, 256, 64, align=2, sample=1) == tiled._grid(256, 256, 64)
+
+
+@pytest.mark.parametrize("name", ["castle_brick", "old_wood_floor", "asphalt_floor"])
+def test_sampled_statistics_stay_close_to_the_exact_vq(name):
+    """GroupNorm statistics from a quarter of the map, on the shipped VQ and a real material: not
+    the exact encode and decode, but within 3 % of the maps' spread (statistics from the first tile
+    alone are 13 to 97 % off). Every tile shares the one estimate, as in the exact path."""
+    vq = checkpoint.from_pretrained(DEFAULT_MODEL).vq
+    maps = torch.from_numpy(read_maps(FIXTURES / "real-materials" / name).to_packed())[None]  # (1, 12, 256, 256)
+    with torch.no_grad():
+        latent = vq.pre_quant(maps)
+        for exact, sampled in ((latent, tiled.tiled_pre_quant(vq, maps, 64, sample=4)),
+                               (vq.decode(latent), tiled.tiled_decode(vq, latent, 64, sample=4))):
+            error = (sampled - exact).square().mean().sqrt() / exact.std()
+            assert 1e-5 < error < 0.03, error

@@ -24,6 +24,9 @@ from .sampling import SAMPLERS, Conditioning, guided_denoiser
 from .windows import WindowedUNet
 
 DETAIL_STRENGTH = 0.3  # the share of the sampler's steps the detail pass runs (0.5 invented cells in cells)
+# The tiled VQ of the detail pass takes its GroupNorm statistics from a quarter of the map: twice as
+# fast, and what the estimate moves is low frequencies, which keep_structure replaces anyway.
+NORM_SAMPLE = 4
 
 
 def structure_size(resolution: int, extent: float, native: int, step: int) -> int:
@@ -52,13 +55,14 @@ def resize_maps(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
 @torch.no_grad()
 def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: int, cond: Conditioning,
                uncond: Conditioning, guidance: float, sampler: str, steps: int, noise: torch.Tensor,
-               tileable: bool, strength: float = DETAIL_STRENGTH, tile: int | None = 512) -> torch.Tensor:
+               tileable: bool, strength: float = DETAIL_STRENGTH, tile: int | None = 512,
+               norm_sample: int = NORM_SAMPLE) -> torch.Tensor:
     """The detail pass of one material: coarse packed maps (1, 12, h, h) in [-1, 1] -> (1, 12, size,
     size). `cond` and `uncond` are the structure pass's, sketch features at its latent size; `noise`
     (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's)."""
     wrap = circular_padding(model.vq) if tileable else contextlib.nullcontext()
     with wrap:
-        init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile)
+        init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile, norm_sample=norm_sample)
     latent = init.shape[-1]
 
     def at_size(c: Conditioning) -> Conditioning:  # the sketch features of each window's part
@@ -69,7 +73,7 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, windowed)
     x0 = SAMPLERS[sampler](model, denoise, noise.to(init), steps, progress=False, init=init, strength=strength)
     with circular_padding(model.vq.decoder) if tileable else contextlib.nullcontext():
-        detailed = model.from_latent(x0, tile=tile)
+        detailed = model.from_latent(x0, tile=tile, norm_sample=norm_sample)
     return keep_structure(detailed, coarse, tileable)
 
 

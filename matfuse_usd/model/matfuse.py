@@ -70,22 +70,23 @@ class MatFuseModel(nn.Module):
         scheduler.final_alpha_cumprod = scheduler.alphas_cumprod[0]
         return scheduler
 
-    def to_latent(self, maps: torch.Tensor, tile: int | None = None) -> torch.Tensor:
+    def to_latent(self, maps: torch.Tensor, tile: int | None = None, norm_sample: int = 1) -> torch.Tensor:
         """maps (B, 12, H, W) -> the diffusion latent: the quantized VQ latent times scale_factor (LDM's
         scale_by_std: unit variance, so the noise schedule means what it says). Encoded in tiles of
         `tile` map pixels when the maps are larger than that (as `from_latent`)."""
         if tile and max(maps.shape[-2:]) > tile:
-            latent = self.vq.quantize(tiled_pre_quant(self.vq, maps, tile))[0]
+            latent = self.vq.quantize(tiled_pre_quant(self.vq, maps, tile, norm_sample))[0]
         else:
             latent = self.vq.encode(maps)
         return latent * self.config.schedule.scale_factor
 
-    def from_latent(self, latent: torch.Tensor, tile: int | None = None) -> torch.Tensor:
+    def from_latent(self, latent: torch.Tensor, tile: int | None = None, norm_sample: int = 1) -> torch.Tensor:
         """The diffusion latent -> maps (B, 12, H, W); decoded in tiles of `tile` map pixels when the
-        maps are larger than that (the same result within float rounding, a bounded working memory)."""
+        maps are larger than that (the same result within float rounding, a bounded working memory;
+        with `norm_sample` > 1 the GroupNorm statistics are estimated from part of the map, faster)."""
         latent = latent / self.config.schedule.scale_factor
         if tile and max(latent.shape[-2:]) * self.config.vq.downsample > tile:
-            return tiled_decode(self.vq, latent, tile)
+            return tiled_decode(self.vq, latent, tile, norm_sample)
         return self.vq.decode(latent)
 
     def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor) -> torch.Tensor:

@@ -16,8 +16,12 @@ encoder stage start on even pixels, so that every tile's stride-2 downsampler sa
 whole map's does.
 
 Cost: one pass per GroupNorm of a stage, each cut short at its norm: about 3x the untiled decode on
-the shipped model. What stays in memory is each stage's input and the output maps; the largest
-stage input is half the map's size at the last up block's width.
+the shipped model. With `sample` (4 in the detail pass of large maps) the statistics passes run on
+one in `sample` of the tiles a quarter of the core a side, spread over the map, and only the last
+pass runs everywhere: about 1.2x the untiled decode, a result within 1-3 % of the maps' spread of
+the exact one, and still seamless, since every tile shares the one estimate. What stays in memory
+is each stage's input and the output maps; the largest stage input is half the map's size at the
+last up block's width.
 """
 
 from __future__ import annotations
@@ -94,23 +98,25 @@ class _SharedNorms:
         self._reset()
 
 
-def tiled_decode(vq: MultiEncoderVQ, latent: torch.Tensor, tile: int = 512) -> torch.Tensor:
+def tiled_decode(vq: MultiEncoderVQ, latent: torch.Tensor, tile: int = 512, sample: int = 1) -> torch.Tensor:
     """latent (B, 12, h, w) -> maps (B, 12, 8h, 8w), decoded in tiles of about `tile` map pixels.
 
-    Equal to `vq.decode(latent)` within float rounding, including under `circular_padding`."""
+    Equal to `vq.decode(latent)` within float rounding, including under `circular_padding`; with
+    `sample` > 1 the GroupNorm statistics come from one part in `sample` of each large stage."""
     decoder = vq.decoder
     circular = any(isinstance(m, nn.Conv2d) and m.padding_mode == "circular" for m in decoder.modules())
     x = decoder.mid_block(decoder.conv_in(vq.post_quant_conv(latent)), None)
     final_scale = vq.config.downsample  # map pixels per latent pixel
     for stage, scale in _decoder_stages(decoder):
         core = max(1, tile // (final_scale // scale))  # stage-input pixels per tile side
-        x = _run_stage(stage, x, core, _halo(stage), circular)
+        x = _run_stage(stage, x, core, _halo(stage), circular, sample=sample)
     return x
 
 
-def tiled_pre_quant(vq: MultiEncoderVQ, maps: torch.Tensor, tile: int = 512) -> torch.Tensor:
+def tiled_pre_quant(vq: MultiEncoderVQ, maps: torch.Tensor, tile: int = 512, sample: int = 1) -> torch.Tensor:
     """maps (B, 12, H, W) -> `vq.pre_quant(maps)` (B, latent_channels, H/8, W/8), each map's encoder
-    run in tiles of about `tile` map pixels. H and W must be multiples of the VQ's downsampling."""
+    run in tiles of about `tile` map pixels. H and W must be multiples of the VQ's downsampling.
+    `sample` as in `tiled_decode`."""
     vq._load_deferred()
     c = vq.config.in_channels
     parts = []
@@ -120,7 +126,7 @@ def tiled_pre_quant(vq: MultiEncoderVQ, maps: torch.Tensor, tile: int = 512) -> 
         stages, rest = _encoder_stages(encoder)
         for k, stage in enumerate(stages):
             core = max(2, tile >> k) // 2 * 2  # stage-input pixels per tile side, even
-            x = _run_stage(stage, x, core, _halo(stage, align=2), circular)
+            x = _run_stage(stage, x, core, _halo(stage, align=2), circular, align=2, sample=sample)
         for module in rest:
             x = module(x, None) if isinstance(module, ResnetBlock2D) else module(x)
         parts.append(quant_conv(x))
@@ -164,41 +170,65 @@ def _halo(stage: list[nn.Module], align: int = 1) -> int:
     return math.ceil(reach / align) * align
 
 
-def _run_stage(stage: list[nn.Module], x: torch.Tensor, core: int, halo: int, circular: bool) -> torch.Tensor:
+def _grid(height: int, width: int, core: int) -> list[tuple[int, int, int, int]]:
+    """Tiles (y0, x0, y1, x1) of at most core x core pixels covering height x width."""
+    return [(y, x, min(y + core, height), min(x + core, width))
+            for y in range(0, height, core) for x in range(0, width, core)]
+
+
+def _statistics_tiles(height: int, width: int, core: int, align: int, sample: int) -> list[tuple[int, int, int, int]]:
+    """The tiles whose cores give a stage's GroupNorm statistics: every tile of the grid, or with
+    `sample` > 1 one in `sample` of the tiles a quarter of the core a side, on diagonals (each row
+    and each column holds its share: small, evenly spread tiles follow a material whose colours
+    drift across the map better than a few large ones), where there are `sample` or more a side."""
+    if sample <= 1:
+        return _grid(height, width, core)
+    quarter = max(align, core // 4 // align * align)
+    grid = _grid(height, width, quarter)
+    rows, cols = math.ceil(height / quarter), math.ceil(width / quarter)
+    if min(rows, cols) < sample:
+        return _grid(height, width, core)
+    return [tile for k, tile in enumerate(grid) if (k // cols + k % cols) % sample == 0]
+
+
+def _run_stage(stage: list[nn.Module], x: torch.Tensor, core: int, halo: int, circular: bool,
+               align: int = 1, sample: int = 1) -> torch.Tensor:
     height, width = x.shape[-2:]
     source = F.pad(x, (halo,) * 4, mode="circular") if circular else x
     offset = halo if circular else 0  # where pixel (0, 0) of x sits in source
-    tiles = [(y, x_) for y in range(0, height, core) for x_ in range(0, width, core)]
 
-    def forward(tensor: torch.Tensor) -> torch.Tensor:
+    def forward(tile: tuple[int, int, int, int]):
+        """The stage on the tile with its halo, clipped to the map where it does not wrap around:
+        (output, its scale over the input, the core's slices in the output)."""
+        y0, x0, y1, x1 = tile
+        ty0, tx0 = max(y0 + offset - halo, 0), max(x0 + offset - halo, 0)
+        ty1, tx1 = min(y1 + offset + halo, source.shape[-2]), min(x1 + offset + halo, source.shape[-1])
+        tensor = source[..., ty0:ty1, tx0:tx1]
+        cy, cx = y0 + offset - ty0, x0 + offset - tx0
+        norms.core = (slice(cy, cy + y1 - y0), slice(cx, cx + x1 - x0))
+        norms.tile_size = tensor.shape[-2:]
         for module in stage:
             tensor = module(tensor, None) if isinstance(module, ResnetBlock2D) else module(tensor)
-        return tensor
+        s = Fraction(tensor.shape[-2], ty1 - ty0)  # 2 after an upsampler, 1/2 after a downsampler
+        return tensor, s, (slice(int(cy * s), int((cy + y1 - y0) * s)), slice(int(cx * s), int((cx + x1 - x0) * s)))
 
     with _SharedNorms(stage) as norms:
-        while True:
-            out = None
-            for y0, x0 in tiles:
-                y1, x1 = min(y0 + core, height), min(x0 + core, width)
-                # The tile with its halo, clipped to the map where it does not wrap around.
-                ty0, tx0 = max(y0 + offset - halo, 0), max(x0 + offset - halo, 0)
-                ty1, tx1 = min(y1 + offset + halo, source.shape[-2]), min(x1 + offset + halo, source.shape[-1])
-                piece = source[..., ty0:ty1, tx0:tx1]
-                cy, cx = y0 + offset - ty0, x0 + offset - tx0
-                norms.core = (slice(cy, cy + y1 - y0), slice(cx, cx + x1 - x0))
-                norms.tile_size = piece.shape[-2:]
+        # One pass per GroupNorm, each stopped at its norm once it has added its tiles' statistics.
+        statistics_tiles = _statistics_tiles(height, width, core, align, sample)
+        while len(norms.frozen) < len(norms.norms):
+            for tile in statistics_tiles:
                 try:
-                    result = forward(piece)
+                    forward(tile)
                 except _Stop:
                     continue
-                s = Fraction(result.shape[-2], piece.shape[-2])  # 2 after an upsampler, 1/2 after a downsampler
-
-                def at(v: int) -> int:
-                    return int(v * s)
-                if out is None:
-                    out = result.new_empty(*result.shape[:2], at(height), at(width))
-                out[..., at(y0):at(y1), at(x0):at(x1)] = result[..., at(cy):at(cy + y1 - y0),
-                                                                at(cx):at(cx + x1 - x0)]
-            if norms.target is None:
-                return out
+            if norms.target is None:  # a norm the stage never reaches
+                break
             norms.freeze(x.dtype)
+        out = None
+        for tile in _grid(height, width, core):
+            result, s, (ry, rx) = forward(tile)
+            y0, x0, y1, x1 = (int(v * s) for v in tile)
+            if out is None:
+                out = result.new_empty(*result.shape[:2], int(height * s), int(width * s))
+            out[..., y0:y1, x0:x1] = result[..., ry, rx]
+        return out
