@@ -70,28 +70,33 @@ def local_ratios(image, lines, step: int):
         n = len(diffs)
         for i in lines:
             around = [diffs[(i + k * step) % n] for k in (-2, -1, 1, 2)]
-            ratios.append(diffs[i] / max(float(np.mean(around)), 1e-12))
+            ratios.append(float(diffs[i]) / max(float(np.mean(around)), 1e-12))
     return ratios
 
 
 def window_seams(maps, grids: list[list[int]], window: int, step: int):
-    """((worst step's mean ratio, worst line's ratio) over the pixel lines where a window starts or
-    ends, for every sampling step's grid (`grids`: each step's window starts, in latent pixels) and
-    every map; the same over the control lines: latent pixel lines 3 or more latent pixels from every
-    edge of that step's grid)."""
+    """((mean ratio, worst line's ratio) over the pixel lines where a window starts or ends, pooled
+    over every sampling step's grid (`grids`: each step's window starts, in latent pixels), for the
+    worst map; the same over the control lines: each of those half a stride on)."""
     import numpy as np
     size = maps.diffuse.shape[0]
     seams, controls = [], []
     for starts in grids:
         edges = sorted({s * step % size for s in starts} | {(s + window) * step % size for s in starts})
-        def distance(line):
-            return min(min(abs(line - e), size - abs(line - e)) for e in edges)
-        middle = [line for line in range(0, size, step) if distance(line) >= 3 * step]
+
+        def distance(line, to):
+            return min(min(abs(line - e), size - abs(line - e)) for e in to)
+        # As many lines, half a stride on (as far from the edges as the grid allows); neither set
+        # within 3 latent pixels of the wrap edge, which has its own figure.
+        middle = [(e + (window - window // 4) // 2 * step) % size for e in edges]
+        middle = [line for line in middle if distance(line, [0]) >= 3 * step]
+        edges = [line for line in edges if distance(line, [0]) >= 3 * step]
         for lines, out in ((edges, seams), (middle, controls)):
             out.append([local_ratios(image, lines, step) for _, image in maps.items()])
-    def summary(per_grid):
-        return (max(max(float(np.mean(r)) for r in per_map) for per_map in per_grid),
-                max(max(max(r) for r in per_map) for per_map in per_grid))
+    def summary(per_grid):  # per_grid[step][map]: ratios of that step's lines in that map
+        per_map = list(zip(*per_grid))
+        return (max(float(np.mean(np.concatenate(steps))) for steps in per_map),
+                max(max(max(r) for r in steps) for steps in per_map))
     return summary(seams), summary(controls)
 
 
