@@ -19,9 +19,10 @@ issue 18's targets, met or missed:
   boundary's ratio is the mean |difference| across the pixel line where a window starts or ends over
   that across the latent-pixel lines 1 and 2 latent pixels either side (inside the windows, and on
   the VQ's latent grid like the edge itself). The windows roll, so every sampling step's grid is
-  measured: the figure is the worst step's mean over its edge lines (every map), beside the worst
-  single line; in brackets the same over control lines, 3 or more latent pixels from any edge of
-  that step (what a seamless map gives: the worst of hundreds of lines is above 1 on it too).
+  measured: the figure is the mean over the edge lines of every step (the worst map), beside the
+  worst single line; in brackets the same over the control lines, each edge line half a stride on
+  (what a seamless map gives: the worst of hundreds of lines is above 1 on it too). Lines near the
+  wrap edge are left to the wrap seam's figure.
   The wrap seam of the 256^2 preview and of the procedural maps are printed beside it: families laid
   out on a grid (bricks, planks, tiles) have a mortar line or gap on the wrap edge by design, which
   the ratio cannot tell from a seam.
@@ -93,6 +94,7 @@ def window_seams(maps, grids: list[list[int]], window: int, step: int):
         edges = [line for line in edges if distance(line, [0]) >= 3 * step]
         for lines, out in ((edges, seams), (middle, controls)):
             out.append([local_ratios(image, lines, step) for _, image in maps.items()])
+
     def summary(per_grid):  # per_grid[step][map]: ratios of that step's lines in that map
         per_map = list(zip(*per_grid))
         return (max(float(np.mean(np.concatenate(steps))) for steps in per_map),
