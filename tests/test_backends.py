@@ -1,5 +1,8 @@
 """The UNet on ONNX Runtime computes what eager PyTorch does, for each shape and padding mode."""
 
+import os
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -73,3 +76,26 @@ def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
         blocked = tmp_path / "file"
         blocked.write_text("not a folder")
         torch.testing.assert_close(OnnxUNet(model, cache=blocked)(*inputs), first)
+
+
+def test_half_exports_of_killed_processes_are_pruned(tmp_path):
+    """A process killed mid-export leaves its temporary folder; the next export removes it, and
+    leaves alone the temporary of a process that is still running."""
+    import subprocess
+    import sys
+
+    from matfuse_usd.textures import temp_path
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    onnx_dir = tmp_path / "onnx"
+    onnx_dir.mkdir()
+    live = temp_path(onnx_dir / "0123")  # this process's name: alive
+    dead = Path(str(live).replace(f"-{os.getpid()}.tmp", f"-{int(gone.stdout)}.tmp"))
+    for folder in (live, dead):
+        folder.mkdir()
+        (folder / "unet.onnx").write_bytes(b"half")
+    model = MatFuseModel(tiny()).eval()
+    inputs = (torch.randn(1, 12, 8, 8), torch.tensor([500]), torch.randn(1, 4, 8, 8), torch.randn(1, 3, 64))
+    with torch.no_grad():
+        OnnxUNet(model, cache=tmp_path)(*inputs)
+    assert live.is_dir() and not dead.exists()
+    assert len([p for p in onnx_dir.iterdir() if not p.name.startswith(".")]) == 1

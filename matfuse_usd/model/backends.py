@@ -27,6 +27,7 @@ import diffusers
 import torch
 from torch import nn
 
+from ..textures import is_stale_temp, temp_path
 from .matfuse import MatFuseModel
 
 BACKENDS = ("auto", "eager", "onnx")
@@ -115,7 +116,7 @@ class OnnxUNet:
                 return session
             except Exception:  # a damaged entry is exported again
                 shutil.rmtree(entry, ignore_errors=True)
-        partial = entry.with_name(f".{entry.name}.{os.getpid()}.tmp")  # a folder: large graphs come in parts
+        partial = temp_path(entry)  # a folder: large graphs come in parts
         try:
             partial.mkdir(parents=True, exist_ok=True)
             _export(self.model, MatFuseModel.denoise, inputs, partial / "unet.onnx")
@@ -144,13 +145,14 @@ class OnnxUNet:
 
 
 def _prune(folder: Path) -> None:
-    """Keep the CACHE_ENTRIES most recently used graphs."""
+    """Keep the CACHE_ENTRIES most recently used graphs; drop the half exports of killed processes."""
     try:
-        entries = sorted((p for p in folder.iterdir() if not p.name.startswith(".")),
+        children = list(folder.iterdir())
+        entries = sorted((p for p in children if not p.name.startswith(".")),
                          key=lambda p: p.stat().st_mtime, reverse=True)
     except OSError:
         return
-    for stale in entries[CACHE_ENTRIES:]:
+    for stale in entries[CACHE_ENTRIES:] + [p for p in children if p.name.startswith(".") and is_stale_temp(p)]:
         shutil.rmtree(stale, ignore_errors=True)
 
 
