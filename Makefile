@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(BIN)/matfuse-usd requests examples/scene.usda
 	$(BIN)/matfuse-usd generate examples/scene.usda --out out/demo
 	$(BIN)/matfuse-usd preview out/demo/scene.usda --out out/demo/preview.png
-	@echo "open out/demo/scene.usda in any USD reader; thumbnail: out/demo/thumbnail.png, sheet: out/demo/preview.png"
+	@echo "open out/demo/scene.usda in any USD reader; thumbnail: out/demo/scene_thumbnail.png, sheet: out/demo/preview.png"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests

@@ -132,8 +132,10 @@ def _thumbnail(stage, authored, layer, texture_dir, prefix, options):
         frame = render_stage(Usd.Stage.Open(preview), options.thumbnail_size)
     finally:
         tmp.unlink(missing_ok=True)
-    image = write_image(texture_dir / "thumbnail.png", frame.image)
-    return image, f"{prefix}/thumbnail.png"
+    from .usd.output import thumbnail_name
+    name = thumbnail_name(Path(layer.realPath).stem) if layer.realPath else "thumbnail.png"  # one per layer
+    image = write_image(texture_dir / name, frame.image)
+    return image, f"{prefix}/{name}"
 
 
 def register_thumbnail_in_layer(layer: Sdf.Layer, stage: Usd.Stage, asset: str) -> None:

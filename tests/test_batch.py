@@ -95,7 +95,7 @@ def test_mixed_folder_statuses_report_and_rerun(library, tmp_path, tiny_model):
     report = {r["scene"]: r for r in json.loads((tmp_path / "r.json").read_text())}
     assert report["props/mixed.usda"]["materials"] == 4 and len(report["props/mixed.usda"]["errors"]) == 1
     assert "matfuse:resolution" in report["props/mixed.usda"]["errors"][0]
-    assert (out / "props" / "crate" / "crate.usda").is_file() and (out / "props" / "crate" / "thumbnail.png").is_file()
+    assert (out / "props" / "crate" / "crate.usda").is_file() and (out / "props" / "crate" / "crate_thumbnail.png").is_file()
     assert (out / "props" / "mixed" / "mixed.usda").is_file()  # its good requests were still written
     first = tree_digest(out)
 
@@ -148,7 +148,7 @@ def test_run_killed_before_its_thumbnail_or_usdz_is_not_up_to_date(tmp_path, tin
     assert batch(lib, "--out", reference, *args, "--usdz").returncode == 0
     out = tmp_path / "resumed"
     assert batch(lib, "--out", out, *args, "--no-thumbnail").returncode == 0
-    assert not (out / "s0" / "thumbnail.png").exists()
+    assert not (out / "s0" / "s0_thumbnail.png").exists()
     resumed = batch(lib, "--out", out, *args, "--usdz")
     assert resumed.returncode == 0 and statuses(resumed.stdout) == {"s0.usda": "OK"}
     usdz_files = lambda root: sorted(Sdf.ZipFile.Open(str(root / "s0" / "s0.usdz")).GetFileNames())
@@ -210,3 +210,22 @@ def test_a_new_delivery_rewrites_from_the_cache_and_is_then_up_to_date(tmp_path,
     assert not any((scene / "textures").glob("Floor_specular.*.png"))  # the specular run's files collected
     again = batch(lib, *args, "--mtlx", "--gltf", "--workflow", "metallic")
     assert statuses(again.stdout) == {"s0.usda": "SKIP"}
+
+
+def test_a_scene_without_meshes_is_done_without_a_thumbnail(tmp_path, tiny_model):
+    """Material requests on a Scope (a material library with nothing to picture): the materials are
+    written, the missing picture is a warning and recorded, and a rerun finds the output complete."""
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "swatches.usda").write_text('#usda 1.0\n(\n    defaultPrim = "Library"\n)\n\ndef Scope "Library"\n{\n'
+                                       '    def Scope "Moss" (\n        prepend apiSchemas = ["MatFuseRequestAPI"]\n'
+                                       '    )\n    {\n        string matfuse:prompt = "moss"\n    }\n}\n')
+    out = tmp_path / "out"
+    first = batch(lib, "--out", out, "--model", tiny_model, "--steps", "2", "--report", tmp_path / "r.json")
+    assert first.returncode == 0 and statuses(first.stdout) == {"swatches.usda": "OK"}, first.stdout + first.stderr
+    (report,) = json.loads((tmp_path / "r.json").read_text())
+    assert report["materials"] == 1 and not report["errors"]
+    assert any("thumbnail skipped" in w and "no renderable geometry" in w for w in report["warnings"])
+    assert not (out / "swatches" / "swatches_thumbnail.png").exists()
+    again = batch(lib, "--out", out, "--model", tiny_model, "--steps", "2")
+    assert again.returncode == 0 and statuses(again.stdout) == {"swatches.usda": "SKIP"}, again.stdout

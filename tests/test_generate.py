@@ -31,7 +31,7 @@ def test_generate_example_scene(example_scene, tmp_path, tiny_model):
         assert len(data["requestHash"]) == 64 and data["guidanceScale"] == 5.0
     assert len(list((tmp_path / "out" / "textures").glob("*.png"))) == 20
     thumbs = UsdMedia.AssetPreviewsAPI(stage.GetDefaultPrim()).GetDefaultThumbnails()
-    assert thumbs.defaultImage.resolvedPath.endswith("thumbnail.png")
+    assert thumbs.defaultImage.resolvedPath.endswith("scene_thumbnail.png")
 
 
 def test_a_bad_request_does_not_stop_the_others(example_scene, tmp_path, tiny_model):
@@ -42,9 +42,23 @@ def test_a_bad_request_does_not_stop_the_others(example_scene, tmp_path, tiny_mo
     assert out.returncode == 1
     assert "/World/Crate" in out.stderr and "matfuse:resolution" in out.stderr
     assert len([l for l in out.stdout.splitlines() if " -> " in l]) == 4
-    assert not (tmp_path / "out" / "thumbnail.png").exists()
+    assert not (tmp_path / "out" / "scene_thumbnail.png").exists()
 
 
 def test_missing_model_is_a_clear_error(example_scene, tmp_path):
     out = generate(example_scene, "--out", tmp_path / "out", "--model", tmp_path / "nope", "--no-thumbnail")
     assert out.returncode == 2 and "not a model folder" in out.stderr and "Traceback" not in out.stderr  # before any work
+
+
+def test_two_scenes_in_one_output_folder_keep_their_own_thumbnails(example_scene, tmp_path, tiny_model):
+    other = example_scene.with_name("other.usda")
+    other.write_text(example_scene.read_text().replace("seed = 7", "seed = 8"))
+    out = tmp_path / "out"
+    for scene in (example_scene, other):
+        run = generate(scene, "--out", out, "--model", tiny_model, "--steps", "2", "--quiet", "--thumbnail-size", "32")
+        assert run.returncode == 0, run.stderr[-2000:]
+    for stem in ("scene", "other"):
+        stage = Usd.Stage.Open(str(out / f"{stem}.usda"))
+        thumbs = UsdMedia.AssetPreviewsAPI(stage.GetDefaultPrim()).GetDefaultThumbnails()
+        assert thumbs.defaultImage.resolvedPath == str(out / f"{stem}_thumbnail.png")
+    assert (out / "scene_thumbnail.png").read_bytes() != (out / "other_thumbnail.png").read_bytes()

@@ -47,7 +47,7 @@ def test_process_writes_only_into_the_given_layer(example_scene, tmp_path, tiny_
     assert material.GetPath() == "/World/Looks/Floor"
     assert material.ComputeSurfaceSource()[0].GetInput("diffuseColor").GetConnectedSources()[0]
     thumbs = UsdMedia.AssetPreviewsAPI(composed.GetDefaultPrim()).GetDefaultThumbnails()
-    assert thumbs.defaultImage.resolvedPath == str(tmp_path / "textures" / "thumbnail.png")
+    assert thumbs.defaultImage.resolvedPath == str(tmp_path / "textures" / "lighting_thumbnail.png")
     # The layer keeps what it already said, and the hook's binding is an `over`.
     assert Sdf.Layer.FindOrOpen(str(active)).GetPrimAtPath("/World/Floor").specifier == Sdf.SpecifierOver
 
@@ -88,7 +88,7 @@ def test_pyblish_publish_of_the_example(example_scene, tmp_path, tiny_model):
     layer_path = tmp_path / "publish" / "scene.materials.usda"
     layer = Sdf.Layer.FindOrOpen(str(layer_path))
     assert layer.GetPrimAtPath("/World/Looks/Floor")
-    assert (tmp_path / "publish" / "thumbnail.png").is_file()
+    assert (tmp_path / "publish" / "scene.materials_thumbnail.png").is_file()
     composed = Sdf.Layer.CreateAnonymous(".usda")
     composed.subLayerPaths = [str(layer_path), str(example_scene)]
     composed.defaultPrim = "World"

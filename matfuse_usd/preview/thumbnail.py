@@ -17,6 +17,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdMedia  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
 from ..textures import sync_file, temp_path, write_image  # noqa: E402
+from ..usd.output import thumbnail_name  # noqa: E402
 from .exposure import BRACKET, merge, metered_ev, to_display  # noqa: E402
 from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up  # noqa: E402
 from .lights import SceneLight, usd_lights  # noqa: E402
@@ -364,28 +365,50 @@ def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
     rel = os.path.relpath(Path(image).resolve(), Path(root_layer_path).resolve().parent)
     previews = UsdMedia.AssetPreviewsAPI.Apply(prim)
     previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(f"./{rel}")))
-    tmp = temp_path(root_layer_path)
+    _save_atomically(layer, root_layer_path)
+
+
+def record_no_thumbnail(root_layer_path: str | Path, reason: str) -> None:
+    """Note in the output's root layer why it has no picture (a scene without meshes), so that a
+    batch rerun knows the output is complete without one."""
+    layer = Sdf.Layer.FindOrOpen(str(root_layer_path))
+    data = dict(layer.customLayerData)
+    data["matfuse"] = {**dict(data.get("matfuse", {})), "thumbnail": f"none: {reason}"}
+    layer.customLayerData = data
+    _save_atomically(layer, root_layer_path)
+
+
+def _save_atomically(layer: Sdf.Layer, path: str | Path) -> None:
+    tmp = temp_path(path)
     layer.Export(str(tmp))
     sync_file(tmp)
-    os.replace(tmp, root_layer_path)
+    os.replace(tmp, path)
     layer.Reload()
 
 
-def has_registered_thumbnail(root_layer_path: str | Path) -> bool:
-    """Whether the layer file, as on disk now, gives its default prim a default thumbnail."""
-    layer = Sdf.Layer.OpenAsAnonymous(str(root_layer_path))
-    prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) \
-        if layer and layer.defaultPrim else None
-    return bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {})
+def thumbnail_is_current(root_layer_path: str | Path) -> bool:
+    """Whether the layer file, as on disk now, registers its picture and the picture is there, or
+    records that the scene has none."""
+    root = Path(root_layer_path)
+    layer = Sdf.Layer.OpenAsAnonymous(str(root))
+    if not layer:
+        return False
+    if str(dict(layer.customLayerData.get("matfuse", {})).get("thumbnail", "")).startswith("none: "):
+        return True
+    prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) if layer.defaultPrim else None
+    return bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {}) \
+        and root.with_name(thumbnail_name(root.stem)).is_file()
 
 
 def thumbnail_for_output(output, size: int = 512, camera: str | None = None) -> Path:
-    """Render the composed output and register the picture in its root layer (never the source)."""
-    image = Path(output.root_layer).with_name("thumbnail.png")
-    write_thumbnail(output.root_layer, image, size, camera)
-    register_thumbnail(output.root_layer, image)
+    """Render the composed output and register the picture in its root layer (never the source):
+    OUT/<stem>_thumbnail.png."""
+    root = Path(output.root_layer)
+    image = root.with_name(thumbnail_name(root.stem))
+    write_thumbnail(root, image, size, camera)
+    register_thumbnail(root, image)
     return image
 
 
-__all__ = ["render_stage", "write_thumbnail", "register_thumbnail", "has_registered_thumbnail", "thumbnail_for_output",
-           "Gf"]
+__all__ = ["render_stage", "write_thumbnail", "register_thumbnail", "record_no_thumbnail", "thumbnail_is_current",
+           "thumbnail_for_output", "Gf"]

@@ -34,6 +34,12 @@ _SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/
 _SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 
 
+def thumbnail_name(stem: str) -> str:
+    """The picture of the output `<stem>.usda`: named after it, so outputs of two scenes can share
+    a folder without sharing a thumbnail."""
+    return f"{stem}_thumbnail.png"
+
+
 def source_files(source_root: str | os.PathLike) -> set[Path]:
     """Every file the source scene uses or may use: its layers (sublayers, references, payloads,
     variants not selected too) and the assets its layers name."""
@@ -65,7 +71,7 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
     if source_root is not None:  # the run's other files are content-named and never replace a file
         source = Path(source_root).resolve()
         used = source_files(source)
-        for name in (f"{source.stem}.usda", "thumbnail.png"):
+        for name in (f"{source.stem}.usda", thumbnail_name(source.stem)):
             if out / name in used:
                 raise OutputError(f"{printable(out / name)}: the output would overwrite a file the source scene "
                                   "uses; give another --out", refused=True)
