@@ -13,6 +13,7 @@ from pxr import Usd, UsdGeom, UsdShade
 from matfuse_usd.data.procedural import procedural_maps
 from matfuse_usd.delivery import Delivery
 from matfuse_usd.delivery.textures import resized, to_directx
+from matfuse_usd.errors import OutputError
 from matfuse_usd.maps import MaterialMaps
 from matfuse_usd.preview.geometry import stage_meshes
 from matfuse_usd.preview.thumbnail import render_stage
@@ -270,3 +271,29 @@ def test_export_library_from_a_metallic_directx_output(example_scene, tmp_path):
     assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == sorted(f.name for f in again)
     single = export_library(EXAMPLES / "materials" / "bricks", tmp_path / "one")
     assert [f.name for f in single] == ["bricks"] and (single[0] / "bricks.glb").is_file()
+
+
+def test_a_rerun_without_a_delivery_removes_its_stale_files(example_scene, tmp_path):
+    """The .mtlx of an earlier run names textures the rerun's garbage collection removes, so it
+    goes with them; the same for the .glb. A .mtlx the source scene uses is never touched."""
+    out = tmp_path / "out"
+    _, first, _ = _scene_output(example_scene, out, Delivery(mtlx=True, gltf=True), size=32)
+    assert {p.suffix for p in first.extras} == {".mtlx", ".glb"}
+    _, second, _ = _scene_output(example_scene, out, Delivery(), size=32)
+    assert second.extras == [] and not (out / "scene.mtlx").exists() and not (out / "scene.glb").exists()
+    # An output folder beside the source: a look.mtlx that look.usdc references is the source's, kept.
+    own = example_scene.with_name("look.mtlx")
+    own.write_text("<?xml version=\"1.0\"?>\n<materialx version=\"1.38\"/>\n")
+    source = Usd.Stage.Open(str(example_scene))
+    UsdGeom.Xform.Define(source, "/World/Looks").GetPrim().GetReferences().AddReference("./look.mtlx")
+    look = example_scene.with_name("look.usdc")
+    source.GetRootLayer().Export(str(look))
+    _scene_output(look, example_scene.parent, Delivery(), size=32)
+    assert own.is_file() and (example_scene.parent / "look.usda").is_file()
+    # ... and a scene.usda there that is not an output (the scene the .usdc came from) is never replaced.
+    scene = example_scene.with_suffix(".usdc")
+    source.GetRootLayer().Export(str(scene))
+    before = example_scene.read_bytes()
+    with pytest.raises(OutputError, match="scene.usda: exists and is not an output of matfuse-usd"):
+        _scene_output(scene, example_scene.parent, Delivery(), size=32)
+    assert example_scene.read_bytes() == before

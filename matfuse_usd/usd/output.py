@@ -17,7 +17,7 @@ import shutil
 import uuid
 from pathlib import Path
 
-from pxr import Sdf, UsdUtils
+from pxr import Sdf, Tf, UsdUtils
 
 from ..errors import OutputError, printable
 from ..textures import TextureError, is_stale_temp
@@ -32,6 +32,18 @@ _SYSTEM_ROOTS = {"/", "/tmp", "/home", "/root", "/var", "/opt", "/mnt", "/media"
 _SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc", "/run", "/sbin", "/sys",
                  "/usr", "/System", "/Library")
 _SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
+def is_output_layer(path: str | os.PathLike, role: str = "root") -> bool:
+    """Whether a layer was written by this package: a root layer (which may take our thumbnail), a
+    materials layer (`role="materials"`), or either (`role="any"`)."""
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
+    except Tf.ErrorException:
+        return False
+    if not layer or "matfuse" not in layer.customLayerData:
+        return False
+    return role == "any" or dict(layer.customLayerData["matfuse"]).get("role", "root") == role
 
 
 def thumbnail_name(stem: str) -> str:
@@ -75,6 +87,10 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
             if out / name in used:
                 raise OutputError(f"{printable(out / name)}: the output would overwrite a file the source scene "
                                   "uses; give another --out", refused=True)
+        root = out / f"{source.stem}.usda"
+        if root.exists() and not is_output_layer(root):  # e.g. scene.usda beside the scene.usdc converted
+            raise OutputError(f"{printable(root)}: exists and is not an output of matfuse-usd; the output "
+                              "would replace it: give another --out", refused=True)
     return out
 
 

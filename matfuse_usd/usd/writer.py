@@ -34,8 +34,8 @@ from ..maps import MaterialMaps
 from ..request import MaterialRequest
 from ..textures import (WRITE_FORMATS, TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file,
                         temp_path, write_image)
-from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files,
-                     space_error)
+from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage,  # noqa: F401
+                     is_output_layer, source_files, space_error)
 
 
 # texture name: (UsdPreviewSurface input, its type, UsdUVTexture output, its type, sourceColorSpace)
@@ -125,7 +125,17 @@ def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[G
                 raise space_error(err, out, needed) or OutputError(f"{out}: {err}") from None
             raise
         collect_garbage(out, keep)  # the previous run's files
+        _remove_undelivered(root_path, delivery, keep)
     return OutputPaths(root_path, materials_path, textures, materials, extras)
+
+
+def _remove_undelivered(root_path: Path, delivery: Delivery, keep: set[Path]) -> None:
+    """An earlier run's <stem>.mtlx or <stem>.glb that this run's delivery does not include: the
+    .mtlx names textures the garbage collection has just removed, the .glb shows the old materials."""
+    for suffix, wanted in ((".mtlx", delivery.mtlx), (".glb", delivery.gltf)):
+        stale = root_path.with_suffix(suffix)
+        if not wanted and stale.resolve() not in keep:
+            stale.unlink(missing_ok=True)
 
 
 def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Delivery,
@@ -218,18 +228,6 @@ def _root_layer(sublayers: list[str], source_stage: Usd.Stage, extra: dict | Non
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(source_stage))
     layer.customLayerData = {"matfuse": {"version": __version__, "source": source_root.realPath, **(extra or {})}}
     return layer
-
-
-def is_output_layer(path: str | os.PathLike, role: str = "root") -> bool:
-    """Whether a layer was written by this package: a root layer (which may take our thumbnail), a
-    materials layer (`role="materials"`), or either (`role="any"`)."""
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
-    except Tf.ErrorException:
-        return False
-    if not layer or "matfuse" not in layer.customLayerData:
-        return False
-    return role == "any" or dict(layer.customLayerData["matfuse"]).get("role", "root") == role
 
 
 def _author_material(stage: Usd.Stage, path: Sdf.Path, files: dict[str, Path], tileable: bool,
