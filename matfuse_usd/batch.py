@@ -112,7 +112,7 @@ def _is_ours(path: Path, out_root: Path | None) -> bool:
         return True
     if path.suffix.lower() != ".usda" or not path.is_file():
         return False
-    from .usd.writer import is_output_layer
+    from .usd.output import is_output_layer
     return is_output_layer(path, role="any")
 
 

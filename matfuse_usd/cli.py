@@ -120,7 +120,7 @@ def _cmd_generate(args) -> int:
 def _cmd_thumbnail(args) -> int:
     from .preview.thumbnail import register_thumbnail, write_thumbnail, write_turntable
     from .usd.scene import open_scene
-    from .usd.writer import is_output_layer
+    from .usd.output import is_output_layer
 
     open_scene(args.scene)  # a clear error for a missing or broken scene
     if args.turntable:

@@ -34,8 +34,8 @@ from ..maps import MaterialMaps
 from ..request import MaterialRequest
 from ..textures import (WRITE_FORMATS, TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file,
                         temp_path, write_image)
-from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage,  # noqa: F401
-                     is_output_layer, source_files, space_error)
+from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files,
+                     space_error)
 
 
 # texture name: (UsdPreviewSurface input, its type, UsdUVTexture output, its type, sourceColorSpace)
