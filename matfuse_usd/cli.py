@@ -9,6 +9,7 @@ import sys
 import traceback
 from pathlib import Path
 
+from .delivery.arguments import add_delivery_arguments, delivery_from_arguments
 from .errors import UsageError
 from .request import DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS, SAMPLERS
 from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
@@ -47,44 +48,6 @@ def _cmd_import_maps(args) -> int:
     return EXIT_OK
 
 
-def _delivery(args):
-    from .delivery import Delivery
-    return Delivery(workflow=args.workflow, normal_convention=args.normal_convention,
-                    texture_format=args.texture_format, texture_size=args.texture_size, mtlx=args.mtlx,
-                    gltf=args.gltf, gltf_materials_only=args.gltf_materials_only)
-
-
-def _add_delivery(p) -> None:
-    from .delivery import MAX_TEXTURE_SIZE, NORMAL_CONVENTIONS, TEXTURE_FORMATS, WORKFLOWS
-    g = p.add_argument_group("delivery (how the maps are written; the maps are the same)")
-    g.add_argument("--workflow", choices=WORKFLOWS, default="specular",
-                   help="UsdPreviewSurface workflow: specular (MatFuse's maps, default) or metallic (base colour, "
-                        "metallic and roughness textures, converted per texel)")
-    g.add_argument("--normal-convention", choices=NORMAL_CONVENTIONS, default="opengl",
-                   help="normal texture files: opengl (green up, USD's; default) or directx (green down); "
-                        "USD and MaterialX read either correctly, glTF always gets opengl (its specification's)")
-    g.add_argument("--texture-format", choices=TEXTURE_FORMATS, default="png8", help="texture files (default png8)")
-    g.add_argument("--texture-size", type=_power_of_two(MAX_TEXTURE_SIZE),
-                   help="resize the textures to this power of two on writing (default: the maps' size)")
-    g.add_argument("--mtlx", action="store_true",
-                   help="also a MaterialX OpenPBR network per material (mtlx render context) and OUT/<scene>.mtlx")
-    g.add_argument("--gltf", action="store_true", help="also OUT/<scene>.glb: the scene's meshes with the materials")
-    g.add_argument("--gltf-materials-only", action="store_true",
-                   help="also OUT/materials/<material>.glb: each material on a unit quad")
-
-
-def _power_of_two(largest: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-        if value < 1 or value > largest or value & (value - 1):
-            raise argparse.ArgumentTypeError(f"{value} is not a power of two from 1 to {largest}")
-        return value
-    return parse
-
-
 def _cmd_generate(args) -> int:
     from .generate import Overrides, generate_scene
     from .model.pipeline import cpu_has_bf16, resolve_device
@@ -97,7 +60,7 @@ def _cmd_generate(args) -> int:
     result = generate_scene(args.scene, args.out, overrides,
                             device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
                             progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels,
-                            backend=args.backend, feature_cache=args.feature_cache, delivery=_delivery(args))
+                            backend=args.backend, feature_cache=args.feature_cache, delivery=delivery_from_arguments(args))
     for line in result.lines:
         print(line)
     for warning in result.warnings:
@@ -167,7 +130,7 @@ def _cmd_batch(args) -> int:
 
     options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, sampler=args.sampler,
                            resolution=args.resolution, extent=args.extent, device=args.device, backend=args.backend, feature_cache=args.feature_cache,
-                           force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz, delivery=_delivery(args))
+                           force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz, delivery=delivery_from_arguments(args))
     reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
@@ -331,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
     p.add_argument("--thumbnail-size", type=_int_in(16, 4096), default=512)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    _add_delivery(p)
+    add_delivery_arguments(p)
     p.set_defaults(run=_cmd_generate)
 
     p = commands.add_parser("thumbnail", help="render a scene thumbnail (registered when SCENE is an output)")
@@ -390,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_size(p)
     p.add_argument("--device", type=_device, default="auto")
     _add_backend(p)
-    _add_delivery(p)
+    add_delivery_arguments(p)
     p.set_defaults(run=_cmd_batch)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
