@@ -47,6 +47,8 @@ class SceneReport:
         if self.status == "ERR":
             return f"ERR  {self.scene}: {' '.join(self.reason.split())[:300]}"
         detail = self.reason or f"{self.materials} materials, {self.generated} generated, {self.cached} cached"
+        if self.warnings:  # their text is in the report (--report)
+            detail += f", {len(self.warnings)} warning{'s' * (len(self.warnings) > 1)}"
         return f"{self.status:<4} {self.scene} ({detail}, {self.seconds:.1f} s)"
 
 

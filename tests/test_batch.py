@@ -223,6 +223,7 @@ def test_a_scene_without_meshes_is_done_without_a_thumbnail(tmp_path, tiny_model
     out = tmp_path / "out"
     first = batch(lib, "--out", out, "--model", tiny_model, "--steps", "2", "--report", tmp_path / "r.json")
     assert first.returncode == 0 and statuses(first.stdout) == {"swatches.usda": "OK"}, first.stdout + first.stderr
+    assert "1 generated, 0 cached, 1 warning," in first.stdout
     (report,) = json.loads((tmp_path / "r.json").read_text())
     assert report["materials"] == 1 and not report["errors"]
     assert any("thumbnail skipped" in w and "no renderable geometry" in w for w in report["warnings"])
