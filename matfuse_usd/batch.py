@@ -231,7 +231,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     report.materials = len(generated)
     report.outputs = [str(output.root_layer), str(output.materials_layer)]
     if options.thumbnail:
-        from .preview.thumbnail import ThumbnailError, record_no_thumbnail, thumbnail_for_output
+        from .preview.registration import record_no_thumbnail
+        from .preview.thumbnail import ThumbnailError, thumbnail_for_output
         try:
             report.outputs.append(str(thumbnail_for_output(output, size=256)))
         except ThumbnailError as err:  # nothing to picture (no meshes): the materials are what was asked for
@@ -269,7 +270,7 @@ def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
     if options.delivery.gltf and not root.with_suffix(".glb").is_file():
         return False
     if options.thumbnail:
-        from .preview.thumbnail import thumbnail_is_current
+        from .preview.registration import thumbnail_is_current
         if not thumbnail_is_current(root):
             return False
     if options.usdz:

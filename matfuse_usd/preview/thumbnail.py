@@ -13,11 +13,12 @@ import numpy as np
 from . import gl  # noqa: F401  (sets PYOPENGL_PLATFORM and the Mesa shader cache before OpenGL loads)
 
 import pyrender  # noqa: E402
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdMedia  # noqa: E402
+from pxr import Gf, Usd, UsdGeom  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
 from ..textures import sync_file, temp_path, write_image  # noqa: E402
 from ..usd.output import thumbnail_name  # noqa: E402
+from .registration import ThumbnailError, register_thumbnail  # noqa: E402
 from .exposure import BRACKET, merge, metered_ev, to_display  # noqa: E402
 from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up  # noqa: E402
 from .lights import SceneLight, usd_lights  # noqa: E402
@@ -27,10 +28,6 @@ log = logging.getLogger(__name__)
 MAX_SIZE = 4096
 BACKGROUND = (0.22, 0.23, 0.25)
 _GL_WRAP = {"repeat": 10497, "clamp": 33071, "mirror": 33648}  # GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT
-
-
-class ThumbnailError(Exception):
-    pass
 
 
 @dataclass
@@ -354,52 +351,6 @@ def write_turntable(scene: str | Path, out: str | Path, frames: int, size: int =
     return write_image(out, np.concatenate(views, axis=1))
 
 
-def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
-    """Author AssetPreviewsAPI's default thumbnail on the default prim, in this layer only."""
-    layer = Sdf.Layer.FindOrOpen(str(root_layer_path))
-    stage = Usd.Stage.Open(layer, Usd.Stage.LoadNone)
-    stage.SetEditTarget(Usd.EditTarget(layer))
-    prim = stage.GetDefaultPrim()
-    if not prim:
-        raise ThumbnailError(f"{root_layer_path}: no default prim to register the thumbnail on")
-    rel = os.path.relpath(Path(image).resolve(), Path(root_layer_path).resolve().parent)
-    previews = UsdMedia.AssetPreviewsAPI.Apply(prim)
-    previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(f"./{rel}")))
-    _save_atomically(layer, root_layer_path)
-
-
-def record_no_thumbnail(root_layer_path: str | Path, reason: str) -> None:
-    """Note in the output's root layer why it has no picture (a scene without meshes), so that a
-    batch rerun knows the output is complete without one."""
-    layer = Sdf.Layer.FindOrOpen(str(root_layer_path))
-    data = dict(layer.customLayerData)
-    data["matfuse"] = {**dict(data.get("matfuse", {})), "thumbnail": f"none: {reason}"}
-    layer.customLayerData = data
-    _save_atomically(layer, root_layer_path)
-
-
-def _save_atomically(layer: Sdf.Layer, path: str | Path) -> None:
-    tmp = temp_path(path)
-    layer.Export(str(tmp))
-    sync_file(tmp)
-    os.replace(tmp, path)
-    layer.Reload()
-
-
-def thumbnail_is_current(root_layer_path: str | Path) -> bool:
-    """Whether the layer file, as on disk now, registers its picture and the picture is there, or
-    records that the scene has none."""
-    root = Path(root_layer_path)
-    layer = Sdf.Layer.OpenAsAnonymous(str(root))
-    if not layer:
-        return False
-    if str(dict(layer.customLayerData.get("matfuse", {})).get("thumbnail", "")).startswith("none: "):
-        return True
-    prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) if layer.defaultPrim else None
-    return bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {}) \
-        and root.with_name(thumbnail_name(root.stem)).is_file()
-
-
 def thumbnail_for_output(output, size: int = 512, camera: str | None = None) -> Path:
     """Render the composed output and register the picture in its root layer (never the source):
     OUT/<stem>_thumbnail.png."""
@@ -410,5 +361,4 @@ def thumbnail_for_output(output, size: int = 512, camera: str | None = None) -> 
     return image
 
 
-__all__ = ["render_stage", "write_thumbnail", "register_thumbnail", "record_no_thumbnail", "thumbnail_is_current",
-           "thumbnail_for_output", "Gf"]
+__all__ = ["render_stage", "write_thumbnail", "register_thumbnail", "thumbnail_for_output", "ThumbnailError", "Gf"]

@@ -1,0 +1,62 @@
+"""A thumbnail's place in an output's root layer: `UsdMedia.AssetPreviewsAPI` registration, or the
+record that the scene has nothing to picture. Plain USD, no renderer."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pxr import Sdf, Usd, UsdMedia
+
+from ..textures import sync_file, temp_path
+from ..usd.output import thumbnail_name
+
+
+class ThumbnailError(Exception):
+    pass
+
+
+def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
+    """Author AssetPreviewsAPI's default thumbnail on the default prim, in this layer only."""
+    layer = Sdf.Layer.FindOrOpen(str(root_layer_path))
+    stage = Usd.Stage.Open(layer, Usd.Stage.LoadNone)
+    stage.SetEditTarget(Usd.EditTarget(layer))
+    prim = stage.GetDefaultPrim()
+    if not prim:
+        raise ThumbnailError(f"{root_layer_path}: no default prim to register the thumbnail on")
+    rel = os.path.relpath(Path(image).resolve(), Path(root_layer_path).resolve().parent)
+    previews = UsdMedia.AssetPreviewsAPI.Apply(prim)
+    previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(f"./{rel}")))
+    _save_atomically(layer, root_layer_path)
+
+
+def record_no_thumbnail(root_layer_path: str | Path, reason: str) -> None:
+    """Note in the output's root layer why it has no picture (a scene without meshes), so that a
+    batch rerun knows the output is complete without one."""
+    layer = Sdf.Layer.FindOrOpen(str(root_layer_path))
+    data = dict(layer.customLayerData)
+    data["matfuse"] = {**dict(data.get("matfuse", {})), "thumbnail": f"none: {reason}"}
+    layer.customLayerData = data
+    _save_atomically(layer, root_layer_path)
+
+
+def _save_atomically(layer: Sdf.Layer, path: str | Path) -> None:
+    tmp = temp_path(path)
+    layer.Export(str(tmp))
+    sync_file(tmp)
+    os.replace(tmp, path)
+    layer.Reload()
+
+
+def thumbnail_is_current(root_layer_path: str | Path) -> bool:
+    """Whether the layer file, as on disk now, registers its picture and the picture is there, or
+    records that the scene has none."""
+    root = Path(root_layer_path)
+    layer = Sdf.Layer.OpenAsAnonymous(str(root))
+    if not layer:
+        return False
+    if str(dict(layer.customLayerData.get("matfuse", {})).get("thumbnail", "")).startswith("none: "):
+        return True
+    prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)) if layer.defaultPrim else None
+    return bool(prim) and "thumbnails" in dict(prim.assetInfo).get("previews", {}) \
+        and root.with_name(thumbnail_name(root.stem)).is_file()
