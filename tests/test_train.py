@@ -184,3 +184,17 @@ def test_train_configs_check_their_settings_and_clip_towers_fail_in_one_line(tmp
                          capture_output=True, text=True, cwd=REPO)
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2 and len(lines) == 1 and "offline prompt towers" in lines[0], out.stderr
+
+
+def test_a_vq_fingerprint_names_values_not_the_sign_of_zeros():
+    """An EMA of frozen weights turns -0.0 into 0.0: the VQ, and its latent cache, stay the same."""
+    from matfuse_usd.model.vq import MultiEncoderVQ
+    from matfuse_usd.train.ldm import vq_fingerprint
+    vq = MultiEncoderVQ(tiny().vq)
+    with torch.no_grad():
+        vq.encoders[0].conv_in.bias[0] = -0.0
+        signed = vq_fingerprint(vq)
+        vq.encoders[0].conv_in.bias[0] = 0.0
+        assert vq_fingerprint(vq) == signed
+        vq.encoders[0].conv_in.bias[0] = 1e-3
+        assert vq_fingerprint(vq) != signed

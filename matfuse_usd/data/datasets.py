@@ -1,8 +1,9 @@
 """Training datasets: the official MatFuse folder layout, MatSynth folders, procedural samples.
 
 Each item is a dict: `maps` (12, S, S) in [-1, 1], `caption` str, `palette` (5, 3), `sketch`
-(1, S, S), `image` (3, S, S) a render for image prompts. Random crops and flips (flips negate
-the normal map's matching component, so the surface stays the same surface).
+(1, S, S), `image` (3, S, S) a render for image prompts; procedural crops also carry `density`.
+Random crops and flips (flips negate the normal map's matching component, so the surface stays
+the same surface).
 """
 
 from __future__ import annotations
@@ -87,6 +88,32 @@ class ProceduralDataset(_Augmented):
         if self._cache is not None:
             self._cache[index] = item
         return item
+
+
+class ProceduralCropsDataset(_Augmented):
+    """Procedural materials seen closer: seed i rendered at densities[i % len] x `size` px, `crops`
+    crops of `size` px each (item["density"]: output pixels per native pixel)."""
+
+    def __init__(self, seeds, densities, crops: int, size: int = 256, flip: bool = True):
+        super().__init__(None, flip, seed=1)
+        self.seeds, self.densities, self.crops, self.size = list(seeds), list(densities), crops, size
+        self._seed_items: tuple[int, list[dict]] | None = None  # the last seed's crops: one render each
+
+    def __len__(self):
+        return len(self.seeds) * self.crops
+
+    def density(self, index: int) -> int:
+        return self.densities[(index // self.crops) % len(self.densities)]
+
+    def load(self, index):
+        seed = self.seeds[index // self.crops]
+        if self._seed_items is None or self._seed_items[0] != seed:
+            samples = procedural.generate_crops(seed, self.density(index), self.crops, self.size)
+            items = [_item(s.maps, s.caption, s.palette, s.sketch, s.renders[0]) for s in samples]
+            for item, s in zip(items, samples):
+                item.update(family=s.family, density=float(self.density(index)))
+            self._seed_items = (seed, items)
+        return self._seed_items[1][index % self.crops]
 
 
 class FolderDataset(_Augmented):

@@ -72,6 +72,24 @@ def _micro_detail(rng, surface, height, size):
 def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2) -> ProceduralSample:
     """One sample; the same seed (and size) gives the same sample."""
     maps, height, surface, family = procedural_maps(seed, size, family)
+    return _sample(maps, height, surface, family, seed, renders)
+
+
+def generate_crops(seed: int, density: int, crops: int, size: int = 256, renders: int = 2) -> list[ProceduralSample]:
+    """`crops` samples of `size` px cut at random places from the seed's material rendered at
+    `density` x `size` px: the same material, `density` times closer (a texel density the
+    detail pass of a large extent-1 map draws at)."""
+    maps, height, surface, family = procedural_maps(seed, size * density)
+    rng = np.random.default_rng([seed, density])
+    out = []
+    for y, x in rng.integers(0, size * (density - 1) + 1, (crops, 2)):
+        window = np.s_[y:y + size, x:x + size]
+        cut = MaterialMaps(**{name: arr[window] for name, arr in maps.items()})
+        out.append(_sample(cut, height[window], surface, family, seed, renders))
+    return out
+
+
+def _sample(maps: MaterialMaps, height, surface, family: str, seed: int, renders: int) -> ProceduralSample:
     packed = torch.from_numpy(maps.to_packed())[None]
     gen = torch.Generator().manual_seed(seed)
     images = []

@@ -1,6 +1,6 @@
 """Where the UNet runs: eager PyTorch, or ONNX Runtime on the CPU.
 
-    unet = unet_backend(model, "onnx")   # (latent, t, sketch_feat, context) -> output, as model.denoise
+    unet = unet_backend(model, "onnx")   # (latent, t, sketch_feat, context[, density]) -> output, as model.denoise
 
 `onnx` exports the model's own UNet for each new set of input shapes and padding mode (a tileable
 request exports with circular padding). An export takes 2-4 s, more than it saves on a few
@@ -98,8 +98,10 @@ class OnnxUNet:
         self._scratch: tempfile.TemporaryDirectory | None = None
         self.sessions: dict[tuple, Callable] = {}
 
-    def __call__(self, latent, t, sketch_feat, context) -> torch.Tensor:
+    def __call__(self, latent, t, sketch_feat, context, density: float = 1.0) -> torch.Tensor:
         inputs = (latent.float(), t, sketch_feat.float(), context.float())
+        if self.model.config.unet.density_condition:  # an input of the graph, not a constant of it
+            inputs += (torch.full((latent.shape[0],), float(density)),)
         circular = any(m.padding_mode == "circular" for m in self.model.unet.modules() if isinstance(m, nn.Conv2d))
         key = tuple(tuple(x.shape) for x in inputs) + (circular,)
         if key not in self.sessions:

@@ -74,6 +74,10 @@ class UNetConfig:
     context_dim: int = 512
     in_channels: int = 16  # 12 latent + 4 sketch feature channels
     out_channels: int = 12
+    # A texel-density condition (not in the official model): how many output pixels one native
+    # pixel spans, embedded like the timestep and added to its embedding (diffusers' "timestep"
+    # class embedding), so the detail pass of a 2048^2 extent-1 material draws at its own scale.
+    density_condition: bool = False
 
     @property
     def block_out_channels(self) -> list[int]:

@@ -6,12 +6,14 @@ maps are then resized to the requested size (`resize_maps`), encoded again, and 
 a short diffusion from part-way (SDEdit: Meng et al. 2022) over overlapping windows of the native
 size (MultiDiffusion, model/windows.py), which wrap around for tileable maps. The UNet never sees
 more than one window, the VQ runs in tiles (model/tiled_vq.py): memory follows the map, not the
-square of it.
+square of it. A UNet with a density condition (model/config.py) is told the texel density the
+windows are drawn at (the final size over the structure's).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from fractions import Fraction
 from typing import Callable
@@ -68,6 +70,8 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     def at_size(c: Conditioning) -> Conditioning:  # the sketch features of each window's part
         return Conditioning(c.context, F.interpolate(c.sketch_feat, size=(latent, latent), mode="bilinear",
                                                      align_corners=False))
+    if model.config.unet.density_condition:  # the windows are drawn at the final texel density
+        unet = functools.partial(unet, density=size / coarse.shape[-1])
     window = model.config.resolution // model.config.vq.downsample
     windowed = WindowedUNet(unet, window, window // 4, wrap=tileable)  # no circular convs: windows wrap
     denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, windowed)

@@ -17,7 +17,7 @@ from .vq import MultiEncoderVQ
 def build_unet(config: UNetConfig) -> UNet2DConditionModel:
     """The LDM openaimodel UNet as diffusers' UNet2DConditionModel (the same class as the official port)."""
     attn = config.attention_levels
-    return UNet2DConditionModel(
+    unet = UNet2DConditionModel(
         in_channels=config.in_channels, out_channels=config.out_channels,
         down_block_types=tuple("CrossAttnDownBlock2D" if a else "DownBlock2D" for a in attn),
         up_block_types=tuple("CrossAttnUpBlock2D" if a else "UpBlock2D" for a in reversed(attn)),
@@ -25,7 +25,19 @@ def build_unet(config: UNetConfig) -> UNet2DConditionModel:
         block_out_channels=tuple(config.block_out_channels), layers_per_block=config.num_res_blocks,
         attention_head_dim=tuple(config.heads), cross_attention_dim=config.context_dim,
         transformer_layers_per_block=config.transformer_depth, use_linear_projection=False,
-        flip_sin_to_cos=True, freq_shift=0)  # LDM's [cos, sin] timestep embedding
+        flip_sin_to_cos=True, freq_shift=0,  # LDM's [cos, sin] timestep embedding
+        class_embed_type="timestep" if config.density_condition else None)
+    if config.density_condition:  # a new condition starts silent: a fine-tuned UNet begins as its init
+        nn.init.zeros_(unet.class_embedding.linear_2.weight)
+        nn.init.zeros_(unet.class_embedding.linear_2.bias)
+    return unet
+
+
+def density_label(density, batch: int) -> torch.Tensor:
+    """Texel density (output pixels per native pixel, >= 1) -> (batch,) the UNet's class label,
+    100 log2(density): 0 at the native scale, 300 at 8x, inside the timestep embedding's range."""
+    density = torch.as_tensor(density, dtype=torch.float32).clamp(min=1.0)
+    return (100.0 * torch.log2(density)).expand(batch)
 
 
 def official_betas(schedule) -> torch.Tensor:
@@ -94,10 +106,15 @@ class MatFuseModel(nn.Module):
         return torch.stack([image_tokens, text_tokens, self.palette_encoder(palette)], dim=1)
 
     def denoise(self, latent: torch.Tensor, t: torch.Tensor, sketch_feat: torch.Tensor,
-                context: torch.Tensor) -> torch.Tensor:
+                context: torch.Tensor, density: float | torch.Tensor = 1.0) -> torch.Tensor:
         """The UNet's output (noise or velocity: `config.schedule.prediction_type`); the sketch
-        features are concatenated after the 12 latent channels."""
-        return self.unet(torch.cat([latent, sketch_feat], dim=1), t, encoder_hidden_states=context).sample
+        features are concatenated after the 12 latent channels. `density` (a number or (B,)) is the
+        texel density the latent is drawn at, for a UNet with `density_condition` (others ignore it)."""
+        labels = None
+        if self.config.unet.density_condition:
+            labels = density_label(density, latent.shape[0]).to(latent.device)
+        return self.unet(torch.cat([latent, sketch_feat], dim=1), t, encoder_hidden_states=context,
+                         class_labels=labels).sample
 
     def training_target(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """What `denoise` learns to output for x_t = sqrt(a_t) x0 + sqrt(1 - a_t) noise; t (B,)."""

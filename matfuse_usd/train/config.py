@@ -23,6 +23,16 @@ def _seeds(text: str) -> str:
     return text
 
 
+def _densities(text: str) -> str:
+    if text and not all(d.strip().isdigit() and int(d) >= 2 for d in text.split(",")):
+        raise ValueError(f"{text!r} is not a list of whole texel densities >= 2, e.g. 2,4,8")
+    return text
+
+
+def parse_densities(text: str) -> list[int]:
+    return [int(d) for d in text.split(",")] if text else []
+
+
 @dataclass
 class TrainConfig:
     out: str = option("", "run folder (checkpoint, losses.csv, losses.png)", required=True)
@@ -85,11 +95,19 @@ class LDMTrainConfig(TrainConfig):
     high_noise_weight: float = option(1.0, "cap of the 1/alpha_t loss weight (1 = the paper's plain noise MSE)")
     tileable: bool = option(False, "train the UNet with wrap-around padding, as tileable sampling runs it "
                                    "(for seamless training materials)")
+    densities: str = option("", "also train at these texel densities, e.g. 2,4,8: crops of procedural materials "
+                                "rendered that many times larger (turns the UNet's density condition on)",
+                            parse=_densities)
+    density_seeds: str = option("0:240", "procedural seeds of the --densities crops START:STOP (one density "
+                                         "each, in turn)", parse=_seeds)
+    density_crops: int = option(4, "crops per --densities material")
 
     def __post_init__(self):
         super().__post_init__()
         if not self.vq:
             raise ValueError("an LDM run needs the VQ it trains on (vq)")
+        _densities(self.densities)
+        _seeds(self.density_seeds)
 
 
 def add_arguments(parser, config_class: type[TrainConfig]) -> None:

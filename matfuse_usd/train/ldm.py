@@ -27,10 +27,11 @@ from ..model.config import MatFuseConfig
 from ..model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
 from ..errors import UsageError
-from .config import LDMTrainConfig
+from .config import LDMTrainConfig, parse_densities
 from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
                      sync_buffers, warm_start)
-from .data import build_dataset
+from .data import build_dataset, parse_seeds
+from ..data.datasets import ProceduralCropsDataset
 
 CONDITIONS = ("image", "text", "palette", "sketch")
 
@@ -42,10 +43,10 @@ class Denoiser(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, x_t, t, sketch, image, text_feats, palette):
+    def forward(self, x_t, t, sketch, image, text_feats, palette, density):
         m = self.model
         context = m.context(m.prompts.encode_image(image), m.prompts.text_proj(text_feats), palette)
-        return m.denoise(x_t, t, m.sketch_encoder(sketch), context)
+        return m.denoise(x_t, t, m.sketch_encoder(sketch), context, density)
 
 
 def read_model(path: str | Path) -> dict:
@@ -70,14 +71,15 @@ def vq_fingerprint(vq: torch.nn.Module) -> str:
     digest = hashlib.sha256()
     for name, tensor in sorted(vq.state_dict().items()):
         digest.update(name.encode())
-        digest.update(tensor.detach().float().cpu().numpy().tobytes())
+        # + 0.0 turns -0.0 into 0.0: an EMA of frozen weights flips the sign of zeros, not the VQ.
+        digest.update((tensor.detach().float().cpu() + 0.0).numpy().tobytes())
     return digest.hexdigest()[:16]
 
 
 @torch.no_grad()
 def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast=contextlib.nullcontext) -> dict:
     """Everything the UNet's training needs, computed once (the latents unscaled: see scale_factor)."""
-    latents, sketches, images, palettes, captions, pending = [], [], [], [], [], []
+    latents, sketches, images, palettes, captions, densities, pending = [], [], [], [], [], [], []
     size = model.config.conditions.image_size
 
     def flush():  # encode in batches: far faster than one material at a time
@@ -100,12 +102,31 @@ def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast
             images.append(F.interpolate(v["image"][None], size=(size, size), mode="bilinear", antialias=True)[0])
             palettes.append(v["palette"])
             captions.append(v["caption"])
+            densities.append(v.get("density", 1.0))
         if len(pending) >= 16:
             flush()
     flush()
     text = model.prompts.sentence_embeddings(captions + [""])
     return {"latents": torch.stack(latents), "sketches": torch.stack(sketches), "images": torch.stack(images),
-            "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float()}
+            "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float(),
+            "density": torch.tensor(densities, dtype=torch.float32)}
+
+
+def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, device, autocast) -> dict:
+    """The cache with the --densities crops appended (encoded once, like the rest; a cache of the
+    same run's density-1 materials is kept as it is)."""
+    crops = {"densities": cfg.densities, "seeds": cfg.density_seeds, "crops": cfg.density_crops}
+    if cache.get("density_crops", crops) != crops:
+        raise ValueError(f"{cfg.out}/latents.pt holds the crops of --densities {cache['density_crops']['densities']} "
+                         f"--density-seeds {cache['density_crops']['seeds']}: give the run a new --out")
+    if "density_crops" in cache:
+        return cache
+    dataset = ProceduralCropsDataset(parse_seeds(cfg.density_seeds), parse_densities(cfg.densities),
+                                     cfg.density_crops, size=cfg.size)
+    extra = precompute(model, dataset, cfg.flip_copies, device, autocast)
+    merged = {key: torch.cat([cache.get(key, torch.ones(len(cache["latents"]))), extra[key]])
+              for key in ("latents", "sketches", "images", "palettes", "text", "density")}
+    return {**cache, **merged, "density_crops": crops}
 
 
 def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -139,6 +160,9 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     config = MatFuseConfig.from_dict(state["config"]) if state else load_model_config(cfg.config or "small")
     if not state:
         config.schedule.prediction_type = cfg.prediction
+        config.unet.density_condition = config.unet.density_condition or bool(cfg.densities)
+    if cfg.densities and not config.unet.density_condition:
+        raise UsageError(f"{run}: this run's UNet has no density condition; --densities needs a new --out")
     if config.conditions.prompt_encoder != "offline":
         raise UsageError(f"train ldm trains the offline prompt towers; the {config.name} config uses "
                          f"{config.conditions.prompt_encoder!r} towers (CLIP stays frozen and is not trained here)")
@@ -160,6 +184,15 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         cache["vq"] = fingerprint
         if env.main:
             save_state(cache_file, cache)
+    if cfg.densities and "density_crops" not in cache:
+        if env.main:
+            print(f"encoding the crops at densities {cfg.densities} once ...", flush=True)
+        cache = with_density_crops(model, cache, cfg, env.device, autocast)
+        if env.main:
+            save_state(cache_file, cache)
+    elif cfg.densities:
+        with_density_crops(model, cache, cfg, env.device, autocast)  # checks they are this run's
+    density = cache.get("density", torch.ones(len(cache["latents"])))
     if not state:  # LDM's scale_by_std: diffuse unit-variance latents
         std = float(cache["latents"].float().std())
         scale = 1.0 / std if cfg.scale_factor == "auto" else float(cfg.scale_factor)
@@ -208,7 +241,7 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         for group in opt.param_groups:
             group["lr"] = lr_at(step, cfg.lr, cfg.warmup)
         with autocast(), padding():
-            out = net(x_t, t, sketch, image, text, palette)
+            out = net(x_t, t, sketch, image, text, palette, density[idx].to(dev))
         mse = ((out.float() - model.training_target(x0, noise, t)) ** 2).mean((1, 2, 3))  # (B,)
         loss = (mse * weights[t]).mean()
         opt.zero_grad(set_to_none=True)
