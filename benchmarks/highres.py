@@ -27,7 +27,9 @@ issue 18's targets, met or missed:
   out on a grid (bricks, planks, tiles) have a mortar line or gap on the wrap edge by design, which
   the ratio cannot tell from a seam.
 The figures of the time and memory table come from the first family.
-`--raw` reports the detail pass without `keep_structure` (how far the pass alone drifts).
+`--raw` reports the detail pass without `keep_structure` (how far the pass alone drifts);
+`--native-density` tells a density-conditioned model density 1 in the detail pass (what the
+condition itself adds, with the same weights).
 """
 
 import argparse
@@ -123,6 +125,8 @@ def child(args) -> None:
     WindowedUNet._window_rows = recording
     if args.raw:
         highres.keep_structure = lambda detailed, coarse, wrap: detailed.clamp_(-1, 1)
+    if args.native_density:
+        highres.detail_density = lambda size, structure: 1.0
     pipe = MatFusePipeline.from_pretrained(args.model, device="cpu", detail_strength=args.strength,
                                            vq_tile=args.vq_tile)
     request = MaterialRequest(prompt=family_prompt(args.family), seed=args.seed, resolution=args.size)
@@ -167,7 +171,8 @@ def child(args) -> None:
 
 def run_child(args, size: int, seed: int, quality: bool) -> dict:
     command = [sys.executable, __file__, "--child", "--size", str(size), "--seed", str(seed), "--model", args.model,
-               "--family", args.family, "--strength", str(args.strength), "--vq-tile", str(args.vq_tile)]
+               "--family", args.family, "--strength", str(args.strength), "--vq-tile", str(args.vq_tile),
+               *(["--native-density"] if args.native_density else [])]
     command += ["--quality"] if quality else []
     command += ["--raw"] if args.raw else []
     done = subprocess.run(command, capture_output=True, text=True)
@@ -191,6 +196,8 @@ def main() -> None:
     p.add_argument("--vq-tile", type=int, default=1024)
     p.add_argument("--model", default="default")
     p.add_argument("--raw", action="store_true", help="without keep_structure")
+    p.add_argument("--native-density", action="store_true",
+                   help="a density-conditioned model told density 1 in the detail pass (what the condition adds)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--size", type=int, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
@@ -211,7 +218,8 @@ def main() -> None:
             for seed in range(runs):
                 results[size].append(run_child(args, size, seed, quality=True))
                 print(json.dumps({"family": family, **results[size][-1]}), flush=True)
-    print(f"\nstrength {args.strength}, VQ tile {args.vq_tile}{', raw' if args.raw else ''}")
+    print(f"\n{args.model}: strength {args.strength}, VQ tile {args.vq_tile}{', raw' if args.raw else ''}"
+          f"{', detail pass told density 1' if args.native_density else ''}")
     speed_table(by_family[args.families[0]], args.families[0])
     for family, results in by_family.items():
         quality_table(results, family)

@@ -106,3 +106,16 @@ def test_ldm_trains_with_density_crops_and_resumes(tmp_path):
     assert from_pretrained(model_dir).config.unet.density_condition
     other = subprocess.run([*ldm, "--steps", "4", "--densities", "8"], capture_output=True, text=True, env=env)
     assert other.returncode == 1 and "give the run a new --out" in other.stderr, other.stderr[-2000:]
+
+
+def test_feature_caching_keeps_the_density_in_both_branches():
+    from matfuse_usd.model.feature_cache import CachedUNet
+    model = density_model()
+    torch.nn.init.normal_(model.unet.class_embedding.linear_2.weight, std=0.1)
+    x = inputs()
+    cached = CachedUNet(model, interval=2)
+    with torch.no_grad():
+        whole = model.denoise(*x, density=4.0)
+        full, shallow = cached(*x, density=4.0), cached(*x, density=4.0)
+        torch.testing.assert_close(full, whole)
+        assert (shallow - whole).abs().max() < 1e-5

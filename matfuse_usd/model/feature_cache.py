@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .matfuse import MatFuseModel
+from .matfuse import MatFuseModel, density_label
 
 
 class CachedUNet:
@@ -25,27 +25,30 @@ class CachedUNet:
         self.calls = 0
         self.deep: torch.Tensor | None = None  # (B, C, h, w) input of the last up block at the last full call
 
-    def __call__(self, latent, t, sketch_feat, context) -> torch.Tensor:
+    def __call__(self, latent, t, sketch_feat, context, density: float = 1.0) -> torch.Tensor:
         x = torch.cat([latent, sketch_feat], dim=1)
         full = self.calls % self.interval == 0 or self.deep is None or self.deep.shape[0] != x.shape[0]
         self.calls += 1
-        return self.full(x, t, context) if full else self.shallow(x, t, context)
+        labels = density_label(density, x.shape[0]) if self.model.config.unet.density_condition else None
+        return self.full(x, t, context, labels) if full else self.shallow(x, t, context, labels)
 
-    def full(self, x, t, context) -> torch.Tensor:
+    def full(self, x, t, context, labels=None) -> torch.Tensor:
         unet = self.model.unet
         kept = {}
         handle = unet.up_blocks[-1].register_forward_pre_hook(
             lambda module, args, kwargs: kept.update(deep=kwargs["hidden_states"]), with_kwargs=True)
         try:
-            out = unet(x, t, encoder_hidden_states=context).sample
+            out = unet(x, t, encoder_hidden_states=context, class_labels=labels).sample
         finally:
             handle.remove()
         self.deep = kept["deep"]
         return out
 
-    def shallow(self, x, t, context) -> torch.Tensor:
+    def shallow(self, x, t, context, labels=None) -> torch.Tensor:
         unet = self.model.unet
         emb = unet.time_embedding(unet.get_time_embed(sample=x, timestep=t), None)
+        if labels is not None:  # the density condition, added to the timestep's embedding as in forward
+            emb = emb + unet.get_class_embed(sample=x, class_labels=labels)
         h = unet.conv_in(x)
         first, last = unet.down_blocks[0], unet.up_blocks[-1]
         _, skips = first(hidden_states=h, temb=emb, **_cross(first, context))

@@ -37,6 +37,11 @@ def structure_size(resolution: int, extent: float, native: int, step: int) -> in
     return max(step, round(extent * native / step) * step)
 
 
+def detail_density(size: int, structure: int) -> float:
+    """The texel density the detail pass draws at: output pixels per pixel of the structure pass."""
+    return size / structure
+
+
 def resize_maps(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
     """packed maps (B, C, h, h) -> (B, C, size, size): bicubic up, area average down. With `wrap` the
     upsampling reads across the edges, so tileable maps stay tileable."""
@@ -70,8 +75,8 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     def at_size(c: Conditioning) -> Conditioning:  # the sketch features of each window's part
         return Conditioning(c.context, F.interpolate(c.sketch_feat, size=(latent, latent), mode="bilinear",
                                                      align_corners=False))
-    if model.config.unet.density_condition:  # the windows are drawn at the final texel density
-        unet = functools.partial(unet, density=size / coarse.shape[-1])
+    if model.config.unet.density_condition:
+        unet = functools.partial(unet, density=detail_density(size, coarse.shape[-1]))
     window = model.config.resolution // model.config.vq.downsample
     windowed = WindowedUNet(unet, window, window // 4, wrap=tileable)  # no circular convs: windows wrap
     denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, windowed)
