@@ -121,6 +121,7 @@ def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, de
                          f"--density-seeds {cache['density_crops']['seeds']}: give the run a new --out")
     if "density_crops" in cache:
         return cache
+    print(f"encoding the crops at densities {cfg.densities} once ...", flush=True)
     dataset = ProceduralCropsDataset(parse_seeds(cfg.density_seeds), parse_densities(cfg.densities),
                                      cfg.density_crops, size=cfg.size)
     extra = precompute(model, dataset, cfg.flip_copies, device, autocast)
@@ -184,14 +185,11 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         cache["vq"] = fingerprint
         if env.main:
             save_state(cache_file, cache)
-    if cfg.densities and "density_crops" not in cache:
-        if env.main:
-            print(f"encoding the crops at densities {cfg.densities} once ...", flush=True)
+    if cfg.densities:
+        encoded = "density_crops" in cache
         cache = with_density_crops(model, cache, cfg, env.device, autocast)
-        if env.main:
+        if env.main and not encoded:
             save_state(cache_file, cache)
-    elif cfg.densities:
-        with_density_crops(model, cache, cfg, env.device, autocast)  # checks they are this run's
     density = cache.get("density", torch.ones(len(cache["latents"])))
     if not state:  # LDM's scale_by_std: diffuse unit-variance latents
         std = float(cache["latents"].float().std())
