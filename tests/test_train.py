@@ -198,3 +198,29 @@ def test_a_vq_fingerprint_names_values_not_the_sign_of_zeros():
         assert vq_fingerprint(vq) == signed
         vq.encoders[0].conv_in.bias[0] = 1e-3
         assert vq_fingerprint(vq) != signed
+
+
+def test_minutes_stops_both_trainers_cleanly_and_the_same_command_resumes(tmp_path):
+    """--minutes: a run that outlives its budget checkpoints and exports where it stopped, every rank
+    after the same step; the same command later resumes it."""
+    vq_run, ldm_run, model_dir = tmp_path / "vq", tmp_path / "ldm", tmp_path / "model"
+    # 6 ms: gone before the first step ends, so both processes stop after step 1 of 50.
+    r0, r1 = torchrun(tmp_path, "vq", "--out", str(vq_run), "--steps", "50", "--crop", "32", "--minutes", "0.0001",
+                      *COMMON)
+    assert_identical(r0, r1)
+    assert torch.load(vq_run / "state.pt", weights_only=True)["step"] == 1
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    ldm = [sys.executable, "-m", "matfuse_usd.cli", "train", "ldm", "--vq", str(vq_run), "--out", str(ldm_run),
+           "--steps", "50", "--model-out", str(model_dir), *COMMON]
+    out = subprocess.run([*ldm, "--minutes", "0.0001"], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "stopped at step 1 of 50: --minutes 0.0001 passed" in out.stdout
+    assert torch.load(ldm_run / "state.pt", weights_only=True)["step"] == 1
+    assert from_pretrained(model_dir).config.name == "matfuse-tiny"
+    resumed = subprocess.run([*ldm, "--steps", "3"], capture_output=True, text=True, env=env)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resuming" in resumed.stdout and "stopped" not in resumed.stdout
+    assert [int(r["step"]) for r in csv.DictReader((ldm_run / "losses.csv").open())] == [1, 2, 3]
+    from matfuse_usd.train.config import VQTrainConfig
+    with pytest.raises(ValueError, match="minutes"):
+        VQTrainConfig(out=str(tmp_path), minutes=-1)

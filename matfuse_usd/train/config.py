@@ -52,10 +52,14 @@ class TrainConfig:
     model_out: str | None = option(None, "write the finished model folder here (vq with --train decoder: the "
                                          "--init model folder with the new decoder)")
     fp16_weights: bool = option(False, "store the model folder's weights in fp16")
+    minutes: float = option(0.0, "stop after this many minutes from the start (0: no limit), checkpointed and "
+                                 "exported as at --steps; the same command resumes it")
 
     def __post_init__(self):
         if not self.out:
             raise ValueError("a training run needs an output folder (out)")
+        if self.minutes < 0:
+            raise ValueError(f"minutes must be >= 0 (0: no limit), not {self.minutes}")
         _seeds(self.train_seeds)
 
     @classmethod

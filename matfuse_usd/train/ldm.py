@@ -28,8 +28,8 @@ from ..model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
 from ..errors import UsageError
 from .config import LDMTrainConfig, parse_densities
-from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state, setup_distributed,
-                     sync_buffers, warm_start)
+from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state,
+                     setup_distributed, sync_buffers, warm_start)
 from .data import build_dataset, parse_seeds
 from ..data.datasets import ProceduralCropsDataset
 
@@ -155,6 +155,7 @@ def loss_weights(alphas_cumprod: torch.Tensor, cap: float) -> torch.Tensor:
 def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
     env = setup_distributed(cfg.device)
+    deadline = Deadline(cfg.minutes, env)
     run = Path(cfg.out)
     torch.manual_seed(cfg.seed)
     state = load_state(run / "state.pt")
@@ -253,15 +254,20 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
                 e.lerp_(p, 1 - decay)
             for e, b in zip(ema.buffers(), model.buffers()):
                 e.copy_(b)
-        if step % cfg.log_every == 0 or step == cfg.steps:
+        last = step == cfg.steps or deadline.passed()
+        if step % cfg.log_every == 0 or last:
             logged = {"mse": mse.mean().item(), **({"weighted": loss.item()} if cfg.high_noise_weight > 1 else {})}
             losses.write(step, logged)
             if env.main:
                 print(f"ldm step {step}: " + ", ".join(f"{k} {v:.4f}" for k, v in logged.items()), flush=True)
-        if env.main and (step % cfg.save_every == 0 or step == cfg.steps):
+        if env.main and (step % cfg.save_every == 0 or last):
             save_state(run / "state.pt", {"model": model.state_dict(), "ema": ema.state_dict(),
                                           "opt": opt.state_dict(), "step": step, "config": model.config.to_dict()})
             losses.plot()
+        if last:
+            break
+    if env.main and step < cfg.steps:
+        print(f"stopped at step {step} of {cfg.steps}: --minutes {cfg.minutes:g} passed", flush=True)
     if env.main and cfg.model_out:
         save_pretrained(ema, cfg.model_out, dtype=torch.float16 if cfg.fp16_weights else None)
         print(f"wrote {cfg.model_out}")

@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from ..model.config import MatFuseConfig, VQConfig
 from ..model.vq import MultiEncoderVQ
-from .common import (LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
+from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
 from .data import build_dataset, collate
@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     """Trains and returns this process's model (every rank ends with the same weights)."""
     env = setup_distributed(cfg.device)
+    deadline = Deadline(cfg.minutes, env)
     run = Path(cfg.out)
     torch.manual_seed(cfg.seed)
     state = load_state(run / "state.pt")
@@ -96,13 +97,12 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
     epoch = step // max(len(loader), 1)
-    while step < cfg.steps:
+    last = step >= cfg.steps  # a resumed run already at --steps only exports
+    while not last:
         if sampler is not None:
             sampler.set_epoch(epoch)
         dataset.set_epoch(epoch)
         for batch in loader:
-            if step >= cfg.steps:
-                break
             maps = batch["maps"].to(env.device)
             if fresh_codebooks:  # the others keep their --init codes
                 unseeded = torch.ones_like(usage)
@@ -149,17 +149,22 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
             if restart_every and step % restart_every == 0:
                 _restart_dead_codes(vq, maps, usage, env)
                 usage.zero_()
-            if step % cfg.log_every == 0 or step == cfg.steps:
+            last = step >= cfg.steps or deadline.passed()
+            if step % cfg.log_every == 0 or last:
                 terms["total"] = loss.item()
                 losses.write(step, terms)
                 if env.main:
                     print(f"vq step {step}: " + " ".join(f"{k} {v:.4f}" for k, v in terms.items()), flush=True)
-            if env.main and (step % cfg.save_every == 0 or step == cfg.steps):
+            if env.main and (step % cfg.save_every == 0 or last):
                 save_state(run / "state.pt", {"vq": vq.state_dict(), "disc": disc.state_dict(), "opt": opt.state_dict(),
                                               "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict(),
                                               "train": part})
                 losses.plot()
+            if last:
+                break
         epoch += 1
+    if env.main and step < cfg.steps:
+        print(f"stopped at step {step} of {cfg.steps}: --minutes {cfg.minutes:g} passed", flush=True)
     for module in (vq, disc,):
         sync_buffers(module)
     del vq_ddp, disc_ddp  # before the process group goes (see cleanup_distributed)
