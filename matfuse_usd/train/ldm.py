@@ -15,12 +15,14 @@ import contextlib
 import copy
 import dataclasses
 import hashlib
+import os
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel as DDP
+from torch.utils.data import DataLoader
 
 from ..model.checkpoint import from_pretrained, save_pretrained
 from ..model.config import MatFuseConfig
@@ -76,8 +78,25 @@ def vq_fingerprint(vq: torch.nn.Module) -> str:
     return digest.hexdigest()[:16]
 
 
+def loader_workers() -> int:
+    """Processes that generate the materials while this one encodes: all but one core, at most 8."""
+    return max(0, min(8, len(os.sched_getaffinity(0)) - 1))
+
+
+def materials(dataset, workers: int):
+    """dataset.load(0), dataset.load(1), ... in order, made by `workers` processes (0: by this one)."""
+    if workers == 0:
+        yield from (dataset.load(i) for i in range(len(dataset)))
+        return
+    # batch_size=None hands each index to collate_fn in a worker, so load(i) runs there.
+    for item in DataLoader(range(len(dataset)), batch_size=None, num_workers=workers, collate_fn=dataset.load):
+        # Copies in this process's memory: a worker's tensor keeps a shared-memory file open while it lives.
+        yield {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in item.items()}
+
+
 @torch.no_grad()
-def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast=contextlib.nullcontext) -> dict:
+def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast=contextlib.nullcontext,
+               workers: int = 0) -> dict:
     """Everything the UNet's training needs, computed once (the latents unscaled: see scale_factor)."""
     latents, sketches, images, palettes, captions, densities, pending = [], [], [], [], [], [], []
     size = model.config.conditions.image_size
@@ -88,8 +107,7 @@ def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast
                 latents.extend(model.vq.encode(torch.stack(pending).to(device)).float().cpu())
             pending.clear()
 
-    for i in range(len(dataset)):
-        item = dataset.load(i)
+    for item in materials(dataset, workers):
         variants = [item]
         if flip_copies:
             flipped = {**item, "maps": item["maps"].flip(-1).clone(), "sketch": item["sketch"].flip(-1),
@@ -124,7 +142,7 @@ def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, de
     print(f"encoding the crops at densities {cfg.densities} once ...", flush=True)
     dataset = ProceduralCropsDataset(parse_seeds(cfg.density_seeds), parse_densities(cfg.densities),
                                      cfg.density_crops, size=cfg.size)
-    extra = precompute(model, dataset, cfg.flip_copies, device, autocast)
+    extra = precompute(model, dataset, cfg.flip_copies, device, autocast, loader_workers())
     merged = {key: torch.cat([cache.get(key, torch.ones(len(cache["latents"]))), extra[key]])
               for key in ("latents", "sketches", "images", "palettes", "text", "density")}
     return {**cache, **merged, "density_crops": crops}
@@ -182,7 +200,8 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     if cache is None:
         if env.main:
             print("encoding the dataset once ...", flush=True)
-        cache = precompute(model, build_dataset(cfg, crop=None), cfg.flip_copies, env.device, autocast)
+        cache = precompute(model, build_dataset(cfg, crop=None), cfg.flip_copies, env.device, autocast,
+                           loader_workers())
         cache["vq"] = fingerprint
         if env.main:
             save_state(cache_file, cache)
