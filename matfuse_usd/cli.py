@@ -11,8 +11,8 @@ from pathlib import Path
 
 from .delivery.arguments import add_delivery_arguments, delivery_from_arguments
 from .errors import UsageError
-from .request import DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS, SAMPLERS
-from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
+from .request import (DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS,
+                      SAMPLERS)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 

@@ -14,8 +14,7 @@ from pathlib import Path
 from . import __version__
 from .delivery import Delivery
 from .errors import RequestError
-from .request import DEFAULT_MAX_RESOLUTION, MaterialRequest
-from .usd.attributes import DEFAULT_MAX_IMAGE_PIXELS
+from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest
 from .usd.requests import read_requests
 from .usd.scene import composition_warnings, open_scene
 from .usd.writer import GeneratedMaterial, OutputPaths, needed_bytes, write_output

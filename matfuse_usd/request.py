@@ -14,6 +14,7 @@ from .maps import MAP_NAMES
 
 MAX_PALETTE_COLOURS = 5
 DEFAULT_MAX_RESOLUTION = 4096
+DEFAULT_MAX_IMAGE_PIXELS = 8192 * 8192  # the largest sketch, image or mask a request may name
 MAX_EXTENT = 64.0  # model tiles across the map's side
 MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2**32 + 7 give the same noise
 MAX_GUIDANCE = 100.0

@@ -15,6 +15,7 @@ import stat
 from pxr import Sdf, Usd
 
 from ..errors import RequestError, printable
+from ..request import DEFAULT_MAX_IMAGE_PIXELS
 from ..textures import TextureError, image_size, read_image
 from .schema import NAMESPACE
 
@@ -44,7 +45,6 @@ ATTRIBUTES = {
 }
 RELATIONSHIPS = ("edit:source",)
 
-DEFAULT_MAX_IMAGE_PIXELS = 8192 * 8192
 MAX_IMAGE_BYTES = 1 << 30
 _FLOAT_FORMATS = ("half", "float", "double")
 
