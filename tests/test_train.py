@@ -257,3 +257,17 @@ for argv in (["vq", "--out", {str(tmp_path / "vq")!r}, "--crop", "32"],
                          env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 0, out.stderr[-2000:]
     assert torch.load(tmp_path / "ldm" / "state.pt", weights_only=True)["step"] == 1
+
+
+def test_the_learning_rate_warms_up_holds_and_with_a_cooldown_falls_to_zero_at_the_last_step(tmp_path):
+    from matfuse_usd.train.common import lr_at
+    from matfuse_usd.train.config import VQTrainConfig
+    constant = VQTrainConfig(out=str(tmp_path), lr=1e-3, warmup=10, steps=100)
+    assert [lr_at(s, constant) for s in (0, 9, 50, 99)] == pytest.approx([1e-4, 1e-3, 1e-3, 1e-3])
+    cooled = VQTrainConfig(out=str(tmp_path), lr=1e-3, warmup=10, steps=100, cooldown=40)
+    rates = [lr_at(s, cooled) for s in range(100)]
+    assert rates[:60] == [lr_at(s, constant) for s in range(60)]
+    assert rates[80] == pytest.approx(0.5e-3) and rates[99] == pytest.approx(1e-3 / 40)
+    assert all(a > b for a, b in zip(rates[60:], rates[61:]))
+    with pytest.raises(ValueError, match="cooldown"):
+        VQTrainConfig(out=str(tmp_path), steps=100, cooldown=101)

@@ -167,8 +167,14 @@ def plot_losses(csv_path: Path, png_path: Path, width: int = 900, height: int = 
     os.replace(tmp, png_path)
 
 
-def lr_at(step: int, base: float, warmup: int) -> float:
-    return base * min(1.0, (step + 1) / max(warmup, 1))
+def lr_at(step: int, cfg) -> float:
+    """Warm-up, constant, then with `cfg.cooldown` a linear cool-down to zero at `cfg.steps`
+    (the warmup-stable-decay schedule of Hägele et al. 2024, "Scaling Laws and Compute-Optimal
+    Training Beyond Fixed Training Durations": a constant-rate run can be resumed and annealed
+    whenever its length is decided)."""
+    warm = (step + 1) / max(cfg.warmup, 1)
+    cool = (cfg.steps - step) / cfg.cooldown if cfg.cooldown else 1.0
+    return cfg.lr * max(0.0, min(1.0, warm, cool))
 
 
 class Deadline:

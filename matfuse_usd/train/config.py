@@ -44,6 +44,8 @@ class TrainConfig:
     batch: int = option(8, "batch size per process")
     lr: float = option(2e-4, "peak learning rate")
     warmup: int = option(100, "linear warm-up steps")
+    cooldown: int = option(0, "decay the learning rate linearly to 0 over the last N steps before --steps "
+                              "(0: constant after the warm-up); a resumed run may add it")
     seed: int = option(0, "seed")
     bf16: bool = option(False, "bf16 autocast")
     device: str = option("auto", "auto, cpu, cuda")
@@ -58,6 +60,8 @@ class TrainConfig:
     def __post_init__(self):
         if not self.out:
             raise ValueError("a training run needs an output folder (out)")
+        if not 0 <= self.cooldown <= self.steps:
+            raise ValueError(f"cooldown must be between 0 and steps ({self.steps}), not {self.cooldown}")
         if self.minutes < 0:
             raise ValueError(f"minutes must be >= 0 (0: no limit), not {self.minutes}")
         _seeds(self.train_seeds)
