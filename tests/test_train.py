@@ -162,7 +162,7 @@ def test_vq_decoder_fine_tune_keeps_the_latent_space(tmp_path):
     assert refused.returncode == 1 and "--model-out needs --train decoder" in refused.stderr
     assert not (tmp_path / "all" / "state.pt").exists() and not model_dir.exists()
     out = subprocess.run([*vq, "--out", str(tmp_path / "dec"), "--init", str(init), "--train", "decoder",
-                          "--model-out", str(model_dir), "--restart-every", "1"], capture_output=True, text=True,
+                          "--model-out", str(model_dir), "--restart-every", "1", "--mix-maps", "0.5"], capture_output=True, text=True,
                          env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     before, after = load_file(str(init / "model.safetensors")), load_file(str(model_dir / "model.safetensors"))
@@ -271,3 +271,18 @@ def test_the_learning_rate_warms_up_holds_and_with_a_cooldown_falls_to_zero_at_t
     assert all(a > b for a, b in zip(rates[60:], rates[61:]))
     with pytest.raises(ValueError, match="cooldown"):
         VQTrainConfig(out=str(tmp_path), steps=100, cooldown=101)
+
+
+def test_mixed_maps_come_whole_from_materials_of_the_batch_and_p0_changes_nothing(tmp_path):
+    from matfuse_usd.train.config import VQTrainConfig
+    from matfuse_usd.train.data import mix_maps
+    maps = torch.arange(6, dtype=torch.float32).view(6, 1, 1, 1).expand(6, 12, 4, 4)  # sample i is all i
+    gen = torch.Generator().manual_seed(0)
+    assert torch.equal(mix_maps(maps, 0.0, gen), maps)
+    mixed = mix_maps(maps, 1.0, gen)
+    sources = mixed[:, :, 0, 0].view(6, 4, 3)  # (sample, map, channel): the source sample of each map
+    assert torch.equal(sources, sources[..., :1].expand(-1, -1, 3))  # a map's three channels move together
+    assert torch.equal(mixed, mixed[:, :, :1, :1].expand(-1, -1, 4, 4))  # whole maps, not pixels
+    assert (sources[..., 0] != torch.arange(6.0)[:, None]).any()  # some map came from another material
+    with pytest.raises(ValueError, match="mix_maps"):
+        VQTrainConfig(out=str(tmp_path), mix_maps=1.5)

@@ -84,9 +84,16 @@ class VQTrainConfig(TrainConfig):
     perceptual_weights: str | None = option(None, "local VGG16 state dict (torchvision layout)")
     perceptual_weight: float = option(1.0, "weight of the perceptual loss")
     restart_every: int = option(200, "re-seed unused codes every N steps")
+    mix_maps: float = option(0.0, "probability that a training sample takes each map from another material of the "
+                                  "batch, so the decoder reads every map from its own latent")
     legacy_commitment: bool = option(False, "beta on the codebook term, as the official checkpoint was trained")
     train: str = option("all", "'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)",
                         choices=("all", "decoder"))
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0 <= self.mix_maps <= 1:
+            raise ValueError(f"mix_maps is a probability, between 0 and 1, not {self.mix_maps}")
 
 
 @dataclass

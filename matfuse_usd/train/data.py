@@ -19,6 +19,17 @@ def build_dataset(cfg, crop: int | None):
     return FolderDataset(cfg.data, layout=cfg.layout, crop=crop)
 
 
+def mix_maps(maps: torch.Tensor, probability: float, gen: torch.Generator) -> torch.Tensor:
+    """(B, 12, H, W) packed maps -> the same, where each sample drawn with `probability` takes each of
+    its four maps from a random sample of the batch. A shared decoder trained on such batches cannot
+    infer one map from the others' latents (relief from the diffuse's brightness, as procedural
+    materials teach) and has to decode each map from its own latent."""
+    b = maps.shape[0]
+    mixed = torch.rand(b, generator=gen) < probability
+    source = torch.where(mixed, torch.randint(b, (4, b), generator=gen), torch.arange(b))  # (4, B)
+    return torch.cat([maps[source[i].to(maps.device), 3 * i:3 * i + 3] for i in range(4)], 1)
+
+
 def collate(items: list[dict]) -> dict:
     out = {}
     for key in items[0]:

@@ -1,5 +1,7 @@
 """`matfuse-usd train vq`: the multi-encoder VQ-GAN.
 
+`--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`).
+
 Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of
 the diffuse) (+ hinge PatchGAN after --disc-start, + VGG perceptual when --perceptual-weights is
 given). Unused codebook rows are re-seeded from encoder outputs every --restart-every steps.
@@ -27,7 +29,7 @@ from ..model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
-from .data import build_dataset, collate
+from .data import build_dataset, collate, mix_maps
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
@@ -93,6 +95,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
                         generator=torch.Generator().manual_seed(cfg.seed + step))
     losses = LossLog(run, enabled=env.main, start_step=step)
     render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
+    mix_gen = torch.Generator().manual_seed(cfg.seed * 104729 + env.rank + step)
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
@@ -104,6 +107,8 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
         dataset.set_epoch(epoch)
         for batch in loader:
             maps = batch["maps"].to(env.device)
+            if cfg.mix_maps:
+                maps = mix_maps(maps, cfg.mix_maps, mix_gen)
             if fresh_codebooks:  # the others keep their --init codes
                 unseeded = torch.ones_like(usage)
                 unseeded[fresh_codebooks] = 0
