@@ -6,26 +6,16 @@ between its checkpoints, before its latents are worth re-encoding.
     python benchmarks/vq_figures.py RUN_OR_MODEL [--real ../shared/fixtures/real-materials] [--count 26]
 """
 
-import argparse
 import json
 
-import torch
+from vq_arguments import parse_vq_arguments
 
 from matfuse_usd.evaluate import evaluate_vq, real_materials, vq_figures
 from matfuse_usd.textures import find_map_files, read_maps
-from matfuse_usd.train.common import read_config
-from matfuse_usd.train.ldm import load_vq_model
 
-parser = argparse.ArgumentParser()
-parser.add_argument("vq", help="VQ run folder (state.pt) or model folder")
-parser.add_argument("--real", default="../shared/fixtures/real-materials")
-parser.add_argument("--count", type=int, default=26, help="held-out procedural materials")
-args = parser.parse_args()
-
-torch.set_grad_enabled(False)
-model = load_vq_model(args.vq, read_config(args.vq)).eval()
-report = {"real": vq_figures(model.vq, [read_maps(find_map_files(p)) for p in real_materials(args.real)]),
-          "procedural": evaluate_vq(model.vq, count=args.count)}
+args, vq = parse_vq_arguments(__doc__)
+report = {"real": vq_figures(vq, [read_maps(find_map_files(p)) for p in real_materials(args.real)]),
+          "procedural": evaluate_vq(vq, count=args.count)}
 for part, figures in report.items():
     print(part, "  ".join(f"{m} {figures[m]['vq']:.4f} (floor {figures[m]['mean_colour']:.4f}, 2px {figures[m]['blur_2px']:.4f})"
                           for m in ("diffuse", "normal", "roughness", "specular")), f"render {figures['render']:.4f}")

@@ -11,16 +11,12 @@ held-out procedural materials: what the training data teaches.
     python benchmarks/vq_relief.py RUN_OR_MODEL [--real ../shared/fixtures/real-materials] [--count 26]
 """
 
-import argparse
-
 import numpy as np
-import torch
+from vq_arguments import parse_vq_arguments
 
 from matfuse_usd.data.procedural import generate
 from matfuse_usd.evaluate import HELD_OUT_SEED, _round_trip, real_materials
 from matfuse_usd.textures import find_map_files, read_maps
-from matfuse_usd.train.common import read_config
-from matfuse_usd.train.ldm import load_vq_model
 
 
 def height(normal: np.ndarray) -> np.ndarray:
@@ -47,14 +43,7 @@ def flat(image: np.ndarray) -> np.ndarray:
     return np.broadcast_to(image.mean(axis=(0, 1), keepdims=True), image.shape).copy()
 
 
-parser = argparse.ArgumentParser()
-parser.add_argument("vq", help="VQ run folder (state.pt) or model folder")
-parser.add_argument("--real", default="../shared/fixtures/real-materials")
-parser.add_argument("--count", type=int, default=26, help="held-out procedural materials")
-args = parser.parse_args()
-
-torch.set_grad_enabled(False)
-vq = load_vq_model(args.vq, read_config(args.vq)).eval().vq
+args, vq = parse_vq_arguments(__doc__)
 own, alone = [], []
 for folder in real_materials(args.real):
     maps = read_maps(find_map_files(folder))
