@@ -1,6 +1,7 @@
-"""Sketch adherence on real materials over several seeds: edge F1 between each material's own
-sketch.png and the edges of samples generated from it (25 DDIM steps, guidance 5), for each model
-given. `matfuse-usd eval --real` scores one seed per material; this averages over `--seeds`.
+"""Sketch adherence on real materials over several seeds: edge F1 between each material's sketch
+(`evaluate.real_sketch`, as `matfuse-usd eval --real` takes it) and the edges of samples generated
+from it (25 DDIM steps, guidance 5), for each model given. The eval scores one seed per material;
+this averages over `--seeds`.
 
     python benchmarks/real_sketch_seeds.py MODEL [MODEL ...] [--folder FOLDER] [--seeds 8]
 """
@@ -9,14 +10,13 @@ import argparse
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from matfuse_usd.conditions import extract_sketch
-from matfuse_usd.evaluate import _render, edge_f1, real_materials
+from matfuse_usd.evaluate import _at_size, _render, edge_f1, real_materials, real_sketch
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
-from matfuse_usd.textures import read_image, write_image
+from matfuse_usd.textures import read_maps, write_image
 
 parser = argparse.ArgumentParser()
 parser.add_argument("models", nargs="+", help="model folders (or 'default')")
@@ -31,8 +31,7 @@ for model in args.models:
     with tempfile.TemporaryDirectory() as tmp:
         sketches, requests = [], []
         for i, folder in enumerate(folders):
-            own = cv2.resize(read_image(folder / "sketch.png")[..., 0], (size, size), interpolation=cv2.INTER_NEAREST)
-            sketches.append((own > 0.5).astype(np.float32))
+            sketches.append(real_sketch(folder, _at_size(read_maps(folder), size)))
             write_image(Path(tmp) / f"sketch_{i}.png", sketches[-1])
             requests += [MaterialRequest(sketch=str(Path(tmp) / f"sketch_{i}.png"), seed=seed, resolution=size,
                                          steps=25, guidance_scale=5.0, sampler="ddim") for seed in range(args.seeds)]

@@ -240,11 +240,23 @@ def real_materials(folder: str | Path) -> list[Path]:
     return found
 
 
+def real_sketch(folder: Path, maps: MaterialMaps) -> np.ndarray:
+    """The sketch condition of a real material, (H, W) in {0, 1} at its maps' size: the folder's own
+    sketch.png, else the edges of its render."""
+    from .textures import read_image
+    own = folder / "sketch.png"
+    if not own.is_file():
+        return (extract_sketch(_render(maps)) > 0.5).astype(np.float32)
+    height, width = maps.resolution
+    sketch = cv2.resize(read_image(own)[..., 0], (width, height), interpolation=cv2.INTER_NEAREST)
+    return (sketch > 0.5).astype(np.float32)
+
+
 def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5.0, sampler: str = "ddim") -> dict:
     """The VQ, palette and sketch figures on real materials (see the module's docstring)."""
     import tempfile
 
-    from .textures import read_image, read_maps, write_image
+    from .textures import read_maps, write_image
     folders = real_materials(folder)
     size = pipe.model.config.resolution
     materials = [_at_size(read_maps(f), size) for f in folders]
@@ -256,10 +268,7 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
     with tempfile.TemporaryDirectory() as tmp:
         sketches, requests = [], []
         for i, (f, m) in enumerate(zip(folders, materials)):
-            own = f / "sketch.png"
-            sketch = extract_sketch(_render(m)) if not own.is_file() else cv2.resize(
-                read_image(own)[..., 0], (size, size), interpolation=cv2.INTER_NEAREST)
-            sketches.append((sketch > 0.5).astype(np.float32))
+            sketches.append(real_sketch(f, m))
             write_image(Path(tmp) / f"sketch_{i}.png", sketches[-1])
             requests += [MaterialRequest(palette=tuple(map(tuple, palettes[i])), seed=i, **base),
                          MaterialRequest(sketch=str(Path(tmp) / f"sketch_{i}.png"), seed=i, **base),
