@@ -46,6 +46,8 @@ class TrainConfig:
     warmup: int = option(100, "linear warm-up steps")
     cooldown: int = option(0, "decay the learning rate linearly to 0 over the last N steps before --steps "
                               "(0: constant after the warm-up); a resumed run may add it")
+    cooldown_minutes: float = option(0.0, "with --minutes: decay the learning rate linearly to 0 over the last N "
+                                          "minutes of the budget, so a run the clock stops ends annealed")
     seed: int = option(0, "seed")
     bf16: bool = option(False, "bf16 autocast")
     device: str = option("auto", "auto, cpu, cuda")
@@ -64,6 +66,9 @@ class TrainConfig:
             raise ValueError(f"cooldown must be between 0 and steps ({self.steps}), not {self.cooldown}")
         if self.minutes < 0:
             raise ValueError(f"minutes must be >= 0 (0: no limit), not {self.minutes}")
+        if self.cooldown_minutes and not 0 < self.cooldown_minutes <= self.minutes:
+            raise ValueError(f"cooldown_minutes must be between 0 and minutes ({self.minutes:g}; it counts down "
+                             f"the --minutes budget), not {self.cooldown_minutes:g}")
         _seeds(self.train_seeds)
 
     @classmethod

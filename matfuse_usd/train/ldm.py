@@ -257,7 +257,7 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         a = alphas[t].view(-1, 1, 1, 1)
         x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
         for group in opt.param_groups:
-            group["lr"] = lr_at(step, cfg)
+            group["lr"] = lr_at(step, cfg, deadline.minutes_left)
         with autocast(), padding():
             out = net(x_t, t, sketch, image, text, palette, density[idx].to(dev))
         mse = ((out.float() - model.training_target(x0, noise, t)) ** 2).mean((1, 2, 3))  # (B,)

@@ -115,7 +115,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
                 _restart_dead_codes(vq, maps, unseeded, env)
                 fresh_codebooks = []
             for group in opt.param_groups:
-                group["lr"] = lr_at(step, cfg)
+                group["lr"] = lr_at(step, cfg, deadline.minutes_left)
             with autocast():
                 recon, codebook_loss, indices = vq_ddp(maps)
             recon = recon.float()
