@@ -24,4 +24,4 @@ python -m matfuse_usd.cli train ldm --device "$device" --bf16 \
     --out "$out/run" --model-out "$out/model" --fp16-weights --minutes "$minutes" --cooldown-minutes "$cooldown" \
     --train-seeds "$seeds" --flip-copies --steps 1000000 --batch 64 --lr 2e-4 --warmup 100 \
     --log-every 100 --save-every 1000 --config small --prediction v_prediction --tileable \
-    --scale-factor 1.4512601459095829 --ema 0.999
+    --scale-factor 1.4510399879746079 --ema 0.999
