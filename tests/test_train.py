@@ -279,7 +279,7 @@ def test_a_cooldown_on_the_clock_falls_to_zero_when_the_minutes_run_out(tmp_path
     from matfuse_usd.train.config import LDMTrainConfig
     cfg = LDMTrainConfig(out=str(tmp_path), vq="vq", lr=1e-3, warmup=10, steps=10**6, minutes=10, cooldown_minutes=4)
     assert [lr_at(500, cfg, left) for left in (10, 4, 2, 0)] == pytest.approx([1e-3, 1e-3, 0.5e-3, 0.0])
-    assert lr_at(500, cfg, None) == 1e-3  # no clock (the export after the loop)
+    assert lr_at(500, cfg, None) == 1e-3  # no clock reading: the step schedule alone
     assert [lr_at(0, cfg, left) for left in (1, 0.2)] == pytest.approx([1e-4, 5e-5])  # the lower of warm-up and cool-down
     for bad in (11, -1):
         with pytest.raises(ValueError, match="cooldown_minutes"):
