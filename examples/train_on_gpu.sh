@@ -11,7 +11,8 @@
 # every shipped round since step 13 gained from ending on a cool-down).
 #
 # The recipe is the shipped model's (docs/training.md, step 9) at a GPU's batch size: v-prediction,
-# wrap-around padding, the shipped latent scale, bf16 autocast. SEEDS defaults to 0:4000 procedural
+# wrap-around padding, bf16 autocast; the latent scale stays the shipped model's (`--scale-factor auto`
+# keeps the --init model's scale when it shares the VQ). SEEDS defaults to 0:4000 procedural
 # materials (held-out evaluation seeds start at 1,000,000).
 set -euo pipefail
 out=${1:?usage: train_on_gpu.sh OUT_DIR [MINUTES] [SEEDS]}
@@ -23,5 +24,4 @@ python -m matfuse_usd.cli train ldm --device "$device" --bf16 \
     --vq matfuse_usd/weights/default --init matfuse_usd/weights/default \
     --out "$out/run" --model-out "$out/model" --fp16-weights --minutes "$minutes" --cooldown-minutes "$cooldown" \
     --train-seeds "$seeds" --flip-copies --steps 1000000 --batch 64 --lr 2e-4 --warmup 100 \
-    --log-every 100 --save-every 1000 --config small --prediction v_prediction --tileable \
-    --scale-factor 1.4510399879746079 --ema 0.999
+    --log-every 100 --save-every 1000 --config small --prediction v_prediction --tileable --ema 0.999

@@ -186,6 +186,33 @@ def test_train_configs_check_their_settings_and_clip_towers_fail_in_one_line(tmp
     assert out.returncode == 2 and len(lines) == 1 and "offline prompt towers" in lines[0], out.stderr
 
 
+def test_a_fine_tune_keeps_the_init_models_latent_scale_only_when_it_shares_the_vq(tmp_path):
+    """--scale-factor auto: a UNet learned its VQ's latents at one scale, so a fine-tune on the same VQ
+    keeps it even where another seed range's latents have another std; a new VQ gets 1 / std."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    train = [sys.executable, "-m", "matfuse_usd.cli", "train"]
+    vq_run, other_vq, model_dir = tmp_path / "vq", tmp_path / "other_vq", tmp_path / "model"
+    for run, seed in ((vq_run, "0"), (other_vq, "1")):
+        subprocess.run([*train, "vq", "--out", str(run), "--steps", "1", "--crop", "32", "--seed", seed, *COMMON],
+                       check=True, capture_output=True, env=env)
+    ldm = [*train, "ldm", "--steps", "1", *COMMON]
+    subprocess.run([*ldm, "--vq", str(vq_run), "--out", str(tmp_path / "a"), "--model-out", str(model_dir)],
+                   check=True, capture_output=True, env=env)
+    init_scale = from_pretrained(model_dir).config.schedule.scale_factor
+
+    def scale_of(vq, out):
+        done = subprocess.run([*ldm, "--vq", str(vq), "--init", str(model_dir), "--out", str(tmp_path / out),
+                               "--train-seeds", "8:12"], capture_output=True, text=True, env=env)
+        assert done.returncode == 0, done.stderr[-2000:]
+        std = torch.load(tmp_path / out / "latents.pt", weights_only=True)["latents"].float().std().item()
+        return torch.load(tmp_path / out / "state.pt", weights_only=True)["config"]["schedule"]["scale_factor"], std
+
+    same, same_std = scale_of(vq_run, "same")
+    assert same == init_scale and abs(same * same_std - 1) > 1e-3  # kept, although 1 / std differs
+    new, new_std = scale_of(other_vq, "new")
+    assert abs(new * new_std - 1) < 1e-4
+
+
 def test_a_vq_fingerprint_names_values_not_the_sign_of_zeros():
     """An EMA of frozen weights turns -0.0 into 0.0: the VQ, and its latent cache, stay the same."""
     from matfuse_usd.model.vq import MultiEncoderVQ
@@ -193,11 +220,11 @@ def test_a_vq_fingerprint_names_values_not_the_sign_of_zeros():
     vq = MultiEncoderVQ(tiny().vq)
     with torch.no_grad():
         vq.encoders[0].conv_in.bias[0] = -0.0
-        signed = vq_fingerprint(vq)
+        signed = vq_fingerprint(vq.state_dict())
         vq.encoders[0].conv_in.bias[0] = 0.0
-        assert vq_fingerprint(vq) == signed
+        assert vq_fingerprint(vq.state_dict()) == signed
         vq.encoders[0].conv_in.bias[0] = 1e-3
-        assert vq_fingerprint(vq) != signed
+        assert vq_fingerprint(vq.state_dict()) != signed
 
 
 def test_minutes_stops_both_trainers_cleanly_and_the_same_command_resumes(tmp_path):

@@ -108,7 +108,8 @@ class LDMTrainConfig(TrainConfig):
     init: str | None = option(None, "start a new run from the UNet and condition weights of a run or model folder "
                                     "(fine-tuning; tensors whose name or shape differ start fresh)")
     ema: float = option(0.999, "EMA decay of the saved weights")
-    scale_factor: str = option("auto", "latent scale for the diffusion model; 'auto' = 1 / std of the latents (LDM)")
+    scale_factor: str = option("auto", "latent scale for the diffusion model; 'auto' = the --init "
+                                            "model's when it shares --vq, else 1 / std of the latents (LDM)")
     flip_copies: bool = option(False, "also encode flipped copies once")
     prediction: str = option("epsilon", "what the UNet learns to output, for a new run: the noise (the paper's) "
                                         "or the velocity v", choices=("epsilon", "v_prediction"))

@@ -51,12 +51,14 @@ class Denoiser(nn.Module):
         return m.denoise(x_t, t, m.sketch_encoder(sketch), context, density)
 
 
-def read_model(path: str | Path) -> dict:
-    """The full model state of an LDM run folder (its EMA weights) or of a model folder."""
+def read_model(path: str | Path) -> tuple[dict, float]:
+    """(full model state, latent scale factor) of an LDM run folder (its EMA weights) or a model folder."""
     path = Path(path)
     if (path / "state.pt").is_file():
-        return load_state(path / "state.pt")["ema"]
-    return from_pretrained(path).state_dict()
+        state = load_state(path / "state.pt")
+        return state["ema"], MatFuseConfig.from_dict(state["config"]).schedule.scale_factor
+    model = from_pretrained(path)
+    return model.state_dict(), model.config.schedule.scale_factor
 
 
 def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
@@ -67,11 +69,11 @@ def load_vq_model(path: str | Path, config: MatFuseConfig) -> MatFuseModel:
     return model
 
 
-def vq_fingerprint(vq: torch.nn.Module) -> str:
+def vq_fingerprint(vq_state: dict) -> str:
     """Names the VQ that encoded a latent cache (a hash of its weights), so a run never trains on
     latents of another VQ."""
     digest = hashlib.sha256()
-    for name, tensor in sorted(vq.state_dict().items()):
+    for name, tensor in sorted(vq_state.items()):
         digest.update(name.encode())
         # + 0.0 turns -0.0 into 0.0: an EMA of frozen weights flips the sign of zeros, not the VQ.
         digest.update((tensor.detach().float().cpu() + 0.0).numpy().tobytes())
@@ -191,7 +193,7 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
                          "already weights the noise error by 1 / a_t")
     model = load_vq_model(cfg.vq, config).to(env.device)
     model.vq.requires_grad_(False).eval()
-    fingerprint = vq_fingerprint(model.vq)
+    fingerprint = vq_fingerprint(model.vq.state_dict())
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
     cache_file = run / "latents.pt"
     cache = load_state(cache_file)
@@ -211,18 +213,27 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         if env.main and not encoded:
             save_state(cache_file, cache)
     density = cache.get("density", torch.ones(len(cache["latents"])))
-    if not state:  # LDM's scale_by_std: diffuse unit-variance latents
+    init_weights, init_scale = read_model(cfg.init) if cfg.init and not state else ({}, None)
+    if not state:
         std = float(cache["latents"].float().std())
-        scale = 1.0 / std if cfg.scale_factor == "auto" else float(cfg.scale_factor)
+        init_vq = {k.removeprefix("vq."): v for k, v in init_weights.items() if k.startswith("vq.")}
+        if cfg.scale_factor != "auto":
+            scale, why = float(cfg.scale_factor), "--scale-factor"
+        elif init_vq and vq_fingerprint(init_vq) == fingerprint:
+            # The --init UNet learned this VQ's latents at its own scale; 1/std of another seed range
+            # would differ slightly and shift every latent it was trained on.
+            scale, why = init_scale, "the --init model's, which shares this VQ"
+        else:  # LDM's scale_by_std: diffuse unit-variance latents
+            scale, why = 1.0 / std, "1 / std"
         model.config.schedule.scale_factor = scale
         if env.main:
-            print(f"latent std {std:.4f}; scale_factor {scale:.4f}", flush=True)
+            print(f"latent std {std:.4f}; scale_factor {scale:.4f} ({why})", flush=True)
     scale = model.config.schedule.scale_factor
     denoiser = Denoiser(model)
     trainable = [p for n, p in denoiser.named_parameters() if not n.startswith("model.vq.")]
     opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=0.01)
     if not state and cfg.init:
-        weights = {k: v for k, v in read_model(cfg.init).items() if not k.startswith("vq.")}
+        weights = {k: v for k, v in init_weights.items() if not k.startswith("vq.")}
         fresh = [k for k in warm_start(model, weights) if not k.startswith("vq.")]
         if env.main:
             print(f"initialised from {cfg.init}; {len(fresh)} tensors kept their fresh initialisation")
