@@ -3,7 +3,8 @@
 For each model and guidance scale given, generates `--seeds` samples per family prompt (seeds 100..,
 as `matfuse-usd eval`, which takes 2) with 25 DDIM steps, classifies them with the eval's family
 classifier, and prints the overall accuracy, each family's hits, and the family a missed prompt's
-samples were most often taken for.
+samples were most often taken for. Beside each family: the classifier's hits on VQ round trips of as
+many held-out materials of that family (about the most a prompt can score through this VQ).
 
     python benchmarks/text_families.py MODEL [MODEL ...] [--seeds 4] [--guidance 5 ...]
 """
@@ -12,9 +13,10 @@ import argparse
 from collections import Counter
 
 import numpy as np
+import torch
 
-from matfuse_usd.data.procedural import FAMILY_NAMES
-from matfuse_usd.evaluate import FamilyClassifier, family_prompt
+from matfuse_usd.data.procedural import FAMILY_NAMES, generate
+from matfuse_usd.evaluate import HELD_OUT_SEED, FamilyClassifier, _round_trip, family_prompt
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
@@ -29,6 +31,10 @@ for model in args.models:
     pipe = MatFusePipeline.from_pretrained(model)
     size = pipe.model.config.resolution
     classifier = classifier or FamilyClassifier(size=size)
+    with torch.no_grad():
+        ceiling = np.array([[classifier.predict(_round_trip(pipe.model.vq, generate(
+            HELD_OUT_SEED + 95_000 + f * 100 + k, size, family=family).maps)) == f for k in range(args.seeds)]
+            for f, family in enumerate(FAMILY_NAMES)])  # (families, seeds)
     for guidance in args.guidance:
         requests = [MaterialRequest(prompt=family_prompt(family), seed=100 + k, resolution=size, steps=25,
                                     guidance_scale=guidance, sampler="ddim")
@@ -36,9 +42,10 @@ for model in args.models:
         predicted = np.array([classifier.predict(m) for m in pipe(requests, progress=False)])
         predicted = predicted.reshape(len(FAMILY_NAMES), args.seeds)  # (families, seeds)
         hits = predicted == np.arange(len(FAMILY_NAMES))[:, None]
-        print(f"{model}, guidance {guidance:g}: text family accuracy {hits.mean():.1%} over {hits.size} samples",
-              flush=True)
+        print(f"{model}, guidance {guidance:g}: text family accuracy {hits.mean():.1%} over {hits.size} samples "
+              f"(classifier on VQ round trips {ceiling.mean():.1%})", flush=True)
         for f, family in enumerate(FAMILY_NAMES):
             misses = Counter(FAMILY_NAMES[p] for p in predicted[f] if p != f)
             taken_for = f"; else {misses.most_common(1)[0][0]} ({misses.most_common(1)[0][1]})" if misses else ""
-            print(f"  {family:<20} {hits[f].sum()}/{args.seeds}{taken_for}", flush=True)
+            print(f"  {family:<20} {hits[f].sum()}/{args.seeds} (VQ round trips {ceiling[f].sum()}/{args.seeds})"
+                  f"{taken_for}", flush=True)
