@@ -45,7 +45,7 @@ for model in args.models:
         print(f"{model}, guidance {guidance:g}: text family accuracy {hits.mean():.1%} over {hits.size} samples "
               f"(classifier on VQ round trips {ceiling.mean():.1%})", flush=True)
         for f, family in enumerate(FAMILY_NAMES):
-            misses = Counter(FAMILY_NAMES[p] for p in predicted[f] if p != f)
-            taken_for = f"; else {misses.most_common(1)[0][0]} ({misses.most_common(1)[0][1]})" if misses else ""
+            misses = Counter(FAMILY_NAMES[p] for p in predicted[f] if p != f).most_common(1)
+            taken_for = f"; else {misses[0][0]} ({misses[0][1]})" if misses else ""
             print(f"  {family:<20} {hits[f].sum()}/{args.seeds} (VQ round trips {ceiling[f].sum()}/{args.seeds})"
                   f"{taken_for}", flush=True)
