@@ -10,6 +10,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from matfuse_usd.data.procedural import procedural_maps
 from matfuse_usd.model.checkpoint import from_pretrained
 from matfuse_usd.model.config import tiny
 from matfuse_usd.model.pipeline import MatFusePipeline
@@ -59,9 +60,10 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
     subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "train", "vq", "--out", str(vq_run), "--steps", "1",
                     "--crop", "32", *COMMON], check=True, capture_output=True, env=env)
     model_dir = tmp_path / "model"
+    families = [procedural_maps(seed, 64)[3] for seed in range(8)]
     r0, r1 = torchrun(tmp_path, "ldm", "--vq", str(vq_run), "--out", str(tmp_path / "ldm"), "--steps", "3",
                       "--model-out", str(model_dir), "--fp16-weights", "--high-noise-weight", "20", "--tileable",
-                      *COMMON)
+                      "--family-weights", f"{families[0]}=4", *COMMON)
     assert_identical(r0, r1)
     rows = list(csv.DictReader((tmp_path / "ldm" / "losses.csv").open()))
     assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(float(r["weighted"]) > 0 for r in rows)
@@ -71,8 +73,9 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
     assert load_file(str(model_dir / "model.safetensors"))["alphas_cumprod"].dtype == torch.float32
     assert (tmp_path / "ldm" / "latents.pt").is_file()  # latents computed once, reused on resume
     # LDM's scale_by_std: the model diffuses unit-variance latents and records the factor it used.
-    latents = torch.load(tmp_path / "ldm" / "latents.pt", weights_only=True)["latents"].float()
-    assert abs(model.config.schedule.scale_factor * latents.std().item() - 1) < 1e-4
+    cache = torch.load(tmp_path / "ldm" / "latents.pt", weights_only=True)
+    assert abs(model.config.schedule.scale_factor * cache["latents"].float().std().item() - 1) < 1e-4
+    assert cache["families"] == families  # what --family-weights draws by
 
 
 def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
@@ -184,6 +187,23 @@ def test_train_configs_check_their_settings_and_clip_towers_fail_in_one_line(tmp
                          capture_output=True, text=True, cwd=REPO)
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2 and len(lines) == 1 and "offline prompt towers" in lines[0], out.stderr
+
+
+def test_family_weights_draw_the_named_families_that_much_more_often_and_check_their_names(tmp_path):
+    from matfuse_usd.errors import UsageError
+    from matfuse_usd.train.config import LDMTrainConfig
+    from matfuse_usd.train.ldm import draw_weights
+    cache = {"families": ["bark", "bricks", "bark", "grass"]}
+    cfg = LDMTrainConfig(out=str(tmp_path), vq="v", family_weights="bark=3,grass=0.5")
+    assert draw_weights(cache, cfg).tolist() == [3.0, 1.0, 3.0, 0.5]
+    assert draw_weights(cache, LDMTrainConfig(out=str(tmp_path), vq="v")) is None  # uniform draws
+    with pytest.raises(UsageError, match="families velvet .*the data holds bark, bricks, grass"):
+        draw_weights(cache, LDMTrainConfig(out=str(tmp_path), vq="v", family_weights="velvet=2"))
+    with pytest.raises(UsageError, match="holds no family names"):
+        draw_weights({}, cfg)
+    for bad in ("bark", "bark=0", "bark=x", "=2"):
+        with pytest.raises(ValueError, match="FAMILY=WEIGHT"):
+            LDMTrainConfig(out=str(tmp_path), vq="v", family_weights=bad)
 
 
 def test_a_fine_tune_keeps_the_init_models_latent_scale_only_when_it_shares_the_vq(tmp_path):

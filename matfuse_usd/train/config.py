@@ -33,6 +33,26 @@ def parse_densities(text: str) -> list[int]:
     return [int(d) for d in text.split(",")] if text else []
 
 
+def _family_weights(text: str) -> str:
+    parse_family_weights(text)
+    return text
+
+
+def parse_family_weights(text: str) -> dict[str, float]:
+    """'bark=3,grass=2.5' -> {'bark': 3.0, 'grass': 2.5} (the names are checked against the data's)."""
+    weights = {}
+    for part in filter(None, text.split(",")):
+        name, equals, value = part.partition("=")
+        try:
+            weight = float(value)
+        except ValueError:
+            weight = -1.0
+        if not (equals and name.strip() and weight > 0):
+            raise ValueError(f"{text!r} is not a list of FAMILY=WEIGHT with positive weights, e.g. bark=3,grass=2")
+        weights[name.strip()] = weight
+    return weights
+
+
 @dataclass
 class TrainConfig:
     out: str = option("", "run folder (checkpoint, losses.csv, losses.png)", required=True)
@@ -122,6 +142,9 @@ class LDMTrainConfig(TrainConfig):
     density_seeds: str = option("0:240", "procedural seeds of the --densities crops START:STOP (one density "
                                          "each, in turn)", parse=_seeds)
     density_crops: int = option(4, "crops per --densities material")
+    family_weights: str = option("", "draw the cached materials of these procedural families this many times "
+                                     "as often as the others, e.g. bark=3,grass=3 (default: as the data holds them)",
+                                 parse=_family_weights)
 
     def __post_init__(self):
         super().__post_init__()
@@ -129,6 +152,7 @@ class LDMTrainConfig(TrainConfig):
             raise ValueError("an LDM run needs the VQ it trains on (vq)")
         _densities(self.densities)
         _seeds(self.density_seeds)
+        _family_weights(self.family_weights)
 
 
 def add_arguments(parser, config_class: type[TrainConfig]) -> None:

@@ -3,10 +3,10 @@
 Latents, text features, sketches, palettes and image prompts are computed once and cached in
 RUN/latents.pt. Condition dropout as the paper: per sample 10 % drop all, 10 % keep all, else
 each condition dropped with p = 0.5. AdamW with linear warm-up; an EMA of the trained weights
-is what the finished model folder holds. Three options the paper does not have: `--prediction
+is what the finished model folder holds. Options the paper does not have: `--prediction
 v_prediction` (the UNet learns the velocity, not the noise), `--high-noise-weight` (see
-`loss_weights`) and `--tileable` (the UNet trained with the wrap-around padding that tileable
-sampling uses).
+`loss_weights`), `--tileable` (the UNet trained with the wrap-around padding that tileable
+sampling uses) and `--family-weights` (some procedural families drawn more often than the rest).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from ..model.config import MatFuseConfig
 from ..model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
 from ..errors import UsageError
-from .config import LDMTrainConfig, parse_densities
+from .config import LDMTrainConfig, parse_densities, parse_family_weights
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .data import build_dataset, parse_seeds
@@ -100,7 +100,7 @@ def materials(dataset, workers: int):
 def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast=contextlib.nullcontext,
                workers: int = 0) -> dict:
     """Everything the UNet's training needs, computed once (the latents unscaled: see scale_factor)."""
-    latents, sketches, images, palettes, captions, densities, pending = [], [], [], [], [], [], []
+    latents, sketches, images, palettes, captions, densities, families, pending = [], [], [], [], [], [], [], []
     size = model.config.conditions.image_size
 
     def flush():  # encode in batches: far faster than one material at a time
@@ -123,13 +123,14 @@ def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast
             palettes.append(v["palette"])
             captions.append(v["caption"])
             densities.append(v.get("density", 1.0))
+            families.append(v.get("family", ""))  # a folder dataset's materials have none
         if len(pending) >= 16:
             flush()
     flush()
     text = model.prompts.sentence_embeddings(captions + [""])
     return {"latents": torch.stack(latents), "sketches": torch.stack(sketches), "images": torch.stack(images),
             "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float(),
-            "density": torch.tensor(densities, dtype=torch.float32)}
+            "density": torch.tensor(densities, dtype=torch.float32), "families": families}
 
 
 def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, device, autocast) -> dict:
@@ -147,7 +148,23 @@ def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, de
     extra = precompute(model, dataset, cfg.flip_copies, device, autocast, loader_workers())
     merged = {key: torch.cat([cache.get(key, torch.ones(len(cache["latents"]))), extra[key]])
               for key in ("latents", "sketches", "images", "palettes", "text", "density")}
-    return {**cache, **merged, "density_crops": crops}
+    families = cache["families"] + extra["families"] if "families" in cache else None
+    return {**cache, **merged, "density_crops": crops, **({"families": families} if families else {})}
+
+
+def draw_weights(cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
+    """(N,) how often each cached material is drawn under --family-weights (None: uniformly)."""
+    weights = parse_family_weights(cfg.family_weights)
+    if not weights:
+        return None
+    if "families" not in cache:
+        raise UsageError(f"{cfg.out}/latents.pt holds no family names (encoded before --family-weights "
+                         f"existed): give the run a new --out")
+    unknown = sorted(set(weights) - set(cache["families"]))
+    if unknown:
+        raise UsageError(f"--family-weights: no cached material of the families {', '.join(unknown)} "
+                         f"(the data holds {', '.join(sorted(set(cache['families'])))})")
+    return torch.tensor([weights.get(f, 1.0) for f in cache["families"]], dtype=torch.float64)
 
 
 def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -252,11 +269,13 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     padding = (lambda: circular_padding(model.unet)) if cfg.tileable else contextlib.nullcontext
     losses = LossLog(run, enabled=env.main, start_step=step)
     n = len(cache["latents"])
+    draw = draw_weights(cache, cfg)
     dev = env.device
 
     while step < cfg.steps:
         gen = torch.Generator().manual_seed(hash((cfg.seed, env.rank, step)) % 2 ** 62)
-        idx = torch.randint(n, (cfg.batch,), generator=gen)
+        idx = (torch.randint(n, (cfg.batch,), generator=gen) if draw is None
+               else torch.multinomial(draw, cfg.batch, replacement=True, generator=gen))
         x0 = cache["latents"][idx].to(dev) * scale
         keep = drop_conditions(cfg.batch, gen)
         sketch = (cache["sketches"][idx].float() * keep["sketch"].view(-1, 1, 1, 1)).to(dev)
