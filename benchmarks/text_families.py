@@ -6,7 +6,11 @@ classifier, and prints the overall accuracy, each family's hits, and the family 
 samples were most often taken for. Beside each family: the classifier's hits on VQ round trips of as
 many held-out materials of that family (about the most a prompt can score through this VQ).
 
-    python benchmarks/text_families.py MODEL [MODEL ...] [--seeds 4] [--guidance 5 ...]
+`--prompts noun` (the eval's) prompts each family by its noun ("tree bark"); `--prompts caption` by
+the captions of those held-out materials ("rough brown tree bark"), worded as the training captions
+are: the difference tells whether a bare noun is what the model fails to follow.
+
+    python benchmarks/text_families.py MODEL [MODEL ...] [--seeds 4] [--guidance 5 ...] [--prompts noun]
 """
 
 import argparse
@@ -24,6 +28,7 @@ parser = argparse.ArgumentParser()
 parser.add_argument("models", nargs="+", help="model folders (or 'default')")
 parser.add_argument("--seeds", type=int, default=4)
 parser.add_argument("--guidance", type=float, nargs="+", default=[5.0])
+parser.add_argument("--prompts", choices=("noun", "caption"), default="noun")
 args = parser.parse_args()
 
 classifier = None
@@ -31,18 +36,21 @@ for model in args.models:
     pipe = MatFusePipeline.from_pretrained(model)
     size = pipe.model.config.resolution
     classifier = classifier or FamilyClassifier(size=size)
+    held_out = [[generate(HELD_OUT_SEED + 95_000 + f * 100 + k, size, family=family) for k in range(args.seeds)]
+                for f, family in enumerate(FAMILY_NAMES)]  # (families, seeds)
     with torch.no_grad():
-        ceiling = np.array([[classifier.predict(_round_trip(pipe.model.vq, generate(
-            HELD_OUT_SEED + 95_000 + f * 100 + k, size, family=family).maps)) == f for k in range(args.seeds)]
-            for f, family in enumerate(FAMILY_NAMES)])  # (families, seeds)
+        ceiling = np.array([[classifier.predict(_round_trip(pipe.model.vq, s.maps)) == f for s in row]
+                            for f, row in enumerate(held_out)])  # (families, seeds)
+    prompts = [[family_prompt(family) if args.prompts == "noun" else s.caption for s in row]
+               for family, row in zip(FAMILY_NAMES, held_out)]
     for guidance in args.guidance:
-        requests = [MaterialRequest(prompt=family_prompt(family), seed=100 + k, resolution=size, steps=25,
+        requests = [MaterialRequest(prompt=prompts[f][k], seed=100 + k, resolution=size, steps=25,
                                     guidance_scale=guidance, sampler="ddim")
-                    for family in FAMILY_NAMES for k in range(args.seeds)]
+                    for f in range(len(FAMILY_NAMES)) for k in range(args.seeds)]
         predicted = np.array([classifier.predict(m) for m in pipe(requests, progress=False)])
         predicted = predicted.reshape(len(FAMILY_NAMES), args.seeds)  # (families, seeds)
         hits = predicted == np.arange(len(FAMILY_NAMES))[:, None]
-        print(f"{model}, guidance {guidance:g}: text family accuracy {hits.mean():.1%} over {hits.size} samples "
+        print(f"{model}, guidance {guidance:g}, {args.prompts} prompts: text family accuracy {hits.mean():.1%} over {hits.size} samples "
               f"(classifier on VQ round trips {ceiling.mean():.1%})", flush=True)
         for f, family in enumerate(FAMILY_NAMES):
             misses = Counter(FAMILY_NAMES[p] for p in predicted[f] if p != f).most_common(1)
