@@ -8,7 +8,7 @@ import torch
 
 from matfuse_usd.data.datasets import DatasetError, FolderDataset, ProceduralDataset, augment
 from matfuse_usd.data.families import DIELECTRIC_SPECULAR
-from matfuse_usd.data.procedural import FAMILY_NAMES, generate, write_sample
+from matfuse_usd.data.procedural import FAMILY_NAMES, generate, short_captions, write_sample
 from matfuse_usd.evaluate import family_prompt
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.render.svbrdf import render, sample_lighting
@@ -33,6 +33,20 @@ def test_families_and_determinism():
     s = generate(7, 128, family="bricks")
     assert "bricks" in s.caption and s.palette.shape == (5, 3) and s.sketch.shape == (128, 128)
     assert s.renders.shape == (2, 128, 128, 3) and set(np.unique(s.sketch)) <= {0.0, 1.0}
+
+
+def test_short_captions_are_the_noun_and_the_colour_and_noun_of_every_familys_captions():
+    assert short_captions("rough dark grey tree bark") == ["tree bark", "dark grey tree bark"]
+    assert short_captions("smooth rough light grey concrete") == ["concrete", "light grey concrete"]
+    with pytest.raises(ValueError, match="no colour word"):
+        short_captions("velvet")
+    nouns = []
+    for seed in range(0, 260, 10):
+        s = generate(seed, 32, family=FAMILY_NAMES[seed // 10], renders=1)
+        noun, coloured = short_captions(s.caption)
+        assert s.caption.endswith(" " + coloured) and coloured.endswith(" " + noun), s.caption
+        nouns.append(noun == family_prompt(s.family))
+    assert sum(nouns) >= 24  # a family may word its noun two ways (plaster or concrete)
 
 
 def test_specular_is_dielectric_except_on_metals():

@@ -11,6 +11,7 @@ import torch
 from safetensors.torch import load_file
 
 from matfuse_usd.data.procedural import procedural_maps
+from matfuse_usd.evaluate import family_prompt
 from matfuse_usd.model.checkpoint import from_pretrained
 from matfuse_usd.model.config import tiny
 from matfuse_usd.model.pipeline import MatFusePipeline
@@ -63,7 +64,7 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
     families = [procedural_maps(seed, 64)[3] for seed in range(8)]
     r0, r1 = torchrun(tmp_path, "ldm", "--vq", str(vq_run), "--out", str(tmp_path / "ldm"), "--steps", "3",
                       "--model-out", str(model_dir), "--fp16-weights", "--high-noise-weight", "20", "--tileable",
-                      "--family-weights", f"{families[0]}=4", *COMMON)
+                      "--family-weights", f"{families[0]}=4", "--short-captions", "0.5", *COMMON)
     assert_identical(r0, r1)
     rows = list(csv.DictReader((tmp_path / "ldm" / "losses.csv").open()))
     assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(float(r["weighted"]) > 0 for r in rows)
@@ -76,6 +77,7 @@ def test_ldm_two_processes_identical_and_model_folder(tmp_path):
     cache = torch.load(tmp_path / "ldm" / "latents.pt", weights_only=True)
     assert abs(model.config.schedule.scale_factor * cache["latents"].float().std().item() - 1) < 1e-4
     assert cache["families"] == families  # what --family-weights draws by
+    assert len(cache["captions"]) == 8 and cache["captions"][0].endswith(family_prompt(families[0]))
 
 
 def test_vq_fine_tune_starts_from_the_given_weights(tmp_path):
@@ -189,10 +191,10 @@ def test_train_configs_check_their_settings_and_clip_towers_fail_in_one_line(tmp
     assert out.returncode == 2 and len(lines) == 1 and "offline prompt towers" in lines[0], out.stderr
 
 
-def test_family_weights_draw_the_named_families_that_much_more_often_and_check_their_names(tmp_path):
+def test_family_weights_and_short_captions_check_their_settings_and_weigh_the_named_families(tmp_path):
     from matfuse_usd.errors import UsageError
     from matfuse_usd.train.config import LDMTrainConfig
-    from matfuse_usd.train.ldm import draw_weights
+    from matfuse_usd.train.ldm import draw_weights, short_caption_features
     cache = {"families": ["bark", "bricks", "bark", "grass"]}
     cfg = LDMTrainConfig(out=str(tmp_path), vq="v", family_weights="bark=3,grass=0.5")
     assert draw_weights(cache, cfg).tolist() == [3.0, 1.0, 3.0, 0.5]
@@ -201,6 +203,11 @@ def test_family_weights_draw_the_named_families_that_much_more_often_and_check_t
         draw_weights(cache, LDMTrainConfig(out=str(tmp_path), vq="v", family_weights="velvet=2"))
     with pytest.raises(UsageError, match="holds no family names"):
         draw_weights({}, cfg)
+    with pytest.raises(UsageError, match="holds no captions with procedural families"):
+        short_caption_features(None, {"families": ["", ""], "captions": ["a", "b"]},
+                               LDMTrainConfig(out=str(tmp_path), vq="v", short_captions=0.3))
+    with pytest.raises(ValueError, match="between 0 and 1"):
+        LDMTrainConfig(out=str(tmp_path), vq="v", short_captions=1.5)
     for bad in ("bark", "bark=0", "bark=x", "=2"):
         with pytest.raises(ValueError, match="FAMILY=WEIGHT"):
             LDMTrainConfig(out=str(tmp_path), vq="v", family_weights=bad)

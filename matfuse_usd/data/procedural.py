@@ -113,6 +113,18 @@ def caption(surface, maps: MaterialMaps) -> str:
     return " ".join([*words, colour_word(extract_palette(base_colour, colours=1)[0]), surface.noun])
 
 
+def short_captions(caption: str) -> list[str]:
+    """A caption's shortest wordings, as users type prompts: "crushed rough red velvet" ->
+    ["velvet", "red velvet"] (its noun, then its colour word and noun; see `caption`)."""
+    words = caption.split()
+    for i in range(len(words)):
+        for colour in sorted(_COLOUR_WORDS, key=len, reverse=True):  # "light grey" before "grey"
+            n = len(colour.split())
+            if words[i:i + n] == colour.split() and i + n < len(words):
+                return [" ".join(words[i + n:]), " ".join(words[i:])]
+    raise ValueError(f"{caption!r} has no colour word before its noun: not a procedural caption")
+
+
 def colour_word(rgb) -> str:
     names = list(_COLOUR_WORDS)
     lab = rgb2lab(np.asarray([list(_COLOUR_WORDS.values())], np.float32))[0]

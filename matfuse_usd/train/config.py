@@ -145,6 +145,9 @@ class LDMTrainConfig(TrainConfig):
     family_weights: str = option("", "draw the cached materials of these procedural families this many times "
                                      "as often as the others, e.g. bark=3,grass=3 (default: as the data holds them)",
                                  parse=_family_weights)
+    short_captions: float = option(0.0, "share of the kept captions trained in a short wording instead, the "
+                                        "family's noun or the colour and noun, half each ('velvet', 'red velvet'), "
+                                        "as users write prompts (procedural data)")
 
     def __post_init__(self):
         super().__post_init__()
@@ -153,6 +156,8 @@ class LDMTrainConfig(TrainConfig):
         _densities(self.densities)
         _seeds(self.density_seeds)
         _family_weights(self.family_weights)
+        if not 0 <= self.short_captions <= 1:
+            raise ValueError(f"short_captions is a share, between 0 and 1, not {self.short_captions}")
 
 
 def add_arguments(parser, config_class: type[TrainConfig]) -> None:

@@ -6,7 +6,8 @@ each condition dropped with p = 0.5. AdamW with linear warm-up; an EMA of the tr
 is what the finished model folder holds. Options the paper does not have: `--prediction
 v_prediction` (the UNet learns the velocity, not the noise), `--high-noise-weight` (see
 `loss_weights`), `--tileable` (the UNet trained with the wrap-around padding that tileable
-sampling uses) and `--family-weights` (some procedural families drawn more often than the rest).
+sampling uses), `--family-weights` (some procedural families drawn more often than the rest) and
+`--short-captions` (captions sometimes cut to the noun, or the colour and noun, as users prompt).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, 
                      setup_distributed, sync_buffers, warm_start)
 from .data import build_dataset, parse_seeds
 from ..data.datasets import ProceduralCropsDataset
+from ..data.procedural import short_captions
 
 CONDITIONS = ("image", "text", "palette", "sketch")
 
@@ -130,7 +132,7 @@ def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast
     text = model.prompts.sentence_embeddings(captions + [""])
     return {"latents": torch.stack(latents), "sketches": torch.stack(sketches), "images": torch.stack(images),
             "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float(),
-            "density": torch.tensor(densities, dtype=torch.float32), "families": families}
+            "density": torch.tensor(densities, dtype=torch.float32), "families": families, "captions": captions}
 
 
 def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, device, autocast) -> dict:
@@ -148,8 +150,8 @@ def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, de
     extra = precompute(model, dataset, cfg.flip_copies, device, autocast, loader_workers())
     merged = {key: torch.cat([cache.get(key, torch.ones(len(cache["latents"]))), extra[key]])
               for key in ("latents", "sketches", "images", "palettes", "text", "density")}
-    families = cache["families"] + extra["families"] if "families" in cache else None
-    return {**cache, **merged, "density_crops": crops, **({"families": families} if families else {})}
+    names = {key: cache[key] + extra[key] for key in ("families", "captions") if key in cache}
+    return {**cache, **merged, **names, "density_crops": crops}
 
 
 def draw_weights(cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
@@ -165,6 +167,21 @@ def draw_weights(cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
         raise UsageError(f"--family-weights: no cached material of the families {', '.join(unknown)} "
                          f"(the data holds {', '.join(sorted(set(cache['families'])))})")
     return torch.tensor([weights.get(f, 1.0) for f in cache["families"]], dtype=torch.float64)
+
+
+def short_caption_features(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
+    """(N, 2, 384) text features of each cached caption's short wordings, its noun and its colour
+    and noun (`short_captions`), for --short-captions (None without it)."""
+    if not cfg.short_captions:
+        return None
+    if "captions" not in cache or not all(cache.get("families", [""])):
+        raise UsageError(f"{cfg.out}/latents.pt holds no captions with procedural families (encoded before "
+                         f"--short-captions existed, or from a folder): give the run a new --out")
+    texts = [t for c in cache["captions"] for t in short_captions(c)]
+    unique = sorted(set(texts))
+    feats = model.prompts.sentence_embeddings(unique).float()
+    row = {t: i for i, t in enumerate(unique)}
+    return feats[[row[t] for t in texts]].view(len(cache["captions"]), 2, -1)
 
 
 def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -270,6 +287,7 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     losses = LossLog(run, enabled=env.main, start_step=step)
     n = len(cache["latents"])
     draw = draw_weights(cache, cfg)
+    short_text = short_caption_features(model, cache, cfg)
     dev = env.device
 
     while step < cfg.steps:
@@ -281,7 +299,11 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         sketch = (cache["sketches"][idx].float() * keep["sketch"].view(-1, 1, 1, 1)).to(dev)
         image = (cache["images"][idx] * keep["image"].view(-1, 1, 1, 1)).to(dev)
         palette = (cache["palettes"][idx] * keep["palette"].view(-1, 1, 1)).to(dev)
-        text = torch.where(keep["text"][:, None], cache["text"][idx], cache["null_text"][None]).to(dev)
+        text = cache["text"][idx]
+        if short_text is not None:
+            shorten = torch.rand(cfg.batch, generator=gen) < cfg.short_captions
+            text = torch.where(shorten[:, None], short_text[idx, torch.randint(2, (cfg.batch,), generator=gen)], text)
+        text = torch.where(keep["text"][:, None], text, cache["null_text"][None]).to(dev)
         t = torch.randint(model.config.schedule.timesteps, (cfg.batch,), generator=gen).to(dev)
         noise = torch.randn(x0.shape, generator=gen).to(dev)
         a = alphas[t].view(-1, 1, 1, 1)
