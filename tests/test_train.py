@@ -291,7 +291,8 @@ def test_latents_encoded_with_worker_processes_equal_those_made_in_one():
         alone, parallel = (precompute(model, dataset(), True, "cpu", workers=w) for w in (0, 2))
         assert alone.keys() == parallel.keys()
         for key in alone:
-            assert torch.equal(alone[key], parallel[key]), key
+            same = alone[key] == parallel[key] if isinstance(alone[key], list) else torch.equal(alone[key], parallel[key])
+            assert same, key  # the families and captions too
 
 
 def test_the_trainers_run_where_usd_and_the_renderer_are_not_installed(tmp_path):
