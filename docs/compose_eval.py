@@ -18,11 +18,11 @@ CONSTANT_MAP_FLOOR = 0.02  # the issue counts a constant map's flat-colour floor
 
 
 def targets(held_out: dict, real: dict) -> list[dict]:
-    """Each of issue 19's targets as {target, figure, bound, met}; `figure <= bound` unless noted."""
+    """Each of issue 19's targets as {target, figure, bound, met}: figure <= bound (< if strict, >= if at_least)."""
     rows = []
 
-    def check(target, figure, bound, strict=False):
-        met = figure < bound if strict else figure <= bound
+    def check(target, figure, bound, strict=False, at_least=False):
+        met = figure >= bound if at_least else figure < bound if strict else figure <= bound
         rows.append({"target": target, "figure": round(figure, 4), "bound": round(bound, 4), "met": met})
 
     for name in MAPS:
@@ -38,20 +38,16 @@ def targets(held_out: dict, real: dict) -> list[dict]:
     gen = held_out["generation"]
     check("held-out palette dE <= 15", gen["palette_delta_e"], 15.0)
     check("held-out palette dE <= half unconditional", gen["palette_delta_e"], gen["palette_delta_e_unconditional"] / 2)
-    rows.append({"target": "held-out sketch edge F1 >= 2x unconditional", "figure": round(gen["sketch_edge_f1"], 4),
-                 "bound": round(2 * gen["sketch_edge_f1_unconditional"], 4),
-                 "met": gen["sketch_edge_f1"] >= 2 * gen["sketch_edge_f1_unconditional"]})
-    rows.append({"target": "held-out text family accuracy >= 70 % over 26 families",
-                 "figure": round(gen["text_family_accuracy"], 4), "bound": 0.7,
-                 "met": gen["text_family_accuracy"] >= 0.7})
+    check("held-out sketch edge F1 >= 2x unconditional", gen["sketch_edge_f1"], 2 * gen["sketch_edge_f1_unconditional"],
+          at_least=True)
+    check("held-out text family accuracy >= 70 % over 26 families", gen["text_family_accuracy"], 0.7, at_least=True)
     return rows
 
 
-def with_count(entry: dict) -> dict:
+def with_count(entry: dict) -> None:
     entry["targets"] = targets(entry["held_out"], entry["real"])
     met = sum(row["met"] for row in entry["targets"])
     entry["targets_met"] = f"{met} of {len(entry['targets'])}"
-    return entry
 
 
 def main(new_file: str | None = None, previous_name: str | None = None) -> None:
