@@ -183,3 +183,44 @@ def test_renderer_is_differentiable():
     light, view, power = sample_lighting(1, torch.Generator().manual_seed(0))
     render(maps, light, view, power).mean().backward()
     assert torch.isfinite(maps.grad).all() and maps.grad.abs().sum() > 0
+
+
+def test_variants_do_what_their_caption_says_and_keep_the_family_layout():
+    from matfuse_usd.data.families import FAMILIES
+    from matfuse_usd.data.variants import VARIANTS, apply_variants, variant_rng
+    rng = np.random.default_rng(3)
+    base = FAMILIES["cobblestones"](rng, 64)
+    wet = VARIANTS["wet"](np.random.default_rng(0), base, 64)
+    assert wet.albedo.mean() < base.albedo.mean() and np.mean(wet.roughness) < 0.6 * np.mean(base.roughness)
+    mossy = VARIANTS["mossy"](np.random.default_rng(0), base, 64)
+    green = lambda a: float(((a[..., 1] > a[..., 0] * 1.1) & (a[..., 1] > a[..., 2] * 1.3)).mean())
+    assert green(mossy.albedo) > green(base.albedo) + 0.05
+    cracked = VARIANTS["cracked"](np.random.default_rng(0), base, 64)
+    assert cracked.height.min() <= base.height.min() and (cracked.height < base.height - 0.1).mean() > 0.005
+    # Seeds with variants keep their family, and the caption names the adjective the maps show.
+    for seed in range(40):
+        plain, varied = generate(seed, 64, renders=1), generate(seed, 64, renders=1, variants=True)
+        assert plain.family == varied.family
+        words = set(varied.caption.split())
+        assert not words & {"wet", "mossy"} or not words & {"polished"}, varied.caption
+    assert apply_variants(variant_rng(5), base, "cobblestones", 64).albedo.shape == (64, 64, 3)
+
+
+def test_bare_metals_carry_their_published_f0_and_are_named_by_their_metal():
+    from matfuse_usd.data.families.surface import METALS_F0
+    from matfuse_usd.data.procedural import caption_wordings
+    from matfuse_usd.maps import srgb_to_linear
+    seen = {}
+    for seed in range(400, 440):
+        s = generate(seed, 64, family="metal_plates", renders=1)
+        metal = next((m for m in METALS_F0 if f" {m} " in f" {s.caption} "), None)
+        if metal and "rusty" not in s.caption:
+            bare = s.maps.specular.mean(axis=2) > 0.45
+            seen[metal] = np.median(srgb_to_linear(s.maps.specular)[bare], axis=0)
+            assert np.median(s.maps.diffuse[bare]) < 0.06, s.caption  # a metal has (almost) no diffuse
+    assert len(seen) >= 4, seen
+    for metal, f0 in seen.items():
+        assert np.abs(f0 / np.asarray(METALS_F0[metal]) - 1).max() < 0.2, (metal, f0)  # brushing dims it a little
+    assert caption_wordings("brushed shiny gold metal plates") == [
+        "metal plates", "gold metal plates", "metal plates, gold, brushed, shiny", "gold metal plates, brushed shiny",
+        "a surface of brushed shiny gold metal plates", "brushed shiny gold sheet metal"]

@@ -72,9 +72,11 @@ class _Augmented(Dataset):
 class ProceduralDataset(_Augmented):
     """Procedural samples for the given seeds, generated on the fly (or cached in memory)."""
 
-    def __init__(self, seeds, size: int = 256, crop: int | None = None, flip: bool = True, cache: bool = True):
+    def __init__(self, seeds, size: int = 256, crop: int | None = None, flip: bool = True, cache: bool = True,
+                 variants: bool = False):
         super().__init__(crop, flip, seed=0)
         self.seeds, self.size, self._cache = list(seeds), size, {} if cache else None
+        self.variants = variants  # adjectives, hues and relief named in the captions (data/variants.py)
 
     def __len__(self):
         return len(self.seeds)
@@ -82,7 +84,7 @@ class ProceduralDataset(_Augmented):
     def load(self, index):
         if self._cache is not None and index in self._cache:
             return self._cache[index]
-        s = procedural.generate(self.seeds[index], self.size)
+        s = procedural.generate(self.seeds[index], self.size, variants=self.variants)
         item = _item(s.maps, s.caption, s.palette, s.sketch, s.renders[0])
         item["family"] = s.family
         if self._cache is not None:

@@ -16,7 +16,9 @@ from ..maps import MaterialMaps
 from ..render.svbrdf import render, sample_lighting
 from ..textures import write_image
 from .families import FAMILIES
+from .families.surface import METALS_F0
 from .noise import fbm, height_to_normal
+from .variants import apply_variants, variant_rng
 
 FAMILY_NAMES = tuple(FAMILIES)
 # Colour words for captions, matched in Lab to the albedo's dominant colour.
@@ -41,13 +43,16 @@ class ProceduralSample:
     seed: int
 
 
-def procedural_maps(seed: int, size: int = 256, family: str | None = None):
+def procedural_maps(seed: int, size: int = 256, family: str | None = None, variants: bool = False):
     """-> (maps, height (size, size), surface, family): the seed's material alone, without renders;
     the same layout at any size (the families are drawn in texture units; a family's bump is its
-    height range in texels at 256 px, so it is scaled to keep the surface's slopes at other sizes)."""
+    height range in texels at 256 px, so it is scaled to keep the surface's slopes at other sizes).
+    `variants`: the seed may also take an adjective, a hue, more relief (`variants.py`)."""
     rng = np.random.default_rng(seed)
     family = family or FAMILY_NAMES[int(rng.integers(len(FAMILY_NAMES)))]
     surface = FAMILIES[family](rng, size)
+    if variants:
+        surface = apply_variants(variant_rng(seed), surface, family, size)
     height = np.clip(surface.height, 0, 1).astype(np.float32)
     detailed, roughness = _micro_detail(rng, surface, height, size)
     maps = MaterialMaps(diffuse=np.clip(surface.albedo, 0, 1),
@@ -69,9 +74,10 @@ def _micro_detail(rng, surface, height, size):
     return detailed.astype(np.float32), roughness
 
 
-def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2) -> ProceduralSample:
+def generate(seed: int, size: int = 256, family: str | None = None, renders: int = 2,
+             variants: bool = False) -> ProceduralSample:
     """One sample; the same seed (and size) gives the same sample."""
-    maps, height, surface, family = procedural_maps(seed, size, family)
+    maps, height, surface, family = procedural_maps(seed, size, family, variants)
     return _sample(maps, height, surface, family, seed, renders)
 
 
@@ -109,20 +115,54 @@ def caption(surface, maps: MaterialMaps) -> str:
         words.append("shiny")
     elif rough > 0.75 and "rough" not in words:
         words.append("rough")
+    # A bare metal is named by its metal ("gold", "copper"), the word artists use, not by a colour.
+    if surface.metal and float((maps.specular.mean(axis=2) > 0.45).mean()) > 0.5:
+        return " ".join([*words, surface.metal, surface.noun])
     base_colour = maps.to_metallic_roughness()[0]  # a metal's colour is its specular, not its diffuse
     return " ".join([*words, colour_word(extract_palette(base_colour, colours=1)[0]), surface.noun])
+
+
+def caption_parts(caption: str) -> tuple[list[str], str, str]:
+    """A procedural caption -> (its adjectives, its colour word or metal, its noun):
+    "crushed rough red velvet" -> (["crushed", "rough"], "red", "velvet")."""
+    words = caption.split()
+    slot_words = sorted([*_COLOUR_WORDS, *METALS_F0], key=len, reverse=True)  # "light grey" before "grey"
+    for i in range(len(words)):
+        for colour in slot_words:
+            n = len(colour.split())
+            if words[i:i + n] == colour.split() and i + n < len(words):
+                return words[:i], colour, " ".join(words[i + n:])
+    raise ValueError(f"{caption!r} has no colour word before its noun: not a procedural caption")
 
 
 def short_captions(caption: str) -> list[str]:
     """A caption's shortest wordings, as users type prompts: "crushed rough red velvet" ->
     ["velvet", "red velvet"] (its noun, then its colour word and noun; see `caption`)."""
-    words = caption.split()
-    for i in range(len(words)):
-        for colour in sorted(_COLOUR_WORDS, key=len, reverse=True):  # "light grey" before "grey"
-            n = len(colour.split())
-            if words[i:i + n] == colour.split() and i + n < len(words):
-                return [" ".join(words[i + n:]), " ".join(words[i:])]
-    raise ValueError(f"{caption!r} has no colour word before its noun: not a procedural caption")
+    _, colour, noun = caption_parts(caption)
+    return [noun, f"{colour} {noun}"]
+
+
+def caption_wordings(caption: str) -> list[str]:
+    """The ways an artist may word a caption, always WORDINGS of them: the two short ones, then
+    paraphrases: "old red bricks" -> [..., "bricks, red, old", "red bricks, old",
+    "a surface of old red bricks", "old red brick wall"] (the last with the noun's synonym)."""
+    adjectives, colour, noun = caption_parts(caption)
+    described = " ".join([*adjectives, colour])
+    listed = ", ".join([noun, colour, *adjectives])
+    return [*short_captions(caption), listed, f"{colour} {noun}, {' '.join(adjectives) or colour}",
+            f"a surface of {described} {noun}", f"{described} {_NOUN_SYNONYMS.get(noun, noun)}"]
+
+
+WORDINGS = 6
+# A second name for a noun, as artists also say it.
+_NOUN_SYNONYMS = {
+    "bricks": "brick wall", "square tiles": "tiled floor", "hexagonal tiles": "hex tiles", "marble": "marble slab",
+    "cobblestones": "cobblestone street", "metal plates": "sheet metal", "woven fabric": "cloth",
+    "leather": "leather hide", "plaster": "plaster wall", "concrete": "concrete wall", "roof tiles": "tiled roof",
+    "asphalt": "road surface", "corrugated metal": "corrugated sheet", "painted metal": "painted steel",
+    "rusted metal": "rusty metal", "sand": "beach sand", "grass": "lawn", "moss": "moss cover",
+    "rock face": "cliff rock", "tree bark": "bark", "carpet": "rug", "velvet": "velvet cloth",
+}
 
 
 def colour_word(rgb) -> str:

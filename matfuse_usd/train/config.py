@@ -60,6 +60,8 @@ class TrainConfig:
     layout: str = option("matfuse", "dataset folder layout", choices=("matfuse", "matsynth"))
     train_seeds: str = option("0:1000", "procedural seeds START:STOP", parse=_seeds)
     size: int = option(256, "procedural map size")
+    variants: bool = option(False, "procedural materials may take an adjective (wet, mossy, cracked, ...), a hue "
+                                   "and more relief, named in their captions")
     steps: int = option(1000, "total steps (a resumed run continues to it)")
     batch: int = option(8, "batch size per process")
     lr: float = option(2e-4, "peak learning rate")
@@ -145,9 +147,9 @@ class LDMTrainConfig(TrainConfig):
     family_weights: str = option("", "draw the cached materials of these procedural families this many times "
                                      "as often as the others, e.g. bark=3,grass=3 (default: as the data holds them)",
                                  parse=_family_weights)
-    short_captions: float = option(0.0, "share of the kept captions trained in a short wording instead, the "
-                                        "family's noun or the colour and noun, half each ('velvet', 'red velvet'), "
-                                        "as users write prompts (procedural data)")
+    short_captions: float = option(0.0, "share of the kept captions trained in another wording instead, as users "
+                                        "write prompts: the noun, the colour and noun, or a paraphrase, drawn "
+                                        "evenly ('velvet', 'red velvet', 'velvet, red, crushed'; procedural data)")
 
     def __post_init__(self):
         super().__post_init__()

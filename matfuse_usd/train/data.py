@@ -15,7 +15,7 @@ def parse_seeds(text: str) -> range:
 
 def build_dataset(cfg, crop: int | None):
     if cfg.data == "procedural":
-        return ProceduralDataset(parse_seeds(cfg.train_seeds), size=cfg.size, crop=crop)
+        return ProceduralDataset(parse_seeds(cfg.train_seeds), size=cfg.size, crop=crop, variants=cfg.variants)
     return FolderDataset(cfg.data, layout=cfg.layout, crop=crop)
 
 

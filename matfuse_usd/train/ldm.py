@@ -35,7 +35,7 @@ from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, 
                      setup_distributed, sync_buffers, warm_start)
 from .data import build_dataset, parse_seeds
 from ..data.datasets import ProceduralCropsDataset
-from ..data.procedural import short_captions
+from ..data.procedural import WORDINGS, caption_wordings
 
 CONDITIONS = ("image", "text", "palette", "sketch")
 
@@ -170,18 +170,18 @@ def draw_weights(cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
 
 
 def short_caption_features(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
-    """(N, 2, 384) text features of each cached caption's short wordings, its noun and its colour
-    and noun (`short_captions`), for --short-captions (None without it)."""
+    """(N, WORDINGS, 384) text features of each cached caption's other wordings: its noun, its colour
+    and noun, and paraphrases (`caption_wordings`), for --short-captions (None without it)."""
     if not cfg.short_captions:
         return None
     if "captions" not in cache or not all(cache.get("families", [""])):
         raise UsageError(f"{cfg.out}/latents.pt holds no captions with procedural families (encoded before "
                          f"--short-captions existed, or from a folder): give the run a new --out")
-    texts = [t for c in cache["captions"] for t in short_captions(c)]
+    texts = [t for c in cache["captions"] for t in caption_wordings(c)]
     unique = sorted(set(texts))
     feats = model.prompts.sentence_embeddings(unique).float()
     row = {t: i for i, t in enumerate(unique)}
-    return feats[[row[t] for t in texts]].view(len(cache["captions"]), 2, -1)
+    return feats[[row[t] for t in texts]].view(len(cache["captions"]), WORDINGS, -1)
 
 
 def drop_conditions(n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -302,7 +302,8 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         text = cache["text"][idx]
         if short_text is not None:
             shorten = torch.rand(cfg.batch, generator=gen) < cfg.short_captions
-            text = torch.where(shorten[:, None], short_text[idx, torch.randint(2, (cfg.batch,), generator=gen)], text)
+            wording = torch.randint(short_text.shape[1], (cfg.batch,), generator=gen)
+            text = torch.where(shorten[:, None], short_text[idx, wording], text)
         text = torch.where(keep["text"][:, None], text, cache["null_text"][None]).to(dev)
         t = torch.randint(model.config.schedule.timesteps, (cfg.batch,), generator=gen).to(dev)
         noise = torch.randn(x0.shape, generator=gen).to(dev)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..noise import fbm, stretched_noise, voronoi
-from .surface import DIELECTRIC_SPECULAR, Surface, grid, jitter, lerp, wear
+from .surface import DIELECTRIC_SPECULAR, Surface, grid, jitter, lerp, metal_colour, random_metal, wear
 
 
 def metal_plates(rng, size):
@@ -17,7 +17,8 @@ def metal_plates(rng, size):
     rivet_d = np.hypot(np.minimum(fy, 1 - fy) - 0.05, np.minimum(fx, 1 - fx) - 0.05) * size / n
     rivets = np.clip(1 - rivet_d / (size / n * 0.02 + 1.5), 0, 1)
     brushed = stretched_noise(rng, size, 8, 128) * 0.6 + stretched_noise(rng, size, 4, 64) * 0.4
-    metal = jitter(rng, rng.choice([[0.75, 0.75, 0.77], [0.8, 0.6, 0.4], [0.55, 0.56, 0.6]]), 0.04)
+    name = random_metal(rng)
+    metal = metal_colour(rng, name)
     rust_amount = rng.uniform(0, 0.9)
     rust = wear(rng, size, rust_amount) * (0.6 + 0.4 * fbm(rng, size, 16, 3))
     rust_rgb = jitter(rng, [0.45, 0.2, 0.08], 0.05) * (0.7 + 0.5 * fbm(rng, size, 32, 2))[..., None]
@@ -26,13 +27,7 @@ def metal_plates(rng, size):
     height = 0.5 + 0.5 * rivets - 0.4 * seam + 0.05 * brushed + 0.1 * rust
     rough = (rng.uniform(0.15, 0.35) + 0.1 * brushed) * (1 - rust) + 0.85 * rust
     words = ["rusty"] if rust_amount > 0.5 else ["brushed", "shiny"]
-    return Surface(albedo, height, rough, specular, rng.uniform(2, 5), words, "metal plates")
-
-
-
-
-def _bare_metal(rng):
-    return jitter(rng, rng.choice([[0.75, 0.75, 0.77], [0.6, 0.62, 0.65], [0.8, 0.6, 0.4], [0.9, 0.7, 0.35]]), 0.03)
+    return Surface(albedo, height, rough, specular, rng.uniform(2, 5), words, "metal plates", metal=name)
 
 
 def corrugated_metal(rng, size):
@@ -40,7 +35,8 @@ def corrugated_metal(rng, size):
     y, x = grid(size)
     profile = 0.5 + 0.5 * np.sin(2 * np.pi * waves * x)
     painted = rng.random() < 0.5
-    metal = _bare_metal(rng)
+    name = random_metal(rng)
+    metal = metal_colour(rng, name)
     rust = wear(rng, size, rng.uniform(0, 0.8)) * (0.5 + 0.5 * fbm(rng, size, 16, 3))
     streaks = stretched_noise(rng, size, 24, 3).T  # rust runs down the sheet
     rust = np.clip(rust + 0.5 * rust * streaks, 0, 1)
@@ -57,12 +53,13 @@ def corrugated_metal(rng, size):
         rough = (0.25 + 0.15 * spangle) * (1 - rust) + 0.85 * rust
     words = ["rusty"] if rust.mean() > 0.15 else (["painted"] if painted else ["galvanized"])
     return Surface(albedo.astype(np.float32), profile + 0.05 * rust, rough, specular.astype(np.float32),
-                   rng.uniform(6, 12), words, "corrugated metal", 0.3)
+                   rng.uniform(6, 12), words, "corrugated metal", 0.3, metal="" if painted else name)
 
 
 def painted_metal(rng, size):
     paint = jitter(rng, rng.random(3) * 0.85 + 0.05, 0.03)
-    metal = _bare_metal(rng)
+    name = random_metal(rng)
+    metal = metal_colour(rng, name)
     peel = fbm(rng, size, 32, 3)
     chipped = wear(rng, size, rng.uniform(0.1, 0.7)) * (peel > 0.5)
     bare = (chipped > 0.3).astype(np.float32)
@@ -73,11 +70,13 @@ def painted_metal(rng, size):
     gloss = rng.uniform(0.15, 0.5)
     rough = lerp(gloss + 0.1 * orange_peel, 0.35 + 0.2 * peel, bare)
     return Surface(albedo.astype(np.float32), height, rough, specular.astype(np.float32), rng.uniform(1, 3),
-                   ["chipped"] if bare.mean() > 0.05 else ["glossy" if gloss < 0.3 else "satin"], "painted metal", 0.2)
+                   ["chipped"] if bare.mean() > 0.05 else ["glossy" if gloss < 0.3 else "satin"], "painted metal", 0.2,
+                   metal=name)
 
 
 def rusted_metal(rng, size):
-    metal = _bare_metal(rng)
+    name = random_metal(rng)
+    metal = metal_colour(rng, name)
     n = int(rng.integers(200, 600))
     f1, _, nearest = voronoi(rng.random((n, 2)), size)
     pit = np.clip(1 - f1 / (rng.uniform(1.5, 4) * size / 256), 0, 1) * (rng.random(n)[nearest] < 0.5)
@@ -89,4 +88,4 @@ def rusted_metal(rng, size):
     height = 0.5 + 0.3 * flakes * rust - 0.4 * pit
     rough = 0.3 * (1 - rust) + (0.8 + 0.15 * flakes) * rust
     return Surface(albedo.astype(np.float32), height, rough, specular.astype(np.float32), rng.uniform(3, 6),
-                   ["pitted" if pit.mean() > 0.03 else "flaking"], "rusted metal")
+                   ["pitted" if pit.mean() > 0.03 else "flaking"], "rusted metal", metal=name)

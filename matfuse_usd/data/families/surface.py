@@ -11,11 +11,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...maps import linear_to_srgb
 from ..noise import fbm
 
 # Real dielectrics (stone, wood, plastics, fabric) reflect about 4 % at normal incidence: F0 0.04,
 # 0.239 in the encoded specular maps of MatFuse's training data. Metals reflect their colour.
 DIELECTRIC_SPECULAR = 0.239
+
+# Metals' reflectance at normal incidence (F0, linear RGB), as published for physically based
+# shading (Hoffman, "Physics and Math of Shading", SIGGRAPH 2015 course; Real-Time Rendering 4th
+# ed., table 9.2). Steel is taken as iron; brass as the course's yellow alloy. A metal's colour is its
+# specular; its diffuse is (almost) black.
+METALS_F0 = {
+    "steel": (0.562, 0.565, 0.578), "iron": (0.562, 0.565, 0.578), "aluminium": (0.913, 0.922, 0.924),
+    "chrome": (0.549, 0.556, 0.554), "silver": (0.972, 0.960, 0.915), "gold": (1.000, 0.766, 0.336),
+    "brass": (0.910, 0.778, 0.423), "copper": (0.955, 0.638, 0.538),
+}
 
 
 @dataclass
@@ -28,6 +39,16 @@ class Surface:
     words: list[str] = field(default_factory=list)  # adjectives for the caption
     noun: str = ""
     micro: float = 1.5  # relief of the micro detail added on top (texels at 256 px)
+    metal: str = ""  # the bare metal's name (METALS_F0) where the surface shows one
+
+
+def metal_colour(rng, name: str, amount: float = 0.01) -> np.ndarray:
+    """A named metal's specular colour, sRGB-encoded as the maps store it, varied a little."""
+    return jitter(rng, linear_to_srgb(np.asarray(METALS_F0[name], np.float32)), amount)
+
+
+def random_metal(rng) -> str:
+    return str(rng.choice(sorted(METALS_F0)))
 
 
 def jitter(rng, rgb, amount=0.08):
