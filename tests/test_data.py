@@ -220,7 +220,9 @@ def test_bare_metals_carry_their_published_f0_and_are_named_by_their_metal():
             assert np.median(s.maps.diffuse[bare]) < 0.06, s.caption  # a metal has (almost) no diffuse
     assert len(seen) >= 4, seen
     for metal, f0 in seen.items():
-        assert np.abs(f0 / np.asarray(METALS_F0[metal]) - 1).max() < 0.2, (metal, f0)  # brushing dims it a little
+        ref = np.asarray(METALS_F0[metal])
+        assert np.abs(f0 / f0.sum() - ref / ref.sum()).max() < 0.02, (metal, f0)  # its hue
+        assert 0.7 < f0.sum() / ref.sum() <= 1.05, (metal, f0)  # brushing and rust dim it a little
     assert caption_wordings("brushed shiny gold metal plates") == [
         "metal plates", "gold metal plates", "metal plates, gold, brushed, shiny", "gold metal plates, brushed shiny",
         "a surface of brushed shiny gold metal plates", "brushed shiny gold sheet metal"]
