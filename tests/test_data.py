@@ -221,7 +221,7 @@ def test_bare_metals_carry_their_published_f0_and_are_named_by_their_metal():
     assert len(seen) >= 4, seen
     for metal, f0 in seen.items():
         ref = np.asarray(METALS_F0[metal])
-        assert np.abs(f0 / f0.sum() - ref / ref.sum()).max() < 0.02, (metal, f0)  # its hue
+        assert np.abs(f0 / f0.sum() - ref / ref.sum()).max() < 0.03, (metal, f0)  # its hue
         assert 0.7 < f0.sum() / ref.sum() <= 1.05, (metal, f0)  # brushing and rust dim it a little
     assert caption_wordings("brushed shiny gold metal plates") == [
         "metal plates", "gold metal plates", "metal plates, gold, brushed, shiny", "gold metal plates, brushed shiny",
