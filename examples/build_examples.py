@@ -78,6 +78,12 @@ def reference_image() -> np.ndarray:
     return np.stack([0.45 + 0.25 * wood, 0.28 + 0.15 * wood, 0.12 + 0.08 * wood], axis=-1)
 
 
+def photo_image() -> np.ndarray:
+    """A stand-in for a photo of cobblestones: a procedural material lit by a lamp, lighting baked in."""
+    from matfuse_usd.data.procedural import generate
+    return generate(21, SIZE, family="cobblestones", renders=1).renders[0]
+
+
 def add_box(stage, path, size, translate):
     """A cube as a Mesh with faceVarying `st`, so every face shows the whole texture."""
     mesh = UsdGeom.Mesh.Define(stage, path)
@@ -128,6 +134,11 @@ def build_scene(path: Path):
     add_request(plinth.GetPrim(), seed=3)
     plinth.GetPrim().CreateAttribute("matfuse:image", Sdf.ValueTypeNames.Asset).Set("./requests/reference.png")
 
+    # A photo kept as the diffuse map; the other maps are generated around it.
+    wall = add_box(stage, "/World/Wall", (1.4, 1.2, 0.1), (0.2, 0.6, -1.8))
+    add_request(wall.GetPrim(), seed=5)
+    wall.GetPrim().CreateAttribute("matfuse:photo", Sdf.ValueTypeNames.Asset).Set("./requests/photo.png")
+
     # An existing material from the library, and a request that edits its diffuse map only.
     looks = UsdGeom.Scope.Define(stage, "/World/Looks")
     stone = UsdShade.Material.Define(stage, looks.GetPath().AppendChild("Stone"))
@@ -175,6 +186,7 @@ def main():
         p.rename(p.with_name(p.name[2:]))
     write_image(HERE / "requests" / "sketch.png", sketch_image())
     write_image(HERE / "requests" / "reference.png", reference_image())
+    write_image(HERE / "requests" / "photo.png", photo_image())
     mask = np.zeros((SIZE, SIZE), dtype=np.float32)
     mask[SIZE // 2:, :] = 1.0  # regenerate the lower half only
     write_image(HERE / "requests" / "mask.png", mask)

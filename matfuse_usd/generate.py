@@ -20,7 +20,8 @@ from .usd.scene import composition_warnings, open_scene
 from .usd.writer import GeneratedMaterial, OutputPaths, needed_bytes, write_output
 
 # MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
-_FILE_ATTRIBUTES = {"sketch": "matfuse:sketch", "image": "matfuse:image", "edit_mask": "matfuse:edit:mask"}
+_FILE_ATTRIBUTES = {"sketch": "matfuse:sketch", "image": "matfuse:image", "photo": "matfuse:photo",
+                    "edit_mask": "matfuse:edit:mask"}
 
 
 @dataclass
@@ -119,7 +120,8 @@ def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     size = {} if request.is_edit else {"resolution": request.resolution, "extent": request.extent}  # edits: the source's
     return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps, **size,
             "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__,
-            "prim": request.prim_path, "prompt": request.prompt, **extra}
+            "prim": request.prim_path, "prompt": request.prompt,
+            **({"photo": Path(request.photo).name} if request.is_photo else {}), **extra}
 
 
 def _speed(pipe) -> dict:

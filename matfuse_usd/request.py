@@ -20,6 +20,8 @@ MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2
 MAX_GUIDANCE = 100.0
 MAX_STEPS = 1000
 SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one function for each
+IMAGE_MODES = ("full", "embedding")  # what an image prompt conditions on: see MaterialRequest.image_mode
+PHOTO_GENERATED = ("normal", "roughness", "specular")  # the maps a photo material generates around its photo
 # DPM-Solver++ 2M at 12 steps held the shipped model's evaluation against the paper's DDIM-50 on 24
 # samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.
 DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 12
@@ -36,6 +38,13 @@ class MaterialRequest:
     model sees them. `edit_maps` names the maps to regenerate from `edit_source_maps`;
     `edit_mask` restricts regeneration to its white pixels.
 
+    `photo` is kept as the diffuse (albedo) map, exactly (resampled only to `resolution`), and the
+    other three maps are generated around it by volumetric inpainting (the paper's map-level
+    editing); with `tileable` the photo is first made seamless (its seams inpainted, see
+    model/photo.py). `image_mode` "full" conditions an image prompt on the image's embedding and
+    also on its own palette and structure (sketch), unless the request gives its own; "embedding"
+    on the embedding alone, as the paper does.
+
     `resolution` is the maps' size in pixels; `extent` how much surface they cover, in model tiles
     (the model's native size, 256 px for the shipped one) across a side: extent 1 at 2048 px is the
     material of 256 px at eight times the texel density; extent 8 at 2048 px is eight tiles' worth
@@ -46,6 +55,8 @@ class MaterialRequest:
     palette: tuple[tuple[float, float, float], ...] = ()
     sketch: str | None = None
     image: str | None = None
+    image_mode: str = "full"
+    photo: str | None = None
     seed: int = 0
     resolution: int = 256
     extent: float = 1.0
@@ -91,6 +102,10 @@ class MaterialRequest:
             fail("matfuse:steps", f"{self.steps} is not between 1 and {MAX_STEPS}")
         if not _is_real(self.guidance_scale) or not 0 <= self.guidance_scale <= MAX_GUIDANCE:
             fail("matfuse:guidanceScale", f"{self.guidance_scale} is not between 0 and {MAX_GUIDANCE:g}")
+        if self.image_mode not in IMAGE_MODES:
+            fail("matfuse:image:mode", f"unknown mode {self.image_mode!r} (expected {', '.join(IMAGE_MODES)})")
+        if self.photo is not None and self.edit_maps:
+            fail("matfuse:photo", "a photo material cannot also edit another material (matfuse:edit:maps)")
         if self.sampler not in SAMPLERS:
             fail("matfuse:sampler", f"unknown sampler {self.sampler!r} (expected {', '.join(SAMPLERS)})")
         unknown = [m for m in self.edit_maps if m not in MAP_NAMES]
@@ -101,7 +116,7 @@ class MaterialRequest:
             if kept:
                 fail("matfuse:edit:source", f"the source material has no {kept[0]} texture to edit")
         for attribute, path in (("matfuse:sketch", self.sketch), ("matfuse:image", self.image),
-                                ("matfuse:edit:mask", self.edit_mask)):
+                                ("matfuse:photo", self.photo), ("matfuse:edit:mask", self.edit_mask)):
             if path is not None and not Path(path).is_file():
                 fail(attribute, f"file not found: {path}")
 
@@ -109,12 +124,21 @@ class MaterialRequest:
     def is_edit(self) -> bool:
         return bool(self.edit_maps)
 
+    @property
+    def is_photo(self) -> bool:
+        return self.photo is not None
+
+    @property
+    def regenerated_maps(self) -> tuple[str, ...]:
+        """The maps sampled around kept ones: an edit's, or a photo material's three."""
+        return PHOTO_GENERATED if self.is_photo else self.edit_maps
+
     def content_hash(self) -> str:
         """sha256 over what determines the generated maps: the conditions, the files' bytes, the options."""
         fields = asdict(self)
         for name in ("prim_path", "target", "edit_source"):
             fields.pop(name)
-        for name in ("sketch", "image", "edit_mask"):
+        for name in ("sketch", "image", "photo", "edit_mask"):
             if fields[name]:
                 fields[name] = _file_digest(fields[name])
         fields["edit_source_maps"] = {k: _file_digest(v) for k, v in sorted(self.edit_source_maps.items())}

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from .maps import MAP_NAMES, MaterialMaps
+from .maps import MAP_NAMES, MaterialMaps, linear_to_srgb
 
 READ_EXTENSIONS = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".tga", ".bmp", ".hdr")
 WRITE_FORMATS = {"png8": ("png", "uint8"), "png16": ("png", "uint16"), "exr": ("exr", "half")}
@@ -67,6 +67,17 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32)
     return pixels[..., None] if pixels.ndim == 2 else pixels
+
+
+def read_colour_image(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) sRGB-encoded float32 in [0, 1], as a photo or reference is meant: grey expanded to
+    RGB, alpha dropped, 8/16-bit values as stored, float files (EXR, HDR: scene-linear) encoded."""
+    pixels = read_image(path)
+    channels = pixels.shape[2]
+    rgb = np.repeat(pixels[..., :1], 3, axis=2) if channels < 3 else pixels[..., :3]
+    if image_size(path, with_format=True)[2] in ("half", "float", "double"):
+        rgb = linear_to_srgb(rgb)
+    return np.clip(rgb, 0.0, 1.0).astype(np.float32)
 
 
 def image_size(path: str | os.PathLike, with_format: bool = False):

@@ -19,17 +19,17 @@ def test_generate_example_scene(example_scene, tmp_path, tiny_model):
                    "--thumbnail-size", "64")
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [l for l in out.stdout.splitlines() if " -> " in l]
-    assert len(lines) == 5 and all(l.endswith(" s)") for l in lines)  # one line per request: prim, material, time
+    assert len(lines) == 6 and all(l.endswith(" s)") for l in lines)  # one line per request: prim, material, time
     assert example_scene.read_bytes() == before
     stage = Usd.Stage.Open(str(tmp_path / "out" / "scene.usda"))
-    for prim in ("/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Pillar"):
+    for prim in ("/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Wall", "/World/Pillar"):
         material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(prim)).ComputeBoundMaterial()
         data = material.GetPrim().GetCustomDataByKey("matfuse")
         assert material.GetPath().GetParentPath() == "/World/Looks" and data["steps"] == 3  # the flag won
         assert data["seed"] == {"/World/Floor": 7, "/World/Crate": 1, "/World/Panel": 2, "/World/Plinth": 3,
-                                "/World/Pillar": 4}[prim]  # the attribute won over the default
+                                "/World/Wall": 5, "/World/Pillar": 4}[prim]  # the attribute won over the default
         assert len(data["requestHash"]) == 64 and data["guidanceScale"] == 5.0
-    assert len(list((tmp_path / "out" / "textures").glob("*.png"))) == 20
+    assert len(list((tmp_path / "out" / "textures").glob("*.png"))) == 24
     thumbs = UsdMedia.AssetPreviewsAPI(stage.GetDefaultPrim()).GetDefaultThumbnails()
     assert thumbs.defaultImage.resolvedPath.endswith("scene_thumbnail.png")
 
@@ -41,7 +41,7 @@ def test_a_bad_request_does_not_stop_the_others(example_scene, tmp_path, tiny_mo
                    "--no-thumbnail")
     assert out.returncode == 1
     assert "/World/Crate" in out.stderr and "matfuse:resolution" in out.stderr
-    assert len([l for l in out.stdout.splitlines() if " -> " in l]) == 4
+    assert len([l for l in out.stdout.splitlines() if " -> " in l]) == 5
     assert not (tmp_path / "out" / "scene_thumbnail.png").exists()
 
 
@@ -62,3 +62,26 @@ def test_two_scenes_in_one_output_folder_keep_their_own_thumbnails(example_scene
         thumbs = UsdMedia.AssetPreviewsAPI(stage.GetDefaultPrim()).GetDefaultThumbnails()
         assert thumbs.defaultImage.resolvedPath == str(out / f"{stem}_thumbnail.png")
     assert (out / "scene_thumbnail.png").read_bytes() != (out / "other_thumbnail.png").read_bytes()
+
+
+def test_a_photo_request_delivers_the_photo_as_its_diffuse_texture(example_scene, tmp_path, tiny_model):
+    import numpy as np
+
+    from matfuse_usd.textures import read_image
+    text = example_scene.read_text().replace("asset matfuse:photo = @./requests/photo.png@",
+                                             "asset matfuse:photo = @./requests/photo.png@\n        bool matfuse:tileable = 0")
+    example_scene.write_text(text)
+    out = generate(example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--quiet",
+                   "--no-thumbnail")
+    assert out.returncode == 0, out.stderr[-2000:]
+    stage = Usd.Stage.Open(str(tmp_path / "out" / "scene.usda"))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Wall")).ComputeBoundMaterial()
+    assert material.GetPrim().GetCustomDataByKey("matfuse")["photo"] == "photo.png"  # provenance
+    shader = material.ComputeSurfaceSource()[0]
+    files = {}
+    for name, inp in (("diffuse", "diffuseColor"), ("normal", "normal")):
+        source = shader.GetInput(inp).GetConnectedSources()[0][0].source
+        files[name] = UsdShade.Shader(source.GetPrim()).GetInput("file").Get().resolvedPath
+    photo = read_image(example_scene.parent / "requests" / "photo.png")[..., :3]
+    assert np.array_equal(read_image(files["diffuse"]), photo)  # the photo itself, untouched
+    assert read_image(files["normal"]).std() > 0  # generated around it

@@ -36,7 +36,7 @@ def test_process_writes_only_into_the_given_layer(example_scene, tmp_path, tiny_
     target_before = stage.GetEditTarget().GetLayer()
     root_before = digest(shot)
     result = process(stage, layer, ProcessOptions(model=str(tiny_model), steps=2, thumbnail_size=64))
-    assert not result.errors and len(result.materials) == 5
+    assert not result.errors and len(result.materials) == 6
     assert stage.GetEditTarget().GetLayer() == target_before  # the host's edit target is untouched
     assert stage.GetSessionLayer().ExportToString() == session_before
     layer.Save()

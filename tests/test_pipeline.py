@@ -6,10 +6,11 @@ import torch
 
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.matfuse import MatFuseModel
+from matfuse_usd.model.photo import seam_half_width
 from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest, RequestError
-from matfuse_usd.textures import read_maps, write_image, write_maps
+from matfuse_usd.textures import read_image, read_maps, write_image, write_maps
 
 from .conftest import EXAMPLES, uneven_tiny_config
 
@@ -141,3 +142,44 @@ def test_bf16_runs(pipe):
     maps = fast(request(prompt="slate"), progress=False)
     assert maps.resolution == (RES, RES) and np.isfinite(maps.diffuse).all()
     MatFusePipeline(pipe.model, device="cpu")  # leave the shared model in fp32
+
+
+@pytest.fixture
+def photo_file(tmp_path):
+    """A photo that does not tile: a diagonal ramp with a bright square off centre, RGBA 16-bit."""
+    y, x = np.mgrid[0:RES, 0:RES].astype(np.float32) / RES
+    rgb = np.stack([x, y * 0.8, 0.3 + 0.4 * x * y], axis=2)
+    rgb[8:20, 40:52] = (0.9, 0.85, 0.2)
+    path = write_image(tmp_path / "photo.png", np.concatenate([rgb, np.ones((RES, RES, 1))], axis=2), fmt="png16")
+    return str(path), rgb
+
+
+def test_photo_material_keeps_the_photo_as_diffuse_and_generates_the_rest(pipe, photo_file):
+    path, rgb = photo_file
+    out = pipe(request(photo=path, tileable=False), progress=False)
+    assert np.array_equal(out.diffuse, read_image(path)[..., :3])  # the photo itself, alpha dropped
+    plain = pipe(request(tileable=False), progress=False)
+    for name in ("normal", "roughness", "specular"):
+        assert getattr(out, name).std() > 0 and not np.array_equal(getattr(out, name), getattr(plain, name)), name
+    resampled = pipe(request(photo=path, tileable=False, resolution=2 * RES), progress=False)
+    assert resampled.resolution == (2 * RES, 2 * RES)
+
+
+def test_tileable_photo_is_made_seamless_and_kept_away_from_its_edges(pipe, photo_file):
+    path, rgb = photo_file
+    out = pipe(request(photo=path), progress=False)
+    half = seam_half_width(RES, FEATHER_PX)
+    assert seam_ratio(rgb) > 3  # the photo itself does not tile ...
+    # ... its material does: the wrap step is no larger than the steps of the regenerated band around
+    # it (a random tiny model fills the band with noise, so the whole map's ratio would mostly see that).
+    generated = half - FEATHER_PX  # rows each side of the wrap that are wholly generated
+    d = out.diffuse
+    for strip in (np.concatenate([d[-generated:], d[:generated]], axis=0),
+                  np.concatenate([d[:, -generated:], d[:, :generated]], axis=1).transpose(1, 0, 2)):
+        steps = np.abs(np.diff(strip, axis=0)).mean(axis=(1, 2))
+        assert steps[generated - 1] <= 1.2 * steps.mean(), (steps[generated - 1], steps.mean())
+    band = half + 1
+    centre = np.s_[band:RES - band, band:RES - band]
+    assert np.abs(out.diffuse[centre] - rgb[centre]).max() < 1e-4  # the photo, exactly, away from its edges
+    for name in ("normal", "roughness", "specular"):
+        assert seam_ratio(getattr(out, name)) < 1.2, name

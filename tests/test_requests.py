@@ -40,7 +40,9 @@ def test_example_scene_requests():
     scan = read_requests(Usd.Stage.Open(str(EXAMPLES / "scene.usda")))
     assert not scan.errors
     by_prim = {r.prim_path: r for r in scan.requests}
-    assert set(by_prim) == {"/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Pillar"}
+    assert set(by_prim) == {"/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Wall",
+                            "/World/Pillar"}
+    assert by_prim["/World/Wall"].photo.endswith("requests/photo.png") and by_prim["/World/Wall"].resolution == 256
     assert by_prim["/World/Floor"].prompt == "worn red bricks with grey mortar" and by_prim["/World/Floor"].seed == 7
     assert by_prim["/World/Panel"].sketch.endswith("requests/sketch.png")
     assert by_prim["/World/Plinth"].image.endswith("requests/reference.png")
@@ -220,3 +222,60 @@ def test_material_request_validates_directly():
     b = MaterialRequest(prompt="x", prim_path="/B")
     assert a.content_hash() == b.content_hash()  # where it sits does not change what is generated
     assert a.content_hash() != MaterialRequest(prompt="x", seed=1).content_hash()
+
+
+def test_photo_request_is_the_photos_size_unless_a_resolution_is_authored(tmp_path):
+    rgba16 = write_image(tmp_path / "photo.png", np.full((48, 48, 4), 0.5, np.float32), fmt="png16")
+
+    def author(stage, box):
+        set_attr(box, "photo", Sdf.ValueTypeNames.Asset, str(rgba16))
+        set_attr(box, "image:mode", Sdf.ValueTypeNames.Token, "embedding")
+        other = UsdGeom.Mesh.Define(stage, "/World/Other").GetPrim()
+        set_attr(other, "photo", Sdf.ValueTypeNames.Asset, str(rgba16))
+        set_attr(other, "resolution", Sdf.ValueTypeNames.Int, 128)
+    stage, _ = scene_with(tmp_path, author)
+    scan = read_requests(stage)
+    assert not scan.errors, scan.errors
+    by_prim = {r.prim_path: r for r in scan.requests}
+    box, other = by_prim["/World/Box"], by_prim["/World/Other"]
+    assert box.is_photo and box.photo == str(rgba16) and box.resolution == 48  # the schema's 256 is a fallback
+    assert box.image_mode == "embedding" and box.regenerated_maps == ("normal", "roughness", "specular")
+    assert other.resolution == 128
+    assert box.content_hash() != MaterialRequest(photo=str(rgba16), resolution=48).content_hash()  # the mode counts
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("missing", "file not found: missing.png"),
+    ("not_an_image", "unreadable image"),
+    ("too_large", "above the cap of"),
+    ("not_square", "needs a square image"),
+    ("odd_size", "not a multiple of 8"),
+    ("with_edit", "cannot also edit"),
+    ("bad_mode", "unknown mode 'both'"),
+])
+def test_bad_photo_is_one_line_naming_file_prim_and_attribute(tmp_path, case, expected):
+    files = {"not_an_image": tmp_path / "notes.png", "too_large": tmp_path / "big.png",
+             "not_square": tmp_path / "wide.png", "odd_size": tmp_path / "odd.png"}
+    files["not_an_image"].write_text("not a picture")
+    write_image(files["too_large"], np.zeros((300, 300, 3), np.float32))
+    write_image(files["not_square"], np.zeros((32, 48, 3), np.float32))
+    write_image(files["odd_size"], np.zeros((36, 36, 3), np.float32))
+    good = write_image(tmp_path / "good.png", np.zeros((32, 32, 3), np.float32))
+
+    def author(stage, box):
+        path = {"missing": "missing.png"}.get(case, str(files.get(case, good)))
+        set_attr(box, "photo", Sdf.ValueTypeNames.Asset, path)
+        if case == "with_edit":
+            set_attr(box, "edit:maps", Sdf.ValueTypeNames.TokenArray, ["normal"])
+            box.CreateRelationship("matfuse:edit:source").SetTargets(["/World/Looks/Mat"])
+        if case == "bad_mode":
+            set_attr(box, "image:mode", Sdf.ValueTypeNames.Token, "both")
+        fine = UsdGeom.Mesh.Define(stage, "/World/Fine").GetPrim()  # the scene's other request still reads
+        set_attr(fine, "prompt", Sdf.ValueTypeNames.String, "oak")
+    stage, path = scene_with(tmp_path, author)
+    scan = read_requests(stage, max_image_pixels=256 * 256)
+    assert [r.prim_path for r in scan.requests] == ["/World/Fine"]
+    err = str(scan.errors[0])
+    assert expected in err and str(path) in err and "/World/Box" in err and "\n" not in err, err
+    attribute = "matfuse:image:mode" if case == "bad_mode" else "matfuse:edit" if case == "with_edit" else "matfuse:photo"
+    assert attribute in err, err

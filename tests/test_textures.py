@@ -61,3 +61,14 @@ def test_maps_of_different_sizes_are_refused(tmp_path):
         write_image(tmp_path / f"{name}.png", np.zeros((16 if name == "normal" else 8,) * 2 + (3,)))
     with pytest.raises(TextureError, match="one resolution"):
         read_maps(tmp_path)
+
+
+def test_a_photo_reads_as_srgb_rgb_whatever_its_channels_and_depth(tmp_path):
+    from matfuse_usd.maps import linear_to_srgb
+    from matfuse_usd.textures import read_colour_image
+    grey_alpha = write_image(tmp_path / "ga.png", np.dstack([np.full((8, 8), 0.5), np.zeros((8, 8))]), fmt="png16")
+    assert np.allclose(read_colour_image(grey_alpha), read_image(grey_alpha)[..., :1])  # grey to RGB, alpha dropped
+    assert read_colour_image(grey_alpha).shape == (8, 8, 3)
+    linear = np.full((8, 8, 4), [0.2, 0.5, 2.0, 1.0], np.float32)  # scene-linear, over 1 in blue
+    exr = write_image(tmp_path / "photo.exr", linear, fmt="exr")
+    assert np.allclose(read_colour_image(exr), linear_to_srgb(np.minimum(read_image(exr)[..., :3], 1)), atol=1e-6)

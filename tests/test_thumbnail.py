@@ -235,6 +235,6 @@ def test_turntable_and_paged_contact_sheets(example_scene, tmp_path):
     output = write_output(stage, tmp_path / "out", [GeneratedMaterial(r, procedural_maps(i, 64)[0]) for i, r
                                                     in enumerate(requests)])
     pages = contact_sheet(output.root_layer, tmp_path / "sheet.png", per_page=2)
-    assert len(requests) == 5 and [p.name for p in pages] == ["sheet_001.png", "sheet_002.png", "sheet_003.png"]
+    assert len(requests) == 6 and [p.name for p in pages] == ["sheet_001.png", "sheet_002.png", "sheet_003.png"]
     heights = [read_image(p).shape[0] for p in pages]
-    assert heights == [(CELL + LABEL) * 2 + 20, (CELL + LABEL) * 2 + 20, (CELL + LABEL) + 20]
+    assert heights == [(CELL + LABEL) * 2 + 20] * 3

@@ -16,11 +16,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..conditions import binarize_sketch, pad_palette
+from ..conditions import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest
-from ..textures import read_image, read_maps
-from . import checkpoint
+from ..textures import read_colour_image, read_image, read_maps
+from . import checkpoint, photo
 from .backends import resolve_backend, unet_backend
 from .config import PRESETS
 from .feature_cache import CachedUNet
@@ -126,8 +126,8 @@ class MatFusePipeline:
 
     def structure_size(self, r: MaterialRequest) -> int:
         """Map pixels of the pass that lays the material out: its extent at the model's native texel
-        density. Edits sample at their source's size."""
-        if r.is_edit:
+        density. Edits and photo materials sample at their final size, around the kept pixels."""
+        if r.is_edit or r.is_photo:
             return self._resolution(r)
         return structure_size(r.resolution, r.extent, self.model.config.resolution, self.resolution_step)
 
@@ -147,8 +147,9 @@ class MatFusePipeline:
         guidance = torch.tensor([r.guidance_scale for r in batch], device=dev)
 
         cond, uncond = self._conditioning(batch, size)
-        sources = [read_maps(r.edit_source_maps) if r.is_edit else None for r in batch]
-        inpaint = self._inpainting(batch, sources, size, latent) if any(sources) else None
+        sources = [_source_maps(r, size) for r in batch]
+        masks = [_regenerated(r, size) for r in batch]  # {map: (size, size) 1 = sampled} of each kept source
+        inpaint = self._inpainting(batch, sources, masks, latent) if any(sources) else None
         # Tiling: every padded conv of the UNet and the decoder wraps around while sampling and decoding.
         padding = circular_padding(model.unet, model.vq.decoder) if tileable else contextlib.nullcontext()
         with padding:
@@ -164,13 +165,15 @@ class MatFusePipeline:
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
             decoded = [model.from_latent(x[None].float(), tile=self.vq_tile).clamp(-1, 1) for x in x0]
         out = []
-        for i, (r, packed, source) in enumerate(zip(batch, decoded, sources)):
+        for i, (r, packed, source, mask) in enumerate(zip(batch, decoded, sources, masks)):
             if final_size > size:  # detail at the final size, over the structure just made
                 packed = self._add_detail(r, packed, final_size, cond.select(i), uncond.select(i))
             elif final_size < size:
                 packed = resize_maps(packed, final_size, tileable)
             maps = _normalise_normals(MaterialMaps.from_packed(packed[0].cpu()))
-            out.append(_composite_edit(r, maps, source, size) if source is not None else maps)
+            if source is not None:
+                maps = _composite(maps, source, mask)
+            out.append(photo.unroll(maps) if r.is_photo and r.tileable else maps)
         return out
 
     def _add_detail(self, r: MaterialRequest, coarse: torch.Tensor, size: int, cond: Conditioning,
@@ -192,15 +195,28 @@ class MatFusePipeline:
     def _conditioning(self, batch: list[MaterialRequest], size: int):
         model, dev = self.model, self.device
         n = len(batch)
-        images = torch.stack([_read_rgb(r.image, size) if r.image else torch.zeros(3, size, size) for r in batch])
-        sketches = torch.stack([torch.from_numpy(binarize_sketch(read_image(r.sketch), size))[None]
-                                if r.sketch else torch.zeros(1, size, size) for r in batch])
-        palettes = torch.stack([torch.from_numpy(pad_palette(r.palette, model.config.conditions.palette_colours))
-                                if r.palette else torch.zeros(model.config.conditions.palette_colours, 3)
-                                for r in batch])
+        # A photo material's photo is also its image prompt: the render-like picture the model was taught to read.
+        references = [r.image or r.photo for r in batch]
+        images = torch.stack([_read_rgb(path, size) if path else torch.zeros(3, size, size) for path in references])
+        colours = model.config.conditions.palette_colours
+        sketches, palettes = [], []
+        for r, image in zip(batch, images):  # (3, size, size) each
+            reference = (r.image or r.photo) and r.image_mode == "full"  # it also lends its palette and structure
+            if r.sketch:
+                sketches.append(binarize_sketch(read_image(r.sketch), size))
+            else:
+                sketches.append(extract_sketch(image.permute(1, 2, 0).numpy()) if reference
+                                else np.zeros((size, size), np.float32))
+            if r.palette or reference:
+                chosen = r.palette or extract_palette(image.permute(1, 2, 0).numpy(), colours)
+                palettes.append(pad_palette(chosen, colours))
+            else:
+                palettes.append(np.zeros((colours, 3), np.float32))
+        sketches = torch.from_numpy(np.stack(sketches))[:, None]
+        palettes = torch.from_numpy(np.stack(palettes))
         null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
         # An absent condition is the same encoder on its null input, as in training.
-        image_tok = torch.where(torch.tensor([bool(r.image) for r in batch], device=dev)[:, None],
+        image_tok = torch.where(torch.tensor([bool(path) for path in references], device=dev)[:, None],
                                 model.prompts.encode_image(images.to(dev)), null_image)
         text_tok = model.prompts.encode_text([r.prompt for r in batch], device=dev)
         cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev)),
@@ -217,31 +233,49 @@ class MatFusePipeline:
                                  self.model.prompts.encode_text([""], device=self.device))
         return self._nulls[size]
 
-    def _inpainting(self, batch, sources, size, latent) -> Inpainting:
+    def _inpainting(self, batch, sources, masks, latent) -> Inpainting:
         model, dev = self.model, self.device
         c_lat = model.config.vq.latent_channels
         x0, keep = [], []
-        for r, source in zip(batch, sources):
+        for source, regenerated in zip(sources, masks):
             if source is None:  # a plain request in a batch with edits: regenerate everything
                 x0.append(torch.zeros(c_lat, latent, latent))
                 keep.append(torch.zeros(c_lat, latent, latent))
                 continue
             packed = torch.from_numpy(source.to_packed())[None].to(dev)
             x0.append(model.to_latent(packed)[0].cpu())
-            regen = torch.ones(1, latent, latent)
-            if r.edit_mask:  # a latent cell is regenerated if any of its pixels is
-                pixel = torch.from_numpy(_read_mask(r.edit_mask, size))[None, None]
-                regen = F.max_pool2d(pixel, self.resolution_step)[0]
             k = torch.ones(c_lat, latent, latent)
             for part, name in zip(model.config.vq.latent_slices, MAP_NAMES):
-                if name in r.edit_maps:
-                    k[part] = 1 - regen
+                if name in regenerated:  # a latent cell is regenerated if any of its pixels is
+                    pixel = torch.from_numpy(regenerated[name])[None, None]
+                    k[part] = 1 - F.max_pool2d(pixel, self.resolution_step)[0]
             keep.append(k)
         x0, keep = torch.stack(x0).to(dev), torch.stack(keep).to(dev)
         # One generator per request (its seed's second stream): an edit batched with others is the edit alone.
         gens = [torch.Generator().manual_seed(r.seed + 1) for r in batch]
         return Inpainting(x0, keep,
                           lambda i: torch.stack([torch.randn(x0.shape[1:], generator=g) for g in gens]).to(dev))
+
+
+def _source_maps(r: MaterialRequest, size: int) -> MaterialMaps | None:
+    """The maps an edit or a photo material keeps (in part), at the sampling size; None for others."""
+    if r.is_edit:
+        return read_maps(r.edit_source_maps)
+    if r.is_photo:
+        return photo.photo_source(photo.fit_photo(read_colour_image(r.photo), size), r.tileable)
+    return None
+
+
+def _regenerated(r: MaterialRequest, size: int) -> dict[str, np.ndarray]:
+    """{map: (size, size) float32, 1 where it is sampled} of the maps an edit or photo material
+    regenerates; the maps it does not name are kept whole."""
+    if r.is_photo:
+        masks = {name: np.ones((size, size), np.float32) for name in r.regenerated_maps}
+        if r.tileable:  # the rolled photo's seams (model/photo.py)
+            masks["diffuse"] = photo.seam_band(size, FEATHER_PX)
+        return masks
+    region = _read_mask(r.edit_mask, size) if r.edit_mask else np.ones((size, size), np.float32)
+    return {name: region for name in r.regenerated_maps}
 
 
 def _read_rgb(path: str, size: int) -> torch.Tensor:
@@ -267,19 +301,17 @@ def _normalise_normals(maps: MaterialMaps) -> MaterialMaps:
     return maps.replace(normal=n * 0.5 + 0.5)
 
 
-def _composite_edit(r: MaterialRequest, generated: MaterialMaps, source: MaterialMaps, size: int) -> MaterialMaps:
+def _composite(generated: MaterialMaps, source: MaterialMaps, regenerated: dict[str, np.ndarray]) -> MaterialMaps:
     """Kept maps and pixels are the source's exactly; regenerated pixels ramp in over FEATHER_PX
-    inside the mask's border so no seam shows."""
-    if r.edit_mask:
-        regen = _read_mask(r.edit_mask, size)
-        inside = cv2.distanceTransform((regen > 0).astype(np.uint8), cv2.DIST_L2, 5)
-        alpha = np.clip(inside / FEATHER_PX, 0.0, 1.0)[..., None].astype(np.float32)
-    else:
-        alpha = np.ones((size, size, 1), dtype=np.float32)
+    inside their region's border so no seam shows."""
     out = {}
     for name, src in source.items():
-        if name in r.edit_maps:
-            out[name] = src * (1 - alpha) + getattr(generated, name) * alpha
-        else:
+        if name not in regenerated:
             out[name] = src
+            continue
+        inside = cv2.distanceTransform((regenerated[name] > 0).astype(np.uint8), cv2.DIST_L2, 5)
+        alpha = np.clip(inside / FEATHER_PX, 0.0, 1.0)[..., None].astype(np.float32)
+        if regenerated[name].all():  # the whole map: no border to ramp in from
+            alpha = np.ones_like(alpha)
+        out[name] = src * (1 - alpha) + getattr(generated, name) * alpha
     return MaterialMaps(**out)

@@ -32,6 +32,8 @@ ATTRIBUTES = {
     "palette:hex": STRING_ARRAYS,
     "sketch": ("asset",),
     "image": ("asset",),
+    "image:mode": STRINGS,
+    "photo": ("asset",),
     "seed": INT,
     "resolution": INT,
     "extent": REAL,

@@ -15,6 +15,7 @@ from pathlib import Path
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from ..errors import printable
+from ..textures import image_size
 from ..maps import MAP_NAMES
 from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_EXTENT, MAX_GUIDANCE,
                        MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
@@ -85,13 +86,19 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
     if edit_maps:
         edit_source, source_maps = reader.edit_source(target)
 
+    photo = reader.image_file("photo")
+    # A photo material is the photo's size unless a resolution is authored (a schema fallback is not).
+    photo_size = reader.photo_size(photo) if photo else None
+    own_size = photo_size if photo_size and not reader.authored("resolution") else None
     request = dict(
         prompt=reader.get("prompt", ""),
         palette=reader.palette(),
         sketch=reader.image_file("sketch"),
         image=reader.image_file("image"),
+        image_mode=str(reader.get("image:mode", "full")),
+        photo=photo,
         seed=reader.number("seed", 0, 0, MAX_SEED),
-        resolution=reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
+        resolution=own_size or reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
         extent=float(reader.number("extent", 1.0, 0.0, MAX_EXTENT)),  # validate() refuses 0
         steps=reader.number("steps", DEFAULT_STEPS, 1, MAX_STEPS),
         guidance_scale=float(reader.number("guidanceScale", 5.0, 0.0, MAX_GUIDANCE)),
@@ -214,6 +221,21 @@ class _AttributeReader:
             raise self.error(name, err.reason) from None
         return asset.resolvedPath
 
+    def authored(self, name: str) -> bool:
+        prop = self.prim.GetAttribute(f"{NAMESPACE}:{name}")
+        return bool(prop) and prop.HasAuthoredValue()
+
+    def photo_size(self, path: str) -> int:
+        """The side of a square photo, the size its material is made at when no resolution is authored."""
+        width, height = image_size(path)
+        if width != height:
+            raise self.error("photo", f"{printable(Path(path).name)} is {width}x{height}: a photo material "
+                                      f"needs a square image (crop it to a square)")
+        if width % 8 and not self.authored("resolution"):
+            raise self.error("photo", f"{printable(Path(path).name)} is {width}x{height}, not a multiple of 8: "
+                                      f"author matfuse:resolution to resample it")
+        return width
+
     def edit_source(self, target: str) -> tuple[str, dict[str, str]]:
         rel = self.prim.GetRelationship(f"{NAMESPACE}:edit:source")
         targets = rel.GetForwardedTargets() if rel else []
@@ -268,7 +290,7 @@ def describe(request: MaterialRequest) -> str:
     if request.palette:
         parts.append("palette=" + ",".join("#%02x%02x%02x" % tuple(round(c * 255) for c in rgb)
                                            for rgb in request.palette))
-    for name in ("sketch", "image"):
+    for name in ("sketch", "image", "photo"):
         if getattr(request, name):
             parts.append(f"{name}={printable(Path(getattr(request, name)).name)}")
     if request.is_edit:
