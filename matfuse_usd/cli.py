@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import re
 import sys
@@ -40,8 +41,12 @@ def _cmd_import_maps(args) -> int:
     from .usd.scene import open_scene
 
     from .delivery import Delivery
+    from .generate import complete_maps
+    complete = None if args.no_generate else functools.partial(
+        complete_maps, tileable=not args.clamp, model=args.model or "default", seed=args.seed, steps=args.steps,
+        device=args.device)
     out = import_maps(open_scene(args.scene), args.maps_dir, args.prim, args.out,
-                      tileable=not args.clamp, delivery=Delivery(texture_format=args.format))
+                      tileable=not args.clamp, delivery=Delivery(texture_format=args.format), complete=complete)
     for prim, material in out.materials.items():
         print(f"{prim} -> {material}")
     print(f"wrote {out.root_layer}")
@@ -271,6 +276,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--format", choices=("png8", "png16", "exr"), default="png8", help="texture format")
     p.add_argument("--clamp", action="store_true", help="clamp textures instead of repeating them")
+    p.add_argument("--no-generate", action="store_true",
+                   help="refuse a folder that lacks a map, instead of generating the missing maps around the others")
+    p.add_argument("--model", type=_model, help="model that generates missing maps ('default': the shipped one)")
+    p.add_argument("--seed", type=_int_in(0, MAX_SEED), default=0, help="seed of the generated maps")
+    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps of the generated maps")
+    p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps (generating)")
     p.set_defaults(run=_cmd_import_maps)
 
     p = commands.add_parser("generate", help="generate every requested material of a scene")

@@ -115,6 +115,32 @@ def run_requests(requests: list[MaterialRequest], pipelines: dict | None = None,
     return generated, errors
 
 
+def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = True, model: str = "default",
+                  seed: int = 0, steps: int | None = None, device: str = "auto", pipelines: dict | None = None):
+    """A material folder's missing maps generated around the maps it has, which are kept exactly:
+    an edit whose source has placeholders for the missing maps. -> (maps, provenance)."""
+    import tempfile
+
+    import numpy as np
+
+    from .model import photo
+    from .textures import image_size, write_image
+    width, height = image_size(next(iter(files.values())))
+    placeholders = {"normal": photo.FLAT_NORMAL, "roughness": (photo.MID_ROUGHNESS,),
+                    "specular": (photo.DIELECTRIC_SPECULAR,) * 3, "diffuse": (0.5, 0.5, 0.5)}
+    with tempfile.TemporaryDirectory() as tmp:
+        source = {name: str(path) for name, path in files.items()}
+        for name in missing:
+            pixels = np.broadcast_to(np.float32(placeholders[name]), (height, width, len(placeholders[name])))
+            source[name] = str(write_image(Path(tmp) / f"{name}.png", pixels, fmt="png16"))
+        request = MaterialRequest(edit_maps=tuple(missing), edit_source_maps=source, tileable=tileable, model=model,
+                                  seed=seed, **({"steps": steps} if steps else {}))
+        generated, errors = run_requests([request], pipelines, device=device)
+    if errors:
+        raise errors[0]
+    return generated[0].maps, {"model": generated[0].provenance["model"], "seed": seed, "steps": request.steps}
+
+
 def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     """What the Material's customData["matfuse"] records of how it was made."""
     size = {} if request.is_edit else {"resolution": request.resolution, "extent": request.extent}  # edits: the source's

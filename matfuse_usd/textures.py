@@ -197,8 +197,9 @@ def fault_point(path: str | os.PathLike) -> None:
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
 
-def find_map_files(folder: str | os.PathLike) -> dict[str, Path]:
-    """The `diffuse.*`, `normal.*`, `roughness.*`, `specular.*` files of a material folder."""
+def find_map_files(folder: str | os.PathLike, all_maps: bool = True) -> dict[str, Path]:
+    """The `diffuse.*`, `normal.*`, `roughness.*`, `specular.*` files of a material folder; with
+    `all_maps` False, those it has (at least one)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise TextureError(f"{folder}: not a folder of material maps")
@@ -206,9 +207,11 @@ def find_map_files(folder: str | os.PathLike) -> dict[str, Path]:
     for name in MAP_NAMES:
         matches = sorted(p for p in folder.iterdir()
                          if p.stem.lower() == name and p.suffix.lower() in READ_EXTENSIONS)
-        if not matches:
-            raise TextureError(f"{folder}: no {name} map (expected {name}.png, .jpg, .exr or .tif)")
-        found[name] = matches[0]
+        if matches:
+            found[name] = matches[0]
+        elif all_maps or (name == MAP_NAMES[-1] and not found):
+            missing = name if all_maps else MAP_NAMES[0]
+            raise TextureError(f"{folder}: no {missing} map (expected {missing}.png, .jpg, .exr or .tif)")
     return found
 
 

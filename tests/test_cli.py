@@ -1,3 +1,4 @@
+import shutil
 import subprocess
 import sys
 
@@ -59,3 +60,24 @@ def test_errors_are_one_line_without_traceback(example_scene, tmp_path):
     assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1 and "notusd.usda" in out.stderr
     out = run("--debug", "requests", notusd)
     assert "Traceback" in out.stderr
+
+
+def test_import_maps_generates_the_maps_a_folder_lacks(example_scene, tmp_path, tiny_model):
+    import numpy as np
+
+    from matfuse_usd.textures import read_image
+    only = tmp_path / "only_diffuse"
+    only.mkdir()
+    shutil.copy(EXAMPLES / "materials" / "bricks" / "diffuse.png", only / "diffuse.png")
+    refused = run("import-maps", only, "--scene", example_scene, "--prim", "/World/Crate", "--out", tmp_path / "o",
+                  "--no-generate")
+    assert refused.returncode == 1 and "no normal map" in refused.stderr
+    out = run("import-maps", only, "--scene", example_scene, "--prim", "/World/Crate", "--out", tmp_path / "out",
+              "--model", tiny_model, "--steps", "2")
+    assert out.returncode == 0, out.stderr[-2000:]
+    stage = Usd.Stage.Open(str(tmp_path / "out" / "scene.usda"))
+    material, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Crate")).ComputeBoundMaterial()
+    assert material.GetPrim().GetCustomDataByKey("matfuse")["generatedMaps"] == ["normal", "roughness", "specular"]
+    textures = {p.name.split("_")[-1].split(".")[0]: p for p in (tmp_path / "out" / "textures").glob("*.png")}
+    assert np.array_equal(read_image(textures["diffuse"]), read_image(only / "diffuse.png")[..., :3])  # kept
+    assert read_image(textures["normal"]).std() > 0

@@ -8,13 +8,16 @@ from pathlib import Path
 from pxr import Usd, UsdGeom, UsdShade
 
 from ..delivery import Delivery
+from ..maps import MAP_NAMES
 from ..request import MaterialRequest, RequestError
 from ..textures import find_map_files, read_maps
 from .writer import GeneratedMaterial, OutputPaths, write_output
 
 
 def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir: str | Path,
-                tileable: bool = True, delivery: Delivery = Delivery()) -> OutputPaths:
+                tileable: bool = True, delivery: Delivery = Delivery(), complete=None) -> OutputPaths:
+    """`complete(files, missing)` -> (maps, provenance), when given, makes the maps a folder lacks
+    (`generate.complete_maps`); without it every map must be there."""
     prim = stage.GetPrimAtPath(prim_path)
     source = stage.GetRootLayer().realPath
     if not prim:
@@ -29,10 +32,15 @@ def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir:
     else:
         raise RequestError(f"cannot bind a material to a {prim.GetTypeName() or 'typeless prim'}",
                            file=source, prim=prim_path)
-    files = find_map_files(maps_dir)
-    maps = read_maps(files)
+    files = find_map_files(maps_dir, all_maps=complete is None)
+    missing = [name for name in MAP_NAMES if name not in files]
     digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in files.values())).hexdigest()
+    provenance = {"model": "import-maps", "source": str(Path(maps_dir).resolve()), "requestHash": digest}
+    if missing:
+        maps, generated = complete(files, missing)
+        provenance.update(generated, generatedMaps=missing)
+    else:
+        maps = read_maps(files)
     request = MaterialRequest(prim_path=str(prim.GetPath()), target=target, tileable=tileable,
                               resolution=maps.resolution[0] // 8 * 8 or 8)
-    provenance = {"model": "import-maps", "source": str(Path(maps_dir).resolve()), "requestHash": digest}
     return write_output(stage, out_dir, [GeneratedMaterial(request, maps, provenance)], delivery)
