@@ -13,6 +13,9 @@
 - `--real FOLDER`: the VQ figures, and the palette and sketch figures, on a folder of real materials
   in the official layout (one folder per material: diffuse, normal, roughness, specular, optionally
   sketch.png), at the model's native size. Real materials have no family labels, so no text figure.
+  Also there: each real material's diffuse as a photo material and as an image prompt
+  (`evaluate_reference.py`).
+- Prompts as artists type them (`evaluate_prompts.py`): family, colour word, metal and adjective.
 Each conditional figure stands next to the same figure for unconditional samples, and the text
 figure next to the classifier's accuracy on held-out materials and on their VQ round trips.
 """
@@ -31,6 +34,8 @@ from skimage.color import deltaE_cie76, rgb2lab
 from .conditions import extract_palette, extract_sketch
 from .data.families import FAMILIES
 from .data.procedural import FAMILY_NAMES, generate
+from .evaluate_prompts import evaluate_prompts
+from .evaluate_reference import fit_luminance_strength, image_prompt_figures, photo_figures
 from .maps import MAP_NAMES, MaterialMaps
 from .render.svbrdf import preview_lighting, render
 from .request import MaterialRequest
@@ -168,7 +173,8 @@ def family_prompt(family: str) -> str:
 
 
 def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float = 5.0, size: int = 256,
-                        seed: int = GENERATION_SEED, per_family: int = 2, sampler: str = "ddim") -> dict:
+                        seed: int = GENERATION_SEED, per_family: int = 2, sampler: str = "ddim",
+                        classifier: "FamilyClassifier | None" = None) -> dict:
     samples = held_out_materials(count, size, seed)
 
     def run(requests):
@@ -196,7 +202,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     sketch_unc = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, unc_out)]
     sketch_truth = [edge_f1(s.sketch, extract_sketch(_render(s.maps))) for s in samples]
 
-    classifier = FamilyClassifier(size=size)
+    classifier = classifier or FamilyClassifier(size=size)
     text_req, labels = [], []
     for f, family in enumerate(FAMILY_NAMES):
         for k in range(per_family):
@@ -286,6 +292,11 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
     }
     report["generation"] = {k: float(np.mean(v)) for k, v in figures.items()}
     report["generation"].update(steps=steps, sampler=sampler, guidance=guidance)
+    settings = dict(steps=steps, sampler=sampler, guidance_scale=guidance)
+    strength = fit_luminance_strength([s.maps for s in held_out_materials(24, size)])
+    report["photo"] = {"luminance_strength": strength, "materials": dict(zip(
+        report["materials"], photo_figures(pipe, materials, strength, **settings)))}
+    report["image_prompt"] = image_prompt_figures(pipe, materials, sketches, **settings)
     return report
 
 
@@ -308,8 +319,12 @@ def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 3
     if not real_only:
         report["vq"] = evaluate_vq(pipe.model.vq.cpu().float(), vq_count)
         pipe.model.to(pipe.device)
-        report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler)
+        classifier = FamilyClassifier(size=pipe.model.config.resolution)
+        report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler,
+                                                   size=pipe.model.config.resolution, classifier=classifier)
         report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache)
+        report["prompts"] = evaluate_prompts(pipe, classifier, size=pipe.model.config.resolution, steps=steps,
+                                             sampler=sampler)
     if real is not None:
         report["real"] = {"folder": str(real), **evaluate_real(pipe, real, steps=steps, sampler=sampler)}
     if out:

@@ -65,6 +65,10 @@ def test_eval_real_on_the_shared_real_materials(tiny_model, tmp_path):
         assert 0 < real["vq"][name]["blur_1px"] < real["vq"][name]["blur_2px"]
     assert 0 <= real["generation"]["sketch_edge_f1_ground_truth"] <= 1
     assert np.isfinite(real["generation"]["palette_delta_e"])
+    for figures in real["photo"]["materials"].values():  # photo materials beside their baselines
+        assert figures["diffuse_kept_exactly"] and figures["normal_angular_error_flat"] > 0
+        assert all(np.isfinite(v) for k, v in figures.items() if k != "diffuse_kept_exactly")
+    assert set(real["image_prompt"]) >= {"palette_delta_e_full", "palette_delta_e_embedding", "sketch_edge_f1_full"}
     refused = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "eval", "--real-only"],
                              capture_output=True, text=True, cwd=REPO)
     assert refused.returncode == 2 and "--real-only needs --real" in refused.stderr

@@ -279,3 +279,10 @@ def test_bad_photo_is_one_line_naming_file_prim_and_attribute(tmp_path, case, ex
     assert expected in err and str(path) in err and "/World/Box" in err and "\n" not in err, err
     attribute = "matfuse:image:mode" if case == "bad_mode" else "matfuse:edit" if case == "with_edit" else "matfuse:photo"
     assert attribute in err, err
+
+
+def test_a_photos_bytes_are_part_of_its_cache_key(tmp_path):
+    path = write_image(tmp_path / "photo.png", np.full((16, 16, 3), 0.25, np.float32))
+    before = MaterialRequest(photo=str(path), resolution=16).content_hash()
+    write_image(path, np.full((16, 16, 3), 0.5, np.float32))
+    assert MaterialRequest(photo=str(path), resolution=16).content_hash() != before
