@@ -161,16 +161,16 @@ def evaluate_prompts(pipe, classifier, seeds: int = 1, size: int = 256, prompts=
             found = {}
             if p.family:
                 taken = FAMILY_NAMES[classifier.predict(maps)]
-                found["family"] = taken == p.family
+                found["family"] = bool(taken == p.family)
                 row.setdefault("taken_for", []).append(taken)
             if p.colour:
-                found["colour"] = colour_matches(maps.diffuse, p.colour)
+                found["colour"] = bool(colour_matches(maps.diffuse, p.colour))
                 row.setdefault("diffuse_lch", []).append([round(v, 1) for v in mean_lab(maps.diffuse)])
             if p.metal:
-                found["metal"] = metal_matches(maps, p.metal)
+                found["metal"] = bool(metal_matches(maps, p.metal))
                 row.setdefault("specular_lch", []).append([round(v, 1) for v in mean_lab(maps.specular)])
             if p.adjective:
-                found["adjective"] = adjective_shows(maps, samples[p.base][s], p.adjective)
+                found["adjective"] = bool(adjective_shows(maps, samples[p.base][s], p.adjective))
             for kind, hit in found.items():
                 hits[kind].append(hit)
                 row.setdefault(f"{kind}_hits", []).append(hit)

@@ -13,6 +13,7 @@ physical bounds (F0 0.02-0.05), as scanned specular maps do.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -78,7 +79,10 @@ def recolour(surface: Surface, rgb, rng) -> Surface:
     target = rgb2lab(jitter(rng, rgb, 0.03)[None, None])[0, 0]
     shifted = lab - lab[dielectric].mean(axis=0) + target
     shifted[..., 0] = np.clip(lab[..., 0] - lab[dielectric, 0].mean() + target[0], 0, 100)
-    albedo = np.where(dielectric[..., None], lab2rgb(shifted), surface.albedo)
+    with warnings.catch_warnings():  # colours shifted outside sRGB are clipped into it, as intended
+        warnings.simplefilter("ignore", UserWarning)
+        rgb = lab2rgb(shifted)
+    albedo = np.where(dielectric[..., None], rgb, surface.albedo)
     return replace(surface, albedo=np.clip(albedo, 0, 1).astype(np.float32))
 
 
