@@ -238,3 +238,30 @@ def test_turntable_and_paged_contact_sheets(example_scene, tmp_path):
     assert len(requests) == 6 and [p.name for p in pages] == ["sheet_001.png", "sheet_002.png", "sheet_003.png"]
     heights = [read_image(p).shape[0] for p in pages]
     assert heights == [(CELL + LABEL) * 2 + 20] * 3
+
+
+def test_a_point_instancer_renders_each_prototype_where_its_instances_are():
+    """Two prototypes (a red and a blue cube) instanced by protoIndices [0, 1, 0]: read as USD gives
+    them (numpy indices into Vt arrays once failed with 'unsupported index type')."""
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    instancer = UsdGeom.PointInstancer.Define(stage, "/World/Rocks")
+    for name, colour in (("Red", (0.9, 0.1, 0.1)), ("Blue", (0.1, 0.1, 0.9))):
+        cube = UsdGeom.Cube.Define(stage, f"/World/Rocks/Protos/{name}")
+        mesh = UsdGeom.Mesh.Define(stage, f"/World/Rocks/Protos/{name}/Mesh")
+        mesh.CreatePointsAttr([(-.4, -.4, -.4), (.4, -.4, -.4), (.4, .4, -.4), (-.4, .4, -.4),
+                               (-.4, -.4, .4), (.4, -.4, .4), (.4, .4, .4), (-.4, .4, .4)])
+        mesh.CreateFaceVertexCountsAttr([4] * 6)
+        mesh.CreateFaceVertexIndicesAttr([0, 3, 2, 1, 4, 5, 6, 7, 0, 1, 5, 4, 2, 3, 7, 6, 1, 2, 6, 5, 0, 4, 7, 3])
+        mesh.CreateDisplayColorAttr([colour])
+        cube.GetPrim().SetTypeName("Xform")
+        instancer.GetPrototypesRel().AddTarget(cube.GetPath())
+    instancer.CreatePositionsAttr([(-1.5, 0, 0), (0, 0, 0), (1.5, 0, 0)])
+    instancer.CreateProtoIndicesAttr([0, 1, 0])
+    image = render_stage(stage, 128).image
+    red = (image[..., 0] > 0.3) & (image[..., 2] < 0.2)
+    blue = (image[..., 2] > 0.3) & (image[..., 0] < 0.2)
+    assert red.sum() > blue.sum() > 0  # two red instances, one blue
+    middle = np.nonzero(blue.any(axis=0))[0].mean()
+    red_columns = np.nonzero(red.any(axis=0))[0]
+    assert red_columns.min() < middle < red_columns.max()  # the blue one between the red ones

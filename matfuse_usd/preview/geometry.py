@@ -74,7 +74,7 @@ def _instanced(instancer: UsdGeom.PointInstancer, xforms, cache, time, up, warni
     stage = instancer.GetPrim().GetStage()
     draws = []
     for p, proto_path in enumerate(prototypes):
-        instances = [up @ world @ _matrix(transforms[i]) for i in np.nonzero(proto_index == p)[0]]
+        instances = [up @ world @ _matrix(transforms[int(i)]) for i in np.nonzero(proto_index == p)[0]]  # Vt takes no numpy ints
         if not instances:
             continue
         root = stage.GetPrimAtPath(proto_path)
