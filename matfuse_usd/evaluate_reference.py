@@ -103,9 +103,9 @@ def image_prompt_figures(pipe, materials: list[MaterialMaps], sketches: list[np.
             palette = extract_palette(m.diffuse)
             runs = {"full": dict(image=path), "embedding": dict(image=path, image_mode="embedding"),
                     "unconditional": {}}
-            for name, extra in runs.items():
-                made = pipe([MaterialRequest(resolution=size, seed=s, **extra, **settings) for s in range(seeds)],
-                            progress=False)
+            for name, extra in runs.items():  # each material its own seeds, so no-image samples differ too
+                made = pipe([MaterialRequest(resolution=size, seed=i * seeds + s, **extra, **settings)
+                             for s in range(seeds)], progress=False)
                 figures.setdefault(f"palette_delta_e_{name}", []).extend(palette_delta_e(palette, g.diffuse)
                                                                           for g in made)
                 figures.setdefault(f"sketch_edge_f1_{name}", []).extend(edge_f1(sketch, extract_sketch(_render(g)))

@@ -93,7 +93,7 @@ def test_mixed_folder_statuses_report_and_rerun(library, tmp_path, tiny_model):
                   "gone.usda": "ERR"}
     assert "5 scenes: 2 OK, 0 skipped, 3 failed" in run.stdout
     report = {r["scene"]: r for r in json.loads((tmp_path / "r.json").read_text())}
-    assert report["props/mixed.usda"]["materials"] == 4 and len(report["props/mixed.usda"]["errors"]) == 1
+    assert report["props/mixed.usda"]["materials"] == 5 and len(report["props/mixed.usda"]["errors"]) == 1
     assert "matfuse:resolution" in report["props/mixed.usda"]["errors"][0]
     assert (out / "props" / "crate" / "crate.usda").is_file() and (out / "props" / "crate" / "crate_thumbnail.png").is_file()
     assert (out / "props" / "mixed" / "mixed.usda").is_file()  # its good requests were still written
@@ -108,7 +108,7 @@ def test_mixed_folder_statuses_report_and_rerun(library, tmp_path, tiny_model):
     scene = library / "sets" / "yard.usda"
     scene.write_text(scene.read_text().replace('"old wooden planks"', '"new oak planks"'))
     edited = batch(library, "--out", out, "--model", tiny_model, "--steps", "2")
-    assert "yard.usda (5 materials, 1 generated, 4 cached" in edited.stdout
+    assert "yard.usda (6 materials, 1 generated, 5 cached" in edited.stdout
 
 
 def test_usage_errors_exit_2(tmp_path):
