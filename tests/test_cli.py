@@ -26,7 +26,7 @@ def test_usage_error_exits_2():
 def test_requests_lists_and_exit_codes(example_scene, tmp_path):
     out = run("requests", example_scene)
     assert out.returncode == 0, out.stderr
-    assert "/World/Floor" in out.stdout and "5 valid, 0 invalid" in out.stdout
+    assert "/World/Floor" in out.stdout and "6 valid, 0 invalid" in out.stdout
     bad = tmp_path / "bad.usda"
     bad.write_text('#usda 1.0\n\ndef Mesh "Box"\n{\n    int matfuse:resolution = 13\n}\n\n'
                    'def Mesh "Good"\n{\n    string matfuse:prompt = "granite"\n}\n')

@@ -32,9 +32,13 @@ VALIDATOR = REPO / ".venv" / "node" / "node_modules"
 def _scene_output(example_scene, out, delivery, size=64):
     """The example scene's requests filled with procedural materials, a metal among them."""
     stage = open_scene(example_scene)
-    families = ["metal_plates", "bricks", "wood_planks", "painted_metal", "marble"]
-    generated = [GeneratedMaterial(r, procedural_maps(3 + i, size, families[i % 5])[0], {"model": "procedural"})
-                 for i, r in enumerate(read_requests(stage).requests)]
+    seeds_and_families = {"/World/Floor": (3, "metal_plates"), "/World/Crate": (4, "bricks"),
+                          "/World/Panel": (5, "wood_planks"), "/World/Plinth": (6, "painted_metal"),
+                          "/World/Wall": (8, "cobblestones"), "/World/Pillar": (7, "marble")}
+    generated = []
+    for r in read_requests(stage).requests:
+        seed, family = seeds_and_families[r.prim_path]
+        generated.append(GeneratedMaterial(r, procedural_maps(seed, size, family)[0], {"model": "procedural"}))
     return stage, write_output(stage, out, generated, delivery), generated
 
 
@@ -61,7 +65,8 @@ def test_metallic_workflow_renders_like_the_specular_one(example_scene, tmp_path
     np.testing.assert_allclose(read_image(files["MatFuseMetallic"]), metallic, atol=1 / 255)
     np.testing.assert_allclose(read_image(files["MatFuseBasecolor"]), base, atol=1 / 255)
     assert metallic.mean() > 0.5
-    assert generated[4].maps.to_metallic_roughness()[1].max() < 0.05  # marble (F0 ~0.047) stays dielectric
+    marble = next(g for g in generated if g.request.prim_path == "/World/Pillar")
+    assert marble.maps.to_metallic_roughness()[1].max() < 0.05  # marble (F0 ~0.047) stays dielectric
     assert added_errors(source, stage) == []
     assert stage.GetPrimAtPath(material).GetCustomDataByKey("matfuse")["workflow"] == "metallic"
     a = render_stage(Usd.Stage.Open(str(spec_out.root_layer)), 128).image

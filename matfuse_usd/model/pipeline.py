@@ -149,7 +149,7 @@ class MatFusePipeline:
         cond, uncond = self._conditioning(batch, size)
         sources = [_source_maps(r, size) for r in batch]
         masks = [_regenerated(r, size) for r in batch]  # {map: (size, size) 1 = sampled} of each kept source
-        inpaint = self._inpainting(batch, sources, masks, latent) if any(sources) else None
+        inpaint = self._inpainting(batch, sources, size, latent) if any(sources) else None
         # Tiling: every padded conv of the UNet and the decoder wraps around while sampling and decoding.
         padding = circular_padding(model.unet, model.vq.decoder) if tileable else contextlib.nullcontext()
         with padding:
@@ -233,11 +233,12 @@ class MatFusePipeline:
                                  self.model.prompts.encode_text([""], device=self.device))
         return self._nulls[size]
 
-    def _inpainting(self, batch, sources, masks, latent) -> Inpainting:
+    def _inpainting(self, batch, sources, size, latent) -> Inpainting:
         model, dev = self.model, self.device
         c_lat = model.config.vq.latent_channels
         x0, keep = [], []
-        for source, regenerated in zip(sources, masks):
+        for r, source in zip(batch, sources):
+            regenerated = _regenerated(r, size)
             if source is None:  # a plain request in a batch with edits: regenerate everything
                 x0.append(torch.zeros(c_lat, latent, latent))
                 keep.append(torch.zeros(c_lat, latent, latent))

@@ -168,7 +168,10 @@ class _AttributeReader:
         if text in ("", "default"):
             return "default"
         layer = _strongest_layer(attr)
-        folder = Path(text).expanduser()
+        try:
+            folder = Path(text).expanduser()
+        except RuntimeError:  # "~user" of no known user: taken literally
+            folder = Path(text)
         if not folder.is_absolute() and layer is not None and layer.realPath:
             folder = Path(layer.realPath).parent / folder
         if not (folder / "config.json").is_file():
