@@ -203,10 +203,12 @@ class MatFusePipeline:
         for r, image in zip(batch, images):  # (3, size, size) each
             reference = (r.image or r.photo) and r.image_mode == "full"  # it also lends its palette and structure
             if r.sketch:
-                sketches.append(binarize_sketch(read_image(r.sketch), size))
+                sketch = binarize_sketch(read_image(r.sketch), size)
             else:
-                sketches.append(extract_sketch(image.permute(1, 2, 0).numpy()) if reference
-                                else np.zeros((size, size), np.float32))
+                sketch = (extract_sketch(image.permute(1, 2, 0).numpy()) if reference
+                          else np.zeros((size, size), np.float32))
+            # A tileable photo is sampled rolled by half (model/photo.py): its structure must lie where it does.
+            sketches.append(photo.roll_half(sketch) if r.is_photo and r.tileable else sketch)
             if r.palette or reference:
                 chosen = r.palette or extract_palette(image.permute(1, 2, 0).numpy(), colours)
                 palettes.append(pad_palette(chosen, colours))
@@ -280,8 +282,7 @@ def _regenerated(r: MaterialRequest, size: int) -> dict[str, np.ndarray]:
 
 
 def _read_rgb(path: str, size: int) -> torch.Tensor:
-    img = read_image(path)
-    img = np.repeat(img, 3, axis=2) if img.shape[2] == 1 else img[..., :3]
+    img = read_colour_image(path)
     img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA) if img.shape[:2] != (size, size) else img
     return torch.from_numpy(np.clip(img, 0, 1)).permute(2, 0, 1).float()
 
