@@ -24,6 +24,8 @@ from filelock import FileLock
 
 from . import __version__
 from .delivery import Delivery
+from .errors import printable
+from .textures import file_digest
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 CACHE_DIR = ".cache"
@@ -139,11 +141,12 @@ def weights_hash(model: str) -> str:
     weights = folder / "model.safetensors"
     key = str(weights)
     if key not in _WEIGHT_HASHES:
-        digest = hashlib.sha256()
-        with weights.open("rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                digest.update(chunk)
-        _WEIGHT_HASHES[key] = digest.hexdigest()
+        try:
+            _WEIGHT_HASHES[key] = file_digest(weights)
+        except OSError as err:
+            from .errors import RequestError
+            raise RequestError(f"cannot read the model's weights {printable(weights)}: {err.strerror}",
+                               attribute="matfuse:model") from None
     return _WEIGHT_HASHES[key]
 
 
@@ -186,8 +189,10 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     requests = [overrides.apply(r) for r in scan.requests]
     try:
         keys = [cache_key(r, r.model, options.feature_cache) for r in requests]
-    except OSError as err:
-        return _done(report, "ERR", f"model weights unreadable: {err}", start)
+    except MatfuseError as err:
+        return _done(report, "ERR", str(err), start)
+    except OSError as err:  # a request's file gone since it was read
+        return _done(report, "ERR", f"{printable(err.filename or scene)}: unreadable: {err.strerror}", start)
     root = out_dir / f"{Path(scene).stem}.usda"
     if not options.force and not report.errors and _up_to_date(root, keys, options):
         report.materials = len(keys)
@@ -200,7 +205,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     for request, key in zip(requests, keys):
         entry = cache / key[:2] / key
         with FileLock(str(entry) + ".lock"):
-            if options.force or not entry.is_dir():
+            if options.force or entry.is_symlink() or not entry.is_dir():
                 made, errors = run_requests([request], _PIPELINES, device=options.device, source=source,
                                              backend=options.backend, feature_cache=options.feature_cache)
                 if errors:  # one failed request; the others go on
@@ -211,6 +216,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
                         shutil.rmtree(stale, ignore_errors=True)
                 tmp = temp_path(entry)
                 write_maps(made[0].maps, tmp, "map")
+                if entry.is_symlink() or entry.is_file():  # not an entry this cache wrote: only in the way
+                    entry.unlink()
                 shutil.rmtree(entry, ignore_errors=True)
                 os.replace(tmp, entry)
                 report.generated += 1
@@ -301,6 +308,33 @@ def _usdz(root_layer: Path) -> Path:
 
 
 # --- many scenes ----------------------------------------------------------------------------
+def is_report(path: Path) -> bool:
+    """Whether `path` is a regular file holding a batch report (a JSON list of scene records)."""
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            records = json.loads(f.read(1 << 28))
+    except (OSError, ValueError):
+        return False
+    return isinstance(records, list) and all(isinstance(r, dict) and {"scene", "status"} <= r.keys() for r in records)
+
+
+def check_report_path(path: Path) -> None:
+    """Refuse, before any scene, a report that would replace anything but a previous report (a scene,
+    a texture, the output's root layer, a folder) or that cannot be written."""
+    from .errors import OutputError, printable
+    from .usd.output import check_output_dir
+    if path.is_dir():
+        raise OutputError(f"{printable(path)}: the report path is a folder; give a file name such as "
+                          f"{printable(path / 'report.json')}", refused=True)
+    if (path.exists() or path.is_symlink()) and not is_report(path):
+        raise OutputError(f"{printable(path)}: exists and is not a batch report; the report would replace it: "
+                          "give another file", refused=True)
+    check_output_dir(path.absolute().parent)
+
+
+
 def _worker_run(args):
     scene, relative, scene_out, options = args
     try:
@@ -316,7 +350,7 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
     from .usd.output import check_output_dir
     check_output_dir(options.out_root)
     if report_path:
-        check_output_dir(Path(report_path).absolute().parent)
+        check_report_path(Path(report_path))
     scenes = [s for s in discover(inputs, options.out_root) if in_shard(s.relative, shard)]
     from tqdm.auto import tqdm
     reports = []

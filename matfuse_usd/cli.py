@@ -88,15 +88,17 @@ def _cmd_generate(args) -> int:
 def _cmd_thumbnail(args) -> int:
     from .preview.thumbnail import register_thumbnail, write_thumbnail, write_turntable
     from .usd.scene import open_scene
-    from .usd.output import is_output_layer
+    from .usd.output import check_picture_target, is_output_layer
 
     open_scene(args.scene)  # a clear error for a missing or broken scene
+    register = is_output_layer(args.scene) and not args.turntable
+    check_picture_target(args.out, args.scene, register=register)
     if args.turntable:
         print(f"wrote {write_turntable(args.scene, args.out, args.turntable, size=args.size, exposure=args.exposure)}")
         return EXIT_OK
     image = write_thumbnail(args.scene, args.out, size=args.size, camera=args.camera, exposure=args.exposure)
     print(f"wrote {image}")
-    if is_output_layer(args.scene):
+    if register:
         register_thumbnail(args.scene, image)
         print(f"registered on the default prim of {args.scene}")
     return EXIT_OK
@@ -104,6 +106,11 @@ def _cmd_thumbnail(args) -> int:
 
 def _cmd_preview(args) -> int:
     from .preview.sheet import contact_sheet
+    from .usd.output import check_picture_target
+    if not Path(args.source).is_dir():
+        from .usd.scene import open_scene
+        open_scene(args.source)  # a clear error for a missing or broken scene
+    check_picture_target(args.out, args.source)
     written = contact_sheet(args.source, args.out, per_page=args.per_page)
     for sheet in written if isinstance(written, list) else [written]:
         print(f"wrote {sheet}")

@@ -7,6 +7,7 @@ attribute it concerns; the CLI prints them as they are.
       OutputError         an output folder that cannot take this run (refused before any work, or
                           a write that failed: the previous output is left as it was)
       UsageError          a bad command-line value or option (exit 2)
+      ArgumentError       an API call given the wrong kind of value (None for a stage, ...)
 """
 
 from __future__ import annotations
@@ -54,3 +55,14 @@ class OutputError(MatfuseError):
 
 class UsageError(MatfuseError):
     """A bad command-line value (exit 2)."""
+
+
+class ArgumentError(MatfuseError, TypeError):
+    """An API function given the wrong kind of value; the message names the function and argument."""
+
+
+def require_stage(stage, function: str) -> None:
+    """USD aborts the whole process on a null stage: refuse anything but an open Usd.Stage first."""
+    from pxr import Usd
+    if not isinstance(stage, Usd.Stage):
+        raise ArgumentError(f"{function}: `stage` must be an open Usd.Stage, not {type(stage).__name__}")

@@ -18,7 +18,7 @@ from pathlib import Path
 from pxr import Sdf, Usd
 
 from .delivery import Delivery
-from .errors import RequestError
+from .errors import ArgumentError, RequestError, require_stage
 from .usd.requests import read_requests
 from .usd.writer import author_materials
 
@@ -60,6 +60,7 @@ class ProcessResult:
 
 def validate(stage: Usd.Stage) -> list[str]:
     """One line per problem: invalid requests (missing files, bad values) and missing edit sources."""
+    require_stage(stage, "validate")
     scan = read_requests(stage)
     problems = [str(e) for e in scan.errors]
     for request in scan.requests:
@@ -74,6 +75,9 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
             pipelines: dict | None = None) -> ProcessResult:
     from .generate import Overrides, run_requests  # heavy imports (torch) only when processing
 
+    require_stage(stage, "process")
+    if not isinstance(layer, Sdf.Layer):
+        raise ArgumentError(f"process: `layer` must be an Sdf.Layer, not {type(layer).__name__}")
     options = options or ProcessOptions()
     result = ProcessResult()
     scan = read_requests(stage)

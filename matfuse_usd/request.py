@@ -147,7 +147,8 @@ class MaterialRequest:
 
 
 def _file_digest(path: str) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    from .textures import file_digest
+    return file_digest(path)
 
 
 def _is_int(value) -> bool:

@@ -6,10 +6,12 @@ decoding belongs to whoever interprets the map, as USD's `sourceColorSpace` says
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import re
 import socket
+import stat
 import time
 from pathlib import Path
 
@@ -146,9 +148,25 @@ def _space_hint(message: str) -> str:
     return message or "write failed (disk full?)"
 
 
+def open_regular(path: str | os.PathLike):
+    """A regular file opened for binary reading; OSError for a FIFO, device or folder, which a
+    plain open would block on (a FIFO) or read for ever (/dev/zero)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(errno.EINVAL, "not a regular file (a pipe, device or folder)", str(path))
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 def file_digest(path: str | os.PathLike) -> str:
+    """sha256 of a regular file's bytes (hex)."""
     digest = hashlib.sha256()
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()

@@ -11,7 +11,8 @@ ingests:
         material.json                              provenance, conventions and the file list
 
 Each folder is written under a temporary name and renamed into place, so a library never sees a
-half-exported material; an existing folder of the same name is replaced.
+half-exported material; an existing folder of the same name is replaced only when it is a previous
+export (its material.json says so), and anything else in the way is refused before any work.
 """
 
 from __future__ import annotations
@@ -46,11 +47,32 @@ def export_library(source: str | os.PathLike, folder: str | os.PathLike) -> list
         raise SceneError(f"{source}: no generated materials (Materials with customData['matfuse']) to export")
     folder = Path(folder)
     used: set[str] = set()
-    written = []
-    for name, maps, tileable, provenance in items:
-        name = _unique(re.sub(r"[^A-Za-z0-9_]", "_", name) or "Material", used)
-        written.append(export_material(name, maps, tileable, provenance, folder / name))
-    return written
+    named = [(_unique(re.sub(r"[^A-Za-z0-9_]", "_", name) or "Material", used), *rest) for name, *rest in items]
+    for name, *_ in named:  # all refused before anything is written
+        check_export_target(folder / name)
+    return [export_material(name, maps, tileable, provenance, folder / name)
+            for name, maps, tileable, provenance in named]
+
+
+def is_previous_export(path: Path) -> bool:
+    """Whether `path` is a folder this command wrote: a real folder (not a link) whose material.json
+    names it and lists its files."""
+    if path.is_symlink() or not path.is_dir() or not (path / "material.json").is_file():
+        return False
+    try:
+        info = json.loads((path / "material.json").read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(info, dict) and info.get("name") == path.name and isinstance(info.get("files"), dict)
+
+
+def check_export_target(path: Path) -> None:
+    """Refuse (before any work) to replace what is not a previous export (a link included: what it
+    points to is not ours to replace)."""
+    from ..errors import OutputError, printable
+    if (path.exists() or path.is_symlink()) and not is_previous_export(path):
+        raise OutputError(f"{printable(path)}: exists and is not a material exported by matfuse-usd; it would "
+                          "be replaced: export into another folder", refused=True)
 
 
 def export_material(name: str, maps: MaterialMaps, tileable: bool, provenance: dict, path: Path) -> Path:
@@ -68,12 +90,13 @@ def export_material(name: str, maps: MaterialMaps, tileable: bool, provenance: d
         files["mtlx"] = write_document(document({name: graph}), tmp / f"{name}.mtlx").name
         files["glb"] = write_material_glb(name, maps, tileable, tmp / f"{name}.glb").name
         files["preview"] = write_image(tmp / "preview.png", material_preview(maps)).name
-        info = {"name": name, "resolution": list(maps.resolution), "tileable": tileable,
+        info = {"exporter": "matfuse-usd", "name": name, "resolution": list(maps.resolution), "tileable": tileable,
                 "workflow": "specular", "normalConvention": "opengl (normal.png), directx (normal_directx.png)",
                 "files": files, "provenance": _plain(provenance)}
         (tmp / "material.json").write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
         old = temp_path(path.with_name(path.name + "-old"))
         if path.exists():
+            check_export_target(path)  # still a previous export: checked again just before it is replaced
             os.replace(path, old)
         os.replace(tmp, path)
         shutil.rmtree(old, ignore_errors=True)

@@ -21,15 +21,35 @@ import pygltflib as gl
 
 from ..maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
 
+GENERATOR = "matfuse_usd"  # asset.generator of every .glb this package writes: what it may replace
 _REPEAT, _CLAMP = 10497, 33071
 _LINEAR, _LINEAR_MIPMAP_LINEAR = 9729, 9987
+
+
+def is_our_glb(path: str | os.PathLike) -> bool:
+    """Whether a file is a regular file holding a .glb this package wrote (its asset.generator)."""
+    import json
+    import struct
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        return False
+    with open(path, "rb") as f:
+        header = f.read(20)  # magic, version, length; then the JSON chunk's length and type
+        if len(header) < 20 or header[:4] != b"glTF" or header[16:20] != b"JSON":
+            return False
+        length = struct.unpack("<I", header[12:16])[0]
+        try:
+            info = json.loads(f.read(min(length, 1 << 26)))
+        except ValueError:
+            return False
+    return isinstance(info, dict) and isinstance(info.get("asset"), dict) and info["asset"].get("generator") == GENERATOR
 
 
 class _Builder:
     """Accumulates one .glb: a binary blob, its views and accessors, and the glTF objects."""
 
     def __init__(self):
-        self.gltf = gl.GLTF2(asset=gl.Asset(generator="matfuse_usd", version="2.0"), scene=0,
+        self.gltf = gl.GLTF2(asset=gl.Asset(generator=GENERATOR, version="2.0"), scene=0,
                              scenes=[gl.Scene(nodes=[])], buffers=[gl.Buffer(byteLength=0)])
         self.blob = bytearray()
         self.samplers: dict[bool, int] = {}

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 SURFACE_NODEDEF = "ND_open_pbr_surface_surfaceshader"
+MARKER = "written by matfuse-usd"  # a comment in every document this package writes: what it may replace
 
 
 @dataclass
@@ -66,6 +67,7 @@ def document(materials: dict[str, list[Node]]):
     material (a valid MaterialX name: letters, digits, underscores)."""
     import MaterialX as mx
     doc = mx.createDocument()
+    doc.addChildOfCategory("comment").setDocString(f" {MARKER} ")
     for material, nodes in materials.items():
         for node in nodes:
             element = doc.addNode(node.category, f"{material}_{node.name}", node.type)
@@ -93,6 +95,15 @@ def validate(doc) -> None:
     valid, message = checked.validate()
     if not valid:
         raise ValueError(f"MaterialX document is not valid: {' '.join(message.split())}")
+
+
+def is_our_document(path: str | os.PathLike) -> bool:
+    """Whether a file is a regular file holding a document this package wrote (its marker comment)."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        return False
+    with open(path, "rb") as f:
+        return f"<!-- {MARKER} -->".encode() in f.read(4096)
 
 
 def write_document(doc, path: str | os.PathLike) -> Path:

@@ -37,6 +37,8 @@ _SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 def is_output_layer(path: str | os.PathLike, role: str = "root") -> bool:
     """Whether a layer was written by this package: a root layer (which may take our thumbnail), a
     materials layer (`role="materials"`), or either (`role="any"`)."""
+    if not Path(path).is_file():  # a FIFO or device would block the open
+        return False
     try:
         layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
     except Tf.ErrorException:
@@ -80,6 +82,12 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
         probe.unlink()
     except OSError as err:
         raise OutputError(f"{printable(out)}: cannot write there ({err.strerror})", refused=True) from None
+    for name in (TEXTURE_DIR, "materials"):  # the folders a run writes into must be the output's own
+        inner = out / name
+        if inner.is_symlink() and not inner.resolve().is_relative_to(out):
+            raise OutputError(f"{printable(inner)}: is a link to {printable(inner.resolve())}, outside the output "
+                              "folder; the run would write and clean up there: remove the link or give another "
+                              "--out", refused=True)
     if source_root is not None:  # the run's other files are content-named and never replace a file
         source = Path(source_root).resolve()
         used = source_files(source)
@@ -87,11 +95,53 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
             if out / name in used:
                 raise OutputError(f"{printable(out / name)}: the output would overwrite a file the source scene "
                                   "uses; give another --out", refused=True)
+        for name in (f"{source.stem}.usda", thumbnail_name(source.stem), f"{source.stem}.mtlx", f"{source.stem}.glb"):
+            if (out / name).is_symlink():
+                raise OutputError(f"{printable(out / name)}: is a symbolic link; the output would replace it: "
+                                  "remove it or give another --out", refused=True)
         root = out / f"{source.stem}.usda"
         if root.exists() and not is_output_layer(root):  # e.g. scene.usda beside the scene.usdc converted
             raise OutputError(f"{printable(root)}: exists and is not an output of matfuse-usd; the output "
                               "would replace it: give another --out", refused=True)
     return out
+
+
+def check_picture_target(out: str | os.PathLike, source: str | os.PathLike, register: bool = False) -> None:
+    """Refuse (before any work) a picture path that is a folder or a file the source uses (its layers,
+    textures and other assets; a maps folder's files), other than the picture the source registers
+    itself. With `register` (the source is an output that will point at the picture) the picture
+    must lie inside the source's folder, so the delivered folder stays self-contained."""
+    out, source = Path(out), Path(source)
+    if out.is_dir():
+        raise OutputError(f"{printable(out)}: is a folder; give an image file name", refused=True)
+    target = out.resolve()
+    if source.is_dir():
+        used = {p.resolve() for p in source.iterdir()}
+    else:
+        used = source_files(source) - {registered_thumbnail(source)}
+    if target in used:
+        raise OutputError(f"{printable(out)}: is a file {printable(source)} uses; the picture would overwrite it: "
+                          "give another file", refused=True)
+    folder = source.resolve().parent
+    if register and not target.is_relative_to(folder):
+        raise OutputError(f"{printable(out)}: lies outside the output folder {printable(folder)}, and the output "
+                          f"registers its thumbnail by a path that must move with it: write it inside, e.g. "
+                          f"{printable(folder / thumbnail_name(source.stem))}", refused=True)
+
+
+def registered_thumbnail(layer_path: str | os.PathLike) -> Path | None:
+    """The resolved default thumbnail an output root layer registers on its default prim, if any."""
+    if not Path(layer_path).is_file():
+        return None
+    layer = Sdf.Layer.OpenAsAnonymous(str(layer_path))
+    if not layer or not layer.defaultPrim:
+        return None
+    prim = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim))
+    previews = dict(prim.assetInfo).get("previews", {}) if prim else {}
+    image = dict(dict(dict(previews).get("thumbnails", {})).get("default", {})).get("defaultImage")  # AssetPreviewsAPI
+    if not isinstance(image, Sdf.AssetPath) or not image.path:
+        return None
+    return (Path(layer_path).resolve().parent / image.path).resolve()
 
 
 def check_space(out_dir: str | os.PathLike, needed: int) -> None:
@@ -123,7 +173,8 @@ def collect_garbage(out_dir: Path, keep: set[Path]) -> list[Path]:
     folder refers to, and temporaries of writers that are gone. `keep`: never removed (the source)."""
     referenced = set(keep)
     for root in out_dir.glob("*.usda"):
-        referenced |= _referenced_files(root)
+        if root.is_file():  # never a FIFO or device named *.usda: opening one would block
+            referenced |= _referenced_files(root)
     textures = out_dir / TEXTURE_DIR
     candidates = [(p, _is_our_layer) for p in out_dir.iterdir()]
     if textures.is_dir():

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
-from ..errors import printable
+from ..errors import printable, require_stage
 from ..textures import image_size
 from ..maps import MAP_NAMES
 from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_EXTENT, MAX_GUIDANCE,
@@ -47,6 +47,7 @@ def read_requests(stage: Usd.Stage, max_resolution: int = DEFAULT_MAX_RESOLUTION
                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> RequestScan:
     """All requests of the composed stage (instance proxies included), in traversal order. A request
     that cannot be read, for whatever reason, is one error; the others are still read."""
+    require_stage(stage, "read_requests")
     scan = RequestScan()
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
         if not is_request_prim(prim):
@@ -84,7 +85,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         raise reader.error("edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")
     edit_source, source_maps = "", {}
     if edit_maps:
-        edit_source, source_maps = reader.edit_source(target)
+        edit_source, source_maps = reader.edit_source(target, max_resolution)
 
     photo = reader.image_file("photo")
     # A photo material is the photo's size unless a resolution is authored (a schema fallback is not).
@@ -120,6 +121,9 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         raise reader.error(err.attribute.removeprefix(f"{NAMESPACE}:"), err.reason) from None
 
 
+_ANIMATED = (Usd.ResolveInfoSourceTimeSamples, Usd.ResolveInfoSourceValueClips)
+
+
 class _AttributeReader:
     """Reads one prim's `matfuse:` properties, turning every problem into a RequestError."""
 
@@ -140,7 +144,12 @@ class _AttributeReader:
             return None
         if not isinstance(prop, Usd.Attribute):
             raise self.error(name, "expected an attribute, got a relationship")
-        if not prop.HasValue() or prop.Get() is None:
+        if not prop.HasValue():
+            return None
+        if prop.GetResolveInfo().GetSource() in _ANIMATED:  # a default-time read would find only the fallback
+            raise self.error(name, "is authored only as time samples; a request is read at the default time: "
+                                   "author a default value")
+        if prop.Get() is None:
             return None
         problem = check_type(name, prop)
         if problem:
@@ -239,7 +248,9 @@ class _AttributeReader:
                                       f"author matfuse:resolution to resample it")
         return width
 
-    def edit_source(self, target: str) -> tuple[str, dict[str, str]]:
+    def edit_source(self, target: str, max_resolution: int = DEFAULT_MAX_RESOLUTION) -> tuple[str, dict[str, str]]:
+        """The source Material's path and {map: file}, each file checked as an image input is (regular
+        file, pixel cap) and its size against the resolution cap: an edit runs at its source's size."""
         rel = self.prim.GetRelationship(f"{NAMESPACE}:edit:source")
         targets = rel.GetForwardedTargets() if rel else []
         if not targets:
@@ -252,7 +263,18 @@ class _AttributeReader:
                 kind = source.GetTypeName() if source else "missing prim"
                 raise self.error("edit:source", f"{targets[0]} is not a Material ({kind})")
             material = UsdShade.Material(source)
-        return str(material.GetPath()), _material_texture_files(material)
+        files = _material_texture_files(material)
+        for map_name, path in files.items():
+            where = f"{material.GetPath()} {map_name} texture {Path(path).name}"
+            try:
+                check_image_file(path, self.max_image_pixels, label=where)
+            except RequestError as err:
+                raise self.error("edit:source", err.reason) from None
+            width, height = image_size(path)
+            if max(width, height) > max_resolution:
+                raise self.error("edit:source", f"{printable(where)} is {width}x{height}, above the resolution "
+                                                f"cap of {max_resolution} (an edit runs at its source's size)")
+        return str(material.GetPath()), files
 
 
 def _material_texture_files(material: UsdShade.Material) -> dict[str, str]:

@@ -10,12 +10,10 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import sys
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-from pxr import Tf, Usd
+from pxr import Tf, Usd, UsdUtils
 
 from ..errors import SceneError, printable
 
@@ -57,20 +55,15 @@ def composition_warnings(stage: Usd.Stage) -> list[str]:
 
 @contextlib.contextmanager
 def quiet_usd():
-    """Send what USD writes to the process's stderr (fd 2) elsewhere while the block runs."""
+    """Keep USD's diagnostics (warnings, status lines) off stderr while the block runs: a diagnostic
+    delegate takes them instead of USD's printer. The process's stderr itself is never touched, so
+    a host application's other threads still print."""
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()
     try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no real stderr (embedded in a host): nothing to quiet
         yield
-        return
-    with tempfile.TemporaryFile() as sink:
-        os.dup2(sink.fileno(), 2)
-        try:
-            yield
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
+    finally:
+        delegate.TakeUncoalescedDiagnostics()
+        del delegate  # unregisters: USD prints its own diagnostics again
 
 
 def _tf_reason(err: Exception, path: Path) -> str:

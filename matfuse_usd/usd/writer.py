@@ -131,10 +131,13 @@ def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[G
 
 def _remove_undelivered(root_path: Path, delivery: Delivery, keep: set[Path]) -> None:
     """An earlier run's <stem>.mtlx or <stem>.glb that this run's delivery does not include: the
-    .mtlx names textures the garbage collection has just removed, the .glb shows the old materials."""
-    for suffix, wanted in ((".mtlx", delivery.mtlx), (".glb", delivery.gltf)):
+    .mtlx names textures the garbage collection has just removed, the .glb shows the old materials.
+    Only files this package wrote (their marker) are removed; a user's own file of that name stays."""
+    from ..delivery.gltf import is_our_glb
+    from ..delivery.mtlx import is_our_document
+    for suffix, wanted, ours in ((".mtlx", delivery.mtlx, is_our_document), (".glb", delivery.gltf, is_our_glb)):
         stale = root_path.with_suffix(suffix)
-        if not wanted and stale.resolve() not in keep:
+        if not wanted and stale.resolve() not in keep and ours(stale):
             stale.unlink(missing_ok=True)
 
 

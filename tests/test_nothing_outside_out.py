@@ -1,0 +1,234 @@
+"""Nothing the user did not give us is written, replaced or deleted; no input hangs or aborts a host.
+
+Each case here once went wrong: a folder named after a material replaced, a linked textures folder
+written through, a user's own .glb deleted, a report written over a scene, a picture over a
+texture, a FIFO that hung a run, a null stage that aborted the process.
+"""
+
+import hashlib
+import os
+import subprocess
+import sys
+import threading
+
+import pytest
+from pxr import Sdf, Usd
+
+from matfuse_usd.delivery import Delivery
+from matfuse_usd.delivery.export import export_library
+from matfuse_usd.errors import OutputError
+from matfuse_usd.textures import read_maps
+from matfuse_usd.usd.output import collect_garbage
+from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.scene import open_scene
+from matfuse_usd.usd.writer import GeneratedMaterial, write_output
+
+from .conftest import EXAMPLES, REPO
+
+BRICKS = EXAMPLES / "materials" / "bricks"
+
+
+def cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=REPO, timeout=timeout)
+
+
+def refused(run, *words):
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+
+
+def digests(folder):
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def delivered(scene, out, delivery=Delivery()):
+    """The example scene written to `out` with the bricks maps for every request (no model)."""
+    stage = open_scene(scene)
+    bricks = read_maps(BRICKS)
+    materials = [GeneratedMaterial(r, bricks, {"model": "test"}) for r in read_requests(stage).requests]
+    return write_output(stage, out, materials, delivery)
+
+
+# --- export ----------------------------------------------------------------------------------------
+def test_export_replaces_only_its_own_folders(example_scene, tmp_path):
+    output = delivered(example_scene, tmp_path / "out")
+    first = export_library(output.root_layer, tmp_path / "lib")
+    names = sorted(p.name for p in first)
+    assert export_library(output.root_layer, tmp_path / "lib") == first  # a previous export is replaced
+
+    theirs = tmp_path / "theirs"
+    (theirs / names[0]).mkdir(parents=True)
+    (theirs / names[0] / "notes.txt").write_text("the user's own")
+    with pytest.raises(OutputError, match="is not a material exported by matfuse-usd") as err:
+        export_library(output.root_layer, theirs)
+    assert err.value.refused
+    assert sorted(p.name for p in theirs.iterdir()) == [names[0]]  # refused before anything was written
+    assert (theirs / names[0] / "notes.txt").read_text() == "the user's own"
+
+
+def test_export_into_the_output_never_replaces_its_textures(tmp_path):
+    """A Mesh named `textures` exported into the output folder itself."""
+    scene = tmp_path / "shot.usda"
+    scene.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\ndef Xform "World"\n{\n    def Mesh "textures" (\n'
+                     '        prepend apiSchemas = ["MatFuseRequestAPI"]\n    )\n    {\n'
+                     '        string matfuse:prompt = "slate"\n    }\n}\n')
+    out = tmp_path / "out"
+    output = delivered(scene, out)
+    before = digests(out / "textures")
+    run = cli("export", output.root_layer, "--to", out)
+    refused(run, "textures", "not a material exported by matfuse-usd")
+    assert digests(out / "textures") == before
+
+
+# --- links and the user's own files in --out -------------------------------------------------------
+def test_a_textures_folder_linked_outside_the_output_is_refused(example_scene, tmp_path):
+    store = tmp_path / "store"
+    store.mkdir()
+    (store / "keep_diffuse.0123abcd.png").write_bytes(b"another output's texture")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "textures").symlink_to(store)
+    with pytest.raises(OutputError, match="outside the output folder") as err:
+        delivered(example_scene, out)
+    assert err.value.refused and [p.name for p in store.iterdir()] == ["keep_diffuse.0123abcd.png"]
+
+
+def test_the_users_own_glb_and_mtlx_stay_and_ours_go(example_scene, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "scene.glb").write_bytes(b"glTF the user's own binary")
+    (out / "scene.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.39"/>\n')
+    delivered(example_scene, out)
+    assert (out / "scene.glb").read_bytes() == b"glTF the user's own binary"
+    assert "materialx" in (out / "scene.mtlx").read_text()
+
+    other = tmp_path / "other"
+    delivered(example_scene, other, Delivery(mtlx=True, gltf=True))
+    assert (other / "scene.glb").is_file() and (other / "scene.mtlx").is_file()
+    delivered(example_scene, other)  # ours, and no longer delivered: removed with the textures they name
+    assert not (other / "scene.glb").exists() and not (other / "scene.mtlx").exists()
+
+
+# --- reports and pictures --------------------------------------------------------------------------
+def test_batch_report_never_replaces_a_scene_a_layer_or_a_folder(example_scene, tmp_path, tiny_model):
+    out = tmp_path / "out"
+    output = delivered(example_scene, out / "scene")
+    source_bytes, root_bytes = example_scene.read_bytes(), output.root_layer.read_bytes()
+    args = ["--out", out, "--model", tiny_model, "--steps", "1", "--no-thumbnail"]
+    refused(cli("batch", example_scene, *args, "--report", example_scene), "scene.usda", "not a batch report")
+    refused(cli("batch", example_scene, *args, "--report", output.root_layer), "not a batch report")
+    refused(cli("batch", example_scene, *args, "--report", tmp_path), "is a folder")
+    assert example_scene.read_bytes() == source_bytes and output.root_layer.read_bytes() == root_bytes
+
+
+def test_pictures_never_overwrite_what_the_scene_uses(example_scene, tmp_path):
+    photo = example_scene.parent / "requests" / "photo.png"
+    before = photo.read_bytes()
+    refused(cli("thumbnail", example_scene, "--out", photo, "--size", "32"), "photo.png", "uses")
+    output = delivered(example_scene, tmp_path / "out")
+    texture = next((tmp_path / "out" / "textures").iterdir())
+    texture_bytes = texture.read_bytes()
+    refused(cli("preview", output.root_layer, "--out", texture), texture.name, "uses")
+    refused(cli("thumbnail", output.root_layer, "--out", tmp_path / "out", "--size", "32"), "is a folder")
+    assert photo.read_bytes() == before and texture.read_bytes() == texture_bytes
+
+
+def test_an_outputs_thumbnail_stays_inside_it(example_scene, tmp_path):
+    output = delivered(example_scene, tmp_path / "out")
+    refused(cli("thumbnail", output.root_layer, "--out", tmp_path / "thumb.png", "--size", "32"),
+            "outside the output folder", "scene_thumbnail.png")
+    assert not (tmp_path / "thumb.png").exists()
+    inside = tmp_path / "out" / "scene_thumbnail.png"
+    run = cli("thumbnail", output.root_layer, "--out", inside, "--size", "32")
+    assert run.returncode == 0, run.stderr
+    again = cli("thumbnail", output.root_layer, "--out", inside, "--size", "32")  # its own picture: replaced
+    assert again.returncode == 0, again.stderr
+    moved = tmp_path / "moved"
+    os.rename(tmp_path / "out", moved)
+    stage = Usd.Stage.Open(str(moved / "scene.usda"))
+    image = dict(stage.GetDefaultPrim().GetAssetInfo())["previews"]["thumbnails"]["default"]["defaultImage"]
+    assert image.path == "./scene_thumbnail.png" and (moved / "scene_thumbnail.png").is_file()
+
+
+# --- inputs that would block for ever --------------------------------------------------------------
+def test_a_fifo_for_model_weights_fails_its_scene_without_hanging(example_scene, tmp_path, tiny_model):
+    model = tmp_path / "fifo-model"
+    model.mkdir()
+    (model / "config.json").write_bytes((tiny_model / "config.json").read_bytes())
+    os.mkfifo(model / "model.safetensors")
+    run = cli("batch", example_scene, "--out", tmp_path / "out", "--model", model, "--no-thumbnail", timeout=120)
+    assert run.returncode == 1 and "ERR" in run.stdout and "not a regular file" in run.stdout, run.stdout + run.stderr
+
+
+def test_a_fifo_edit_source_is_one_error_and_the_others_are_read(example_scene):
+    texture = example_scene.parent / "materials" / "stone" / "diffuse.png"
+    texture.unlink()
+    os.mkfifo(texture)
+    scan = read_requests(open_scene(example_scene))
+    (err,) = scan.errors
+    assert err.prim == "/World/Pillar" and err.attribute == "matfuse:edit:source"
+    assert "diffuse.png is not a regular file" in str(err) and len(scan.requests) == 5
+
+
+def test_edit_sources_obey_the_resolution_cap(example_scene):
+    scan = read_requests(open_scene(example_scene), max_resolution=128)
+    pillar = [e for e in scan.errors if e.prim == "/World/Pillar"]
+    assert pillar and pillar[0].attribute == "matfuse:edit:source" and "above the resolution cap of 128" in str(pillar[0])
+
+
+def test_a_fifo_named_like_a_layer_in_the_output_does_not_block_the_cleanup(example_scene, tmp_path):
+    out = tmp_path / "out"
+    delivered(example_scene, out)
+    fifo = out / "someone.usda"
+    os.mkfifo(fifo)
+    worker = threading.Thread(target=collect_garbage, args=(out, set()), daemon=True)
+    worker.start()
+    worker.join(timeout=60)
+    if worker.is_alive():  # release the blocked open before failing
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+    assert not worker.is_alive(), "collect_garbage blocked on a FIFO"
+
+
+# --- hosts ----------------------------------------------------------------------------------------
+def test_a_null_stage_is_an_error_not_an_abort():
+    code = ("from matfuse_usd import hooks\nfrom matfuse_usd.usd.requests import read_requests\n"
+            "for call in (lambda: read_requests(None), lambda: hooks.validate(None)):\n"
+            "    try:\n        call()\n    except TypeError as err:\n        print('refused:', err)\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 0 and run.stdout.count("refused:") == 2, run.stdout + run.stderr
+    assert "must be an open Usd.Stage, not NoneType" in run.stdout
+    with pytest.raises(TypeError, match="read_requests"):
+        read_requests(None)
+
+
+def test_opening_a_stage_leaves_the_hosts_stderr_alone(capfd, monkeypatch):
+    """A host's other threads keep printing while a stage opens; a host without sys.stderr works too."""
+    stop, written = threading.Event(), []
+
+    def chatter():
+        while not stop.is_set():
+            os.write(2, b"host line\n")
+            written.append(1)
+    thread = threading.Thread(target=chatter)
+    thread.start()
+    try:
+        for _ in range(20):
+            open_scene(EXAMPLES / "scene.usda")
+    finally:
+        stop.set()
+        thread.join()
+    assert capfd.readouterr().err.count("host line") == len(written) > 0
+    monkeypatch.setattr(sys, "stderr", None)
+    assert open_scene(EXAMPLES / "scene.usda")
+
+
+def test_a_request_authored_only_as_time_samples_is_named(tmp_path):
+    layer = tmp_path / "anim.usda"
+    layer.write_text('#usda 1.0\ndef Mesh "Box" (\n    prepend apiSchemas = ["MatFuseRequestAPI"]\n)\n{\n'
+                     '    string matfuse:prompt.timeSamples = {\n        1: "oak",\n    }\n}\n')
+    (err,) = read_requests(open_scene(layer)).errors
+    assert err.attribute == "matfuse:prompt" and "only as time samples" in str(err) and str(layer) in str(err)
