@@ -1,5 +1,6 @@
 """Composed USD stage -> drawable triangle meshes in world space (Y up), with their surfaces.
 
+Meshes and the gprims (Cube, Sphere, Cylinder, Cone, Capsule, tessellated by trimesh).
 Payloads loaded, instance proxies and point instancers expanded, `visibility` and `purpose`
 honoured (default and render drawn; proxy only where a stage has no render-purpose prim; guide
 never). Every primvar interpolation is expanded to face corners, so n-gons, holes, left-handed
@@ -60,10 +61,36 @@ def stage_meshes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list[Dr
         if prim.IsA(UsdGeom.PointInstancer):
             meshes += _instanced(UsdGeom.PointInstancer(prim), xforms, cache, time, up, warnings)
             it.PruneChildren()
-        elif prim.IsA(UsdGeom.Mesh):
-            pose = up @ _matrix(xforms.GetLocalToWorldTransform(prim))
-            meshes += _mesh_draws(UsdGeom.Mesh(prim), [pose], cache, time, warnings)
+        elif prim.IsA(UsdGeom.Mesh) or prim.GetTypeName() in _GPRIMS:
+            pose = _pose(up @ _matrix(xforms.GetLocalToWorldTransform(prim)), prim, warnings)
+            if pose is not None:
+                meshes += _prim_draws(prim, [pose], cache, time, warnings)
     return meshes, warnings
+
+
+def _pose(matrix: np.ndarray, prim: Usd.Prim, warnings: list[str]) -> np.ndarray | None:
+    """A world matrix a renderer can take: finite, affine (a projective bottom row is dropped, with
+    a warning); None (the prim left out) when it is not finite."""
+    if not np.isfinite(matrix).all():
+        warnings.append(f"{prim.GetPath()}: its transform is not finite; not drawn")
+        return None
+    if not np.allclose(matrix[3], [0, 0, 0, 1]):
+        warnings.append(f"{prim.GetPath()}: its transform is projective; drawn with the affine part only")
+        matrix = matrix.copy()
+        matrix[3] = [0, 0, 0, 1]
+    return matrix
+
+
+def _prim_draws(prim: Usd.Prim, poses, cache, time, warnings) -> list[DrawMesh]:
+    """A Mesh or a gprim's draws; a prim whose data cannot be drawn is left out with a warning
+    naming it, never stopping the picture."""
+    try:
+        if prim.IsA(UsdGeom.Mesh):
+            return _mesh_draws(UsdGeom.Mesh(prim), poses, cache, time, warnings)
+        return _gprim_draws(prim, poses, cache, time, warnings)
+    except (ValueError, TypeError, IndexError, np.linalg.LinAlgError) as err:
+        warnings.append(f"{prim.GetPath()}: cannot be drawn ({type(err).__name__}: {err}); left out")
+        return []
 
 
 def _instanced(instancer: UsdGeom.PointInstancer, xforms, cache, time, up, warnings) -> list[DrawMesh]:
@@ -79,17 +106,40 @@ def _instanced(instancer: UsdGeom.PointInstancer, xforms, cache, time, up, warni
             continue
         root = stage.GetPrimAtPath(proto_path)
         for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-            if prim.IsA(UsdGeom.Mesh) and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
+            drawable = prim.IsA(UsdGeom.Mesh) or prim.GetTypeName() in _GPRIMS
+            if drawable and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
                 local = _matrix(xforms.ComputeRelativeTransform(prim, root)[0]) if prim != root else np.eye(4)
-                draws += _mesh_draws(UsdGeom.Mesh(prim), [pose @ local for pose in instances], cache, time, warnings)
+                poses = [_pose(pose @ local, prim, warnings) for pose in instances]
+                draws += _prim_draws(prim, [q for q in poses if q is not None], cache, time, warnings)
     return draws
 
 
+def _array(value, dtype, width: int | None = None) -> np.ndarray | None:
+    """An attribute's value as a (N,) or (N, width) array; None when it is not an array of that shape
+    (a scalar, or points authored with the wrong type)."""
+    if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        return None
+    try:
+        data = np.asarray(value, dtype)
+    except (TypeError, ValueError):
+        return None
+    if data.ndim != (1 if width is None else 2) or (width is not None and data.shape[1] != width):
+        return None
+    return data
+
+
 def _mesh_draws(mesh: UsdGeom.Mesh, poses, cache: TextureCache, time, warnings) -> list[DrawMesh]:
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
-    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
-    points = np.asarray(mesh.GetPointsAttr().Get(time) or [], np.float32)
-    if not len(counts) or not len(points) or counts.sum() != len(indices):
+    counts = _array(mesh.GetFaceVertexCountsAttr().Get(time), np.int64)
+    indices = _array(mesh.GetFaceVertexIndicesAttr().Get(time), np.int64)
+    points = _array(mesh.GetPointsAttr().Get(time), np.float32, 3)
+    if counts is None or indices is None or points is None or not len(counts) or not len(points) \
+            or counts.sum() != len(indices) or (counts < 0).any():
+        return []
+    if indices.min() < 0 or indices.max() >= len(points):
+        warnings.append(f"{mesh.GetPath()}: a face index is outside its {len(points)} points; not drawn")
+        return []
+    if not np.isfinite(points).all():
+        warnings.append(f"{mesh.GetPath()}: its points are not all finite; not drawn")
         return []
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
     face_of_corner = np.repeat(np.arange(len(counts)), counts)
@@ -137,6 +187,55 @@ def _mesh_draws(mesh: UsdGeom.Mesh, poses, cache: TextureCache, time, warnings) 
     return draws
 
 
+# Gprims as trimesh tessellates them, in USD's conventions (centred, along `axis`, default Z).
+_GPRIMS = ("Cube", "Sphere", "Cylinder", "Cone", "Capsule")
+_AXIS_FROM_Z = {"X": np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], np.float64),
+                "Y": np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float64), "Z": np.eye(3)}
+
+
+def _gprim_draws(prim: Usd.Prim, poses, cache: TextureCache, time, warnings) -> list[DrawMesh]:
+    import trimesh
+
+    kind = prim.GetTypeName()
+    get = lambda name, default: _finite(prim.GetAttribute(name).Get(time), default)  # noqa: E731
+    if kind == "Cube":
+        shape, smooth = trimesh.creation.box(extents=[get("size", 2.0)] * 3), False
+    elif kind == "Sphere":
+        shape, smooth = trimesh.creation.icosphere(subdivisions=3, radius=get("radius", 1.0)), True
+    else:
+        radius, height = get("radius", 1.0 if kind != "Capsule" else 0.5), get("height", 2.0 if kind != "Capsule" else 1.0)
+        if kind == "Cylinder":
+            shape = trimesh.creation.cylinder(radius=radius, height=height, sections=48)
+        elif kind == "Cone":  # trimesh's base sits at z = 0; USD's cone is centred
+            shape = trimesh.creation.cone(radius=radius, height=height, sections=48)
+            shape.apply_translation([0, 0, -height / 2])
+        else:
+            shape = trimesh.creation.capsule(height=height, radius=radius, count=[24, 24])
+        shape.vertices = shape.vertices @ _AXIS_FROM_Z.get(str(prim.GetAttribute("axis").Get(time)), np.eye(3)).T
+        shape, smooth = shape.smooth_shaded, True  # split at the caps' rims: smooth sides, flat caps
+    faces = np.asarray(shape.faces, np.int64)
+    positions = np.asarray(shape.vertices, np.float32)[faces].reshape(-1, 3)
+    if smooth:
+        normals = np.asarray(shape.vertex_normals, np.float32)[faces].reshape(-1, 3)
+    else:
+        normals = np.repeat(np.asarray(shape.face_normals, np.float32), 3, axis=0)
+    colour = _array(UsdGeom.Gprim(prim).GetDisplayColorAttr().Get(time), np.float32, 3)
+    material = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+    surface = cache.surface(material, colour[0] if colour is not None and len(colour) else None)
+    warnings += [w for w in surface.warnings if w not in warnings]
+    triangles = np.arange(len(positions), dtype=np.int64).reshape(-1, 3)
+    return [DrawMesh(positions, normals, None, None, triangles, surface, poses, str(prim.GetPath()),
+                     str(material.GetPath()) if material else "")]
+
+
+def _finite(value, default: float) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return default
+    return value if np.isfinite(value) and value > 0 else default
+
+
 def _triangulate(counts: np.ndarray, left_handed: bool):
     """Fan triangulation over face corners -> ((T, 3) corner indices, (T,) face index)."""
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -172,8 +271,8 @@ def _corner_primvar(primvar, indices, counts, time):
 def _normals(mesh, points, indices, counts, face_of_corner, tris, time):
     primvars = UsdGeom.PrimvarsAPI(mesh)
     authored = _corner_primvar(primvars.GetPrimvar("normals"), indices, counts, time)
-    if authored is None and mesh.GetNormalsAttr().HasValue():
-        data = np.asarray(mesh.GetNormalsAttr().Get(time), np.float32)
+    data = _array(mesh.GetNormalsAttr().Get(time), np.float32, 3) if mesh.GetNormalsAttr().HasValue() else None
+    if authored is None and data is not None:
         interp = mesh.GetNormalsInterpolation()
         if interp == UsdGeom.Tokens.faceVarying and len(data) == len(indices):
             authored = data

@@ -8,12 +8,13 @@ from pathlib import Path
 
 from pxr import Sdf, Usd, UsdMedia
 
+from ..errors import MatfuseError
 from ..textures import sync_file, temp_path
 from ..usd.output import thumbnail_name
 
 
-class ThumbnailError(Exception):
-    pass
+class ThumbnailError(MatfuseError):
+    """A scene that cannot be pictured (nothing to draw, no default prim); one line naming the file."""
 
 
 def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
