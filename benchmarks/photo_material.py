@@ -23,7 +23,7 @@ sys.path.insert(0, str(REPO))
 
 from matfuse_usd.evaluate import _at_size, held_out_materials, real_materials, real_sketch  # noqa: E402
 from matfuse_usd.evaluate_reference import (fit_luminance_strength, image_prompt_figures,  # noqa: E402
-                                            photo_figures)
+                                            photo_figures, photo_route_figures)
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 from matfuse_usd.textures import read_maps  # noqa: E402
 
@@ -39,6 +39,9 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--sizes", default="256,512")
     parser.add_argument("--steps", type=int, default=None, help="sampling steps (default: the request default)")
+    parser.add_argument("--routes", action="store_true",
+                        help="also compare, at each size above the native one, the full-size pass with the "
+                             "native pass plus the detail path")
     parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args()
     settings = {"steps": args.steps} if args.steps else {}
@@ -66,6 +69,15 @@ def main() -> int:
                   f"   {row['roughness_rmse']:.4f} / {row['roughness_rmse_constant']:.4f}: {verdict(rough_ok):6s}"
                   f"   diffuse kept exactly: {verdict(row['diffuse_kept_exactly'])}"
                   f"   {row['normal_angular_error_vq_round_trip']:.2f}, {row['roughness_rmse_vq_round_trip']:.4f}")
+        if args.routes and size > native:
+            routes = photo_route_figures(pipe, materials, size, seeds=args.seeds, **settings)
+            report.setdefault("routes", {})[size] = dict(zip([f.name for f in folders], routes))
+            print(f"  route at {size}^2: full-size pass / native pass + detail path (against the scan resampled)")
+            for folder, row in zip(folders, routes):
+                print(f"  {folder.name:16s} normal error {row['normal_angular_error_full']:6.2f} / "
+                      f"{row['normal_angular_error_native']:6.2f}   roughness RMSE {row['roughness_rmse_full']:.4f} / "
+                      f"{row['roughness_rmse_native']:.4f}   seconds {row['seconds_full']:.1f} / "
+                      f"{row['seconds_native']:.1f}")
     sketches = [real_sketch(f, m) for f, m in zip(folders, materials)]
     image = image_prompt_figures(pipe, materials, sketches, seeds=args.seeds, **settings)
     report["image_prompt"] = image

@@ -91,42 +91,32 @@ def photo_figures(pipe, materials: list[MaterialMaps], strength: float, seeds: i
 
 def photo_route_figures(pipe, materials: list[MaterialMaps], size: int, seeds: int = 1, **settings) -> list[dict]:
     """The two routes to a photo material larger than the model's native size, per material (mean
-    over `seeds`): `full`, one inpainting pass at `size` around the photo (what the pipeline does),
-    and `native`, the photo resampled to the native size, its maps made there and brought up with the
-    high-resolution detail pass, the photo put back at `size`. Normal angular error, roughness RMSE
-    and seconds per material, against the real material resampled to `size`."""
+    over `seeds`): `native`, the maps laid out with the photo at the native size and brought up by
+    the detail pass, the photo kept at `size` (the pipeline's way), and `full`, one inpainting pass
+    at `size` (`pipe.photo_full_size`). Normal angular error, roughness RMSE and seconds per
+    material, against the real material resampled to `size`."""
     import time
-
-    import torch
 
     from .evaluate import _at_size
     from .textures import write_image
-    native = pipe.model.config.resolution
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, m in enumerate(materials):
-            big, small = _at_size(m, size), _at_size(m, native)
-            paths = [write_image(Path(tmp) / f"photo_{i}_{s}.png", x.diffuse, fmt="png16")
-                     for s, x in ((size, big), (native, small))]
+            big = _at_size(m, size)
+            path = write_image(Path(tmp) / f"photo_{i}.png", big.diffuse, fmt="png16")
             row: dict[str, list[float]] = {}
-            for s in range(seeds):
-                start = time.perf_counter()
-                full = pipe(MaterialRequest(photo=str(paths[0]), resolution=size, tileable=False, seed=s, **settings),
-                            progress=False)
-                row.setdefault("seconds_full", []).append(time.perf_counter() - start)
-                start = time.perf_counter()
-                r = MaterialRequest(photo=str(paths[1]), resolution=native, tileable=False, seed=s, **settings)
-                coarse = pipe(r, progress=False)
-                with torch.no_grad():
-                    cond, uncond = pipe._conditioning([r], native)
-                    packed = pipe._add_detail(r, torch.from_numpy(coarse.to_packed())[None].to(pipe.device), size,
-                                              cond.select(0), uncond.select(0))
-                detailed = MaterialMaps.from_packed(packed[0])
-                native_route = MaterialMaps(big.diffuse, detailed.normal, detailed.roughness, detailed.specular)
-                row.setdefault("seconds_native", []).append(time.perf_counter() - start)
-                for name, made in (("full", full), ("native", native_route)):
-                    row.setdefault(f"normal_angular_error_{name}", []).append(angular_error(made.normal, big.normal))
-                    row.setdefault(f"roughness_rmse_{name}", []).append(rmse(made.roughness, big.roughness))
+            for name, full_size in (("full", True), ("native", False)):
+                pipe.photo_full_size = full_size
+                try:
+                    for s in range(seeds):
+                        start = time.perf_counter()
+                        made = pipe(MaterialRequest(photo=str(path), resolution=size, tileable=False, seed=s,
+                                                    **settings), progress=False)
+                        row.setdefault(f"seconds_{name}", []).append(time.perf_counter() - start)
+                        row.setdefault(f"normal_angular_error_{name}", []).append(angular_error(made.normal, big.normal))
+                        row.setdefault(f"roughness_rmse_{name}", []).append(rmse(made.roughness, big.roughness))
+                finally:
+                    pipe.photo_full_size = False
             out.append({k: float(np.mean(v)) for k, v in row.items()})
     return out
 

@@ -6,7 +6,7 @@ import torch
 
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.matfuse import MatFuseModel
-from matfuse_usd.model.photo import seam_half_width
+from matfuse_usd.model.photo import fit_photo, seam_half_width
 from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest, RequestError
@@ -163,6 +163,20 @@ def test_photo_material_keeps_the_photo_as_diffuse_and_generates_the_rest(pipe, 
         assert getattr(out, name).std() > 0 and not np.array_equal(getattr(out, name), getattr(plain, name)), name
     resampled = pipe(request(photo=path, tileable=False, resolution=2 * RES), progress=False)
     assert resampled.resolution == (2 * RES, 2 * RES)
+    # Above the native size the maps are laid out there and detailed; the photo is kept at the final size.
+    assert np.array_equal(resampled.diffuse, fit_photo(read_image(path)[..., :3], 2 * RES))
+
+
+def test_a_tileable_photo_above_the_native_size_tiles_and_keeps_the_photo(pipe, photo_file):
+    path, _ = photo_file
+    size = 2 * RES
+    out = pipe(request(photo=path, resolution=size), progress=False)
+    photo = fit_photo(read_image(path)[..., :3], size)
+    band = seam_half_width(size, FEATHER_PX) + 1
+    centre = np.s_[band:size - band, band:size - band]
+    assert np.abs(out.diffuse[centre] - photo[centre]).max() < 1e-4
+    for name in ("normal", "roughness", "specular"):
+        assert seam_ratio(getattr(out, name)) < 1.2, name
 
 
 def test_tileable_photo_is_made_seamless_and_kept_away_from_its_edges(pipe, photo_file):

@@ -79,6 +79,10 @@ class MatFusePipeline:
         self.batch_size = batch_size
         self.vq_tile = vq_tile  # None: decode (and encode) every map whole
         self.detail_strength = detail_strength  # of maps above their structure pass's size (model/highres.py)
+        # Photo materials above the native size: their maps laid out at the native size, then the detail
+        # pass (True: one pass at the full size; at 512^2 it made the real asphalt's roughness 0.33 for
+        # the scan's 0.89: docs/photo_materials.md).
+        self.photo_full_size = False
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self.model_id = model_id or model.config.name
 
@@ -126,9 +130,12 @@ class MatFusePipeline:
 
     def structure_size(self, r: MaterialRequest) -> int:
         """Map pixels of the pass that lays the material out: its extent at the model's native texel
-        density. Edits and photo materials sample at their final size, around the kept pixels."""
-        if r.is_edit or r.is_photo:
+        density. Edits sample at their final size, around the kept pixels; photo materials at the
+        photo's size up to the native size, their kept photo put back at the final size."""
+        if r.is_edit or (r.is_photo and self.photo_full_size):
             return self._resolution(r)
+        if r.is_photo:
+            return min(self._resolution(r), self.model.config.resolution)
         return structure_size(r.resolution, r.extent, self.model.config.resolution, self.resolution_step)
 
     # --- one batch -----------------------------------------------------------------------
@@ -168,6 +175,8 @@ class MatFusePipeline:
         for i, (r, packed, source, mask) in enumerate(zip(batch, decoded, sources, masks)):
             if final_size > size:  # detail at the final size, over the structure just made
                 packed = self._add_detail(r, packed, final_size, cond.select(i), uncond.select(i))
+                if source is not None:  # a photo: its pixels are kept at the final size
+                    source, mask = _source_maps(r, final_size), _regenerated(r, final_size)
             elif final_size < size:
                 packed = resize_maps(packed, final_size, tileable)
             maps = _normalise_normals(MaterialMaps.from_packed(packed[0].cpu()))
