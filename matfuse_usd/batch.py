@@ -47,11 +47,11 @@ class SceneReport:
 
     def line(self) -> str:
         if self.status == "ERR":
-            return f"ERR  {self.scene}: {' '.join(self.reason.split())[:300]}"
+            return f"ERR  {printable(self.scene)}: {' '.join(self.reason.split())[:300]}"
         detail = self.reason or f"{self.materials} materials, {self.generated} generated, {self.cached} cached"
         if self.warnings:  # their text is in the report (--report)
             detail += f", {len(self.warnings)} warning{'s' * (len(self.warnings) > 1)}"
-        return f"{self.status:<4} {self.scene} ({detail}, {self.seconds:.1f} s)"
+        return f"{self.status:<4} {printable(self.scene)} ({detail}, {self.seconds:.1f} s)"
 
 
 @dataclass
@@ -335,6 +335,19 @@ def check_report_path(path: Path) -> None:
 
 
 
+def _exit_with_parent(parent: int) -> None:
+    """In each worker: exit as soon as the batch that started it is gone (killed, SIGTERMed by a
+    scheduler), instead of writing on for nobody. Its half-written files are temporaries, removed
+    by the next run."""
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(143)
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 def _worker_run(args):
     scene, relative, scene_out, options = args
     try:
@@ -358,7 +371,8 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
     bar = tqdm(total=len(tasks), desc="scenes", unit="scene", disable=not out.isatty(), leave=False)
     if jobs > 1:
         import multiprocessing
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
             for report in pool.map(_worker_run, tasks):
                 reports.append(report)
                 bar.write(report.line()) if out.isatty() else print(report.line(), file=out, flush=True)

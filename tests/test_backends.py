@@ -99,3 +99,29 @@ def test_half_exports_of_killed_processes_are_pruned(tmp_path):
         OnnxUNet(model, cache=tmp_path)(*inputs)
     assert live.is_dir() and not dead.exists()
     assert len([p for p in onnx_dir.iterdir() if not p.name.startswith(".")]) == 1
+
+
+def test_a_planted_graph_is_never_run_and_a_world_writable_cache_is_not_used(tmp_path):
+    """An entry whose files are not those its exporter recorded is exported again; a cache folder
+    anyone can write is not read at all."""
+    import shutil
+    import stat
+
+    torch.manual_seed(0)
+    model = MatFuseModel(tiny()).eval()
+    other = MatFuseModel(tiny()).eval()  # other weights: what a planted graph would compute
+    inputs = (torch.randn(1, 12, 8, 8), torch.tensor([500]), torch.randn(1, 4, 8, 8), torch.randn(1, 3, 64))
+    with torch.no_grad():
+        first = OnnxUNet(model, cache=tmp_path / "ours")(*inputs)
+        planted = OnnxUNet(other, cache=tmp_path / "theirs")(*inputs)
+        assert not torch.allclose(planted, first)
+        (entry,) = (tmp_path / "ours" / "onnx").iterdir()
+        (theirs,) = (tmp_path / "theirs" / "onnx").iterdir()
+        shutil.copy(theirs / "unet.onnx", entry / "unet.onnx")
+        torch.testing.assert_close(OnnxUNet(model, cache=tmp_path / "ours")(*inputs), first)
+
+        shared = tmp_path / "shared"
+        (shared / "onnx").mkdir(parents=True)
+        (shared / "onnx").chmod(0o777 | stat.S_ISVTX)
+        torch.testing.assert_close(OnnxUNet(model, cache=shared)(*inputs), first)
+        assert not list((shared / "onnx").iterdir())

@@ -232,3 +232,129 @@ def test_a_request_authored_only_as_time_samples_is_named(tmp_path):
                      '    string matfuse:prompt.timeSamples = {\n        1: "oak",\n    }\n}\n')
     (err,) = read_requests(open_scene(layer)).errors
     assert err.attribute == "matfuse:prompt" and "only as time samples" in str(err) and str(layer) in str(err)
+
+
+# --- more hostile cases -----------------------------------------------------------------------------
+def test_batch_prints_scene_names_escaped(tmp_path, tiny_model):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    forged = lib / "x.usda\nOK   fake.usda (1 materials)\x1b[2J.usda"
+    forged.write_text("#usda 1.0\n")
+    run = cli("batch", lib, "--out", tmp_path / "out", "--model", tiny_model, "--no-thumbnail")
+    lines = run.stdout.splitlines()
+    assert not any(line.startswith("OK   fake.usda") for line in lines) and "\x1b" not in run.stdout, run.stdout
+    assert any("\\n" in line and "\\x1b" in line for line in lines), run.stdout
+
+
+def test_hooks_write_well_formed_materialx_whatever_the_texture_folder(example_scene, tmp_path, tiny_model):
+    from xml.etree import ElementTree
+
+    from matfuse_usd import hooks
+    stage = open_scene(example_scene)
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "shot" / "looks.usda"))
+    options = hooks.ProcessOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail=False,
+                                   texture_dir=str(tmp_path / "shot" / "te<x>&"), delivery={"mtlx": True})
+    result = hooks.process(stage, layer, options)
+    layer.Save()
+    assert result.mtlx and not result.errors
+    files = [e.get("value") for e in ElementTree.parse(result.mtlx).iter("input") if e.get("type") == "filename"]
+    assert files and all("te<x>&" in f for f in files)
+
+
+def test_threads_sharing_a_pipeline_get_their_own_maps(tiny_model):
+    import numpy as np
+
+    from matfuse_usd.model.pipeline import MatFusePipeline
+    from matfuse_usd.request import MaterialRequest
+    pipe = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager")
+    requests = [MaterialRequest(prompt="slate", seed=1, resolution=64, steps=3, tileable=True),
+                MaterialRequest(prompt="oak", seed=2, resolution=64, steps=3, tileable=False)]
+    alone = [pipe(r, progress=False) for r in requests]
+    results = {}
+
+    def work(i):
+        results[i] = [pipe(requests[i % 2], progress=False) for _ in range(4)]
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i, made in results.items():
+        for maps in made:
+            assert np.array_equal(maps.normal, alone[i % 2].normal), i
+
+
+def _children(pid):
+    found = []
+    for stat in os.listdir("/proc"):
+        if stat.isdigit():
+            try:
+                fields = open(f"/proc/{stat}/stat").read().rsplit(")", 1)[1].split()
+                cmd = open(f"/proc/{stat}/cmdline", "rb").read()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+                found.append(int(stat))
+    return found
+
+
+def _running(pids):
+    """Those of `pids` still running (a zombie waiting for its reaper has stopped)."""
+    alive = []
+    for pid in pids:
+        try:
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state not in ("Z", "X"):
+            alive.append(pid)
+    return alive
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the workers through /proc")
+def test_batch_workers_exit_with_a_killed_parent(tmp_path, tiny_model):
+    import shutil
+    import signal
+    import time
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    for sub in ("requests", "materials"):
+        shutil.copytree(EXAMPLES / sub, lib / sub)
+    for i in range(6):
+        (lib / f"s{i}.usda").write_text((EXAMPLES / "scene.usda").read_text().replace("seed = 7", f"seed = {i + 20}"))
+    parent = subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "batch", lib, "--out", tmp_path / "out",
+                               "--model", tiny_model, "--steps", "200", "--jobs", "2", "--no-thumbnail"],
+                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while len(workers := _children(parent.pid)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert len(workers) == 2
+    time.sleep(3)  # the workers are generating
+    parent.send_signal(signal.SIGTERM)
+    parent.wait(timeout=60)
+    deadline = time.monotonic() + 10
+    while _running(workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = _running(workers)
+    for w in alive:
+        os.kill(w, signal.SIGKILL)
+    assert not alive, "workers outlived their batch"
+
+
+def test_an_output_folder_with_a_backslash_is_refused(example_scene, tmp_path):
+    with pytest.raises(OutputError, match="backslash") as err:
+        delivered(example_scene, tmp_path / "a\\b")
+    assert err.value.refused and not (tmp_path / "a\\b").exists()
+
+
+def test_a_usdz_reads_its_own_packaged_request_files(tmp_path):
+    from pxr import UsdUtils
+    shutil = __import__("shutil")
+    shutil.copy(EXAMPLES / "requests" / "photo.png", tmp_path / "sketch.png")
+    (tmp_path / "shot.usda").write_text('#usda 1.0\ndef Mesh "Box" (\n    prepend apiSchemas = ["MatFuseRequestAPI"]\n)\n'
+                                        '{\n    asset matfuse:sketch = @./sketch.png@\n}\n')
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(tmp_path / "shot.usda")), str(tmp_path / "shot.usdz"))
+    (tmp_path / "sketch.png").unlink()  # only the package's copy remains
+    scan = read_requests(open_scene(tmp_path / "shot.usdz"))
+    assert not scan.errors and scan.requests[0].sketch
+    assert open(scan.requests[0].sketch, "rb").read() == (EXAMPLES / "requests" / "photo.png").read_bytes()

@@ -106,6 +106,16 @@ def is_our_document(path: str | os.PathLike) -> bool:
         return f"<!-- {MARKER} -->".encode() in f.read(4096)
 
 
+def well_formed(xml: str) -> str:
+    """MaterialX's XML with `<` and `>` escaped inside attribute values (it escapes `&` and `"` only,
+    so a texture folder named `a<b` made a file no XML parser reads); checked by parsing it."""
+    import re
+    from xml.etree import ElementTree
+    text = re.sub(r'="([^"]*)"', lambda m: '="' + m.group(1).replace("<", "&lt;").replace(">", "&gt;") + '"', xml)
+    ElementTree.fromstring(text.encode("utf-8"))
+    return text
+
+
 def write_document(doc, path: str | os.PathLike) -> Path:
     """Validated, then written atomically."""
     import MaterialX as mx
@@ -114,7 +124,7 @@ def write_document(doc, path: str | os.PathLike) -> Path:
     path = Path(path)
     tmp = temp_path(path)
     try:
-        mx.writeToXmlFile(doc, str(tmp))
+        tmp.write_text(well_formed(mx.writeToXmlString(doc)), encoding="utf-8")
         sync_file(tmp)
         os.replace(tmp, path)
     finally:

@@ -18,6 +18,7 @@ import inspect
 import json
 import os
 import shutil
+import stat
 import tempfile
 import warnings
 from pathlib import Path
@@ -27,7 +28,7 @@ import diffusers
 import torch
 from torch import nn
 
-from ..textures import is_stale_temp, temp_path
+from ..textures import file_digest, is_stale_temp, temp_path
 from .matfuse import MatFuseModel
 
 BACKENDS = ("auto", "eager", "onnx")
@@ -109,30 +110,39 @@ class OnnxUNet:
         return self.sessions[key](*inputs).to(latent.device)
 
     def _load_or_export(self, inputs: tuple, key: tuple) -> Callable:
+        if not _private(self.cache):  # a graph planted by another user would run here: not read
+            return self._scratch_export(inputs)
         entry = self._entry(key)
         graph = entry / "unet.onnx"
         if graph.is_file():
             try:
+                if _record(entry) != _read_record(entry):  # not as its exporter left it
+                    raise ValueError(f"{entry}: its files do not match their record")
                 session = _session(graph, len(inputs))
                 os.utime(entry)  # recently used: pruned last
                 return session
-            except Exception:  # a damaged entry is exported again
+            except Exception:  # a damaged or altered entry is exported again
                 shutil.rmtree(entry, ignore_errors=True)
         partial = temp_path(entry)  # a folder: large graphs come in parts
         try:
             partial.mkdir(parents=True, exist_ok=True)
             _export(self.model, MatFuseModel.denoise, inputs, partial / "unet.onnx")
+            (partial / RECORD).write_text(json.dumps(_record(partial), sort_keys=True))
             os.replace(partial, entry)  # fails, harmlessly, where another process got there first
         except OSError:
             pass
         finally:
             shutil.rmtree(partial, ignore_errors=True)
-        if not graph.is_file():  # no cache folder to be had: a temporary one for this object's life
-            self._scratch = self._scratch or tempfile.TemporaryDirectory(prefix="matfuse-onnx-")
-            return export_onnx(self.model, MatFuseModel.denoise, inputs,
-                               Path(self._scratch.name) / f"unet{len(self.sessions)}.onnx")
+        if not graph.is_file():  # no cache folder to be had
+            return self._scratch_export(inputs)
         _prune(self.cache)
         return _session(graph, len(inputs))
+
+    def _scratch_export(self, inputs: tuple) -> Callable:
+        """A graph in a temporary folder of this object's own, for its life."""
+        self._scratch = self._scratch or tempfile.TemporaryDirectory(prefix="matfuse-onnx-")
+        return export_onnx(self.model, MatFuseModel.denoise, inputs,
+                           Path(self._scratch.name) / f"unet{len(self.sessions)}.onnx")
 
     def _entry(self, key: tuple) -> Path:
         if self._weights is None:
@@ -144,6 +154,33 @@ class OnnxUNet:
         blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__,
                            "diffusers": diffusers.__version__, "denoise": inspect.getsource(MatFuseModel.denoise)})
         return self.cache / hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+RECORD = "record.json"  # {file: sha256} of an entry's files, written by its exporter
+
+
+def _record(entry: Path) -> dict[str, str]:
+    return {p.name: file_digest(p) for p in sorted(entry.iterdir()) if p.name != RECORD and p.is_file()}
+
+
+def _read_record(entry: Path) -> dict | None:
+    try:
+        return json.loads((entry / RECORD).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _private(folder: Path) -> bool:
+    """Whether the cache folder (created here if missing) is this user's and not writable by everyone
+    (a group-writable one is taken: studios share caches within a group)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        info = folder.stat()
+    except OSError:
+        return False
+    if hasattr(os, "getuid") and info.st_uid != os.getuid():
+        return False
+    return not info.st_mode & stat.S_IWOTH
 
 
 def _prune(folder: Path) -> None:

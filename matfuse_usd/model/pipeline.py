@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import contextlib
+import threading
 import warnings
 from itertools import groupby
 from pathlib import Path
@@ -83,6 +84,7 @@ class MatFusePipeline:
         # pass (True: one pass at the full size; at 512^2 it made the real asphalt's roughness 0.33 for
         # the scan's 0.89: docs/photo_materials.md).
         self.photo_full_size = False
+        self._lock = threading.RLock()
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self.model_id = model_id or model.config.name
 
@@ -108,6 +110,12 @@ class MatFusePipeline:
         return self.model.config.vq.downsample
 
     def __call__(self, requests: MaterialRequest | list[MaterialRequest], progress: bool = True):
+        # One call at a time: tiling switches the model's convolutions to circular padding while it
+        # samples, so two threads sharing a pipeline would each see the other's padding.
+        with self._lock:
+            return self._call(requests, progress)
+
+    def _call(self, requests, progress):
         single = isinstance(requests, MaterialRequest)
         requests = [requests] if single else list(requests)
         results: list[MaterialMaps | None] = [None] * len(requests)

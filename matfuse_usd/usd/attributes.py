@@ -11,8 +11,9 @@ import difflib
 import math
 import os
 import stat
+from pathlib import Path
 
-from pxr import Sdf, Usd
+from pxr import Ar, Sdf, Usd
 
 from ..errors import RequestError, printable
 from ..request import DEFAULT_MAX_IMAGE_PIXELS
@@ -100,6 +101,32 @@ def unknown_properties(prim: Usd.Prim) -> list[tuple[str, str]]:
         hint = f" (did you mean {NAMESPACE}:{close[0]}?)" if close else ""
         found.append((prop.GetName(), f"unknown attribute, ignored{hint}"))
     return found
+
+
+def local_file(resolved: str) -> str:
+    """A file path for an asset's resolved path: itself, or for a file inside a package (a .usdz's
+    `scene.usdz[requests/sketch.png]`) a copy of its bytes in the temporary folder, named by their
+    digest, so image readers can open it. Raises RequestError when it cannot be read."""
+    if not Ar.IsPackageRelativePath(resolved):
+        return resolved
+    import hashlib
+    import tempfile
+    asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
+    inner = Ar.SplitPackageRelativePathInner(resolved)[1]
+    if not asset:
+        raise RequestError(f"cannot read {printable(inner)} inside {printable(Ar.SplitPackageRelativePathOuter(resolved)[0])}")
+    if asset.GetSize() > MAX_IMAGE_BYTES:
+        raise RequestError(f"{printable(inner)} is {asset.GetSize() / 2**20:.0f} MB, above the "
+                           f"{MAX_IMAGE_BYTES >> 20} MB cap")
+    data = bytes(asset.GetBuffer())
+    folder = Path(tempfile.gettempdir()) / "matfuse-usd-packaged" / hashlib.sha256(data).hexdigest()[:16]
+    path = folder / Path(inner).name
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f".{path.name}.{os.getpid()}.tmp"
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    return str(path)
 
 
 def check_image_file(path: str, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, label: str | None = None) -> None:

@@ -73,6 +73,10 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
     if text in _SYSTEM_ROOTS or text == home or any(text == t or text.startswith(t + "/") for t in _SYSTEM_TREES):
         raise OutputError(f"{printable(out)}: refusing to write into a system folder; give a folder of its own",
                           refused=True)
+    if "\\" in text and os.sep == "/":
+        raise OutputError(f"{printable(out)}: a backslash in the output folder's path: USD reads it as a folder "
+                          "separator when it resolves the output's relative paths; give a folder without one",
+                          refused=True)
     if out.exists() and not out.is_dir():
         raise OutputError(f"{printable(out)}: exists and is not a folder", refused=True)
     try:

@@ -20,7 +20,7 @@ from ..maps import MAP_NAMES
 from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_EXTENT, MAX_GUIDANCE,
                        MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
-                         unknown_properties)
+                         local_file, unknown_properties)
 from .schema import NAMESPACE, SCHEMA_NAME
 
 # USD's legacy colour-space tokens, and the names Gf.ColorSpace knows them by.
@@ -228,10 +228,11 @@ class _AttributeReader:
         if not asset.resolvedPath:
             raise self.error(name, f"file not found: {asset.path}")
         try:
-            check_image_file(asset.resolvedPath, self.max_image_pixels, label=asset.path)
+            path = local_file(asset.resolvedPath)  # a file inside a .usdz is read from the package
+            check_image_file(path, self.max_image_pixels, label=asset.path)
         except RequestError as err:
             raise self.error(name, err.reason) from None
-        return asset.resolvedPath
+        return path
 
     def authored(self, name: str) -> bool:
         prop = self.prim.GetAttribute(f"{NAMESPACE}:{name}")
@@ -263,7 +264,10 @@ class _AttributeReader:
                 kind = source.GetTypeName() if source else "missing prim"
                 raise self.error("edit:source", f"{targets[0]} is not a Material ({kind})")
             material = UsdShade.Material(source)
-        files = _material_texture_files(material)
+        try:
+            files = _material_texture_files(material)
+        except RequestError as err:
+            raise self.error("edit:source", err.reason) from None
         for map_name, path in files.items():
             where = f"{material.GetPath()} {map_name} texture {Path(path).name}"
             try:
@@ -291,7 +295,7 @@ def _material_texture_files(material: UsdShade.Material) -> dict[str, str]:
             file_input = UsdShade.Shader(source.source.GetPrim()).GetInput("file")
             asset = file_input.Get() if file_input else None
             if isinstance(asset, Sdf.AssetPath) and asset.resolvedPath:
-                files[map_name] = asset.resolvedPath
+                files[map_name] = local_file(asset.resolvedPath)
     return files
 
 
