@@ -358,3 +358,30 @@ def test_a_usdz_reads_its_own_packaged_request_files(tmp_path):
     scan = read_requests(open_scene(tmp_path / "shot.usdz"))
     assert not scan.errors and scan.requests[0].sketch
     assert open(scan.requests[0].sketch, "rb").read() == (EXAMPLES / "requests" / "photo.png").read_bytes()
+
+
+@pytest.mark.parametrize("config, words", [
+    ([1, 2], "expected a JSON object of model settings, got a list"),
+    ({"vq": [1]}, "'vq' must be a JSON object, got a list"),
+    ({"vq": {"norm_groups": 0}}, "describes a model that cannot be built (ZeroDivisionError"),
+])
+def test_a_broken_model_config_is_named(tmp_path, tiny_model, config, words):
+    import json
+    import shutil
+
+    from matfuse_usd.model.checkpoint import CheckpointError, from_pretrained
+    folder = tmp_path / "model"
+    shutil.copytree(tiny_model, folder)
+    if isinstance(config, dict):
+        good = json.loads((tiny_model / "config.json").read_text())
+        config = {**good, **{k: ({**good[k], **v} if isinstance(v, dict) else v) for k, v in config.items()}}
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(CheckpointError) as err:
+        from_pretrained(folder)
+    assert str(folder / "config.json") in str(err.value) and words in str(err.value)
+
+
+def test_requests_runs_with_stderr_closed(example_scene):
+    run = subprocess.run(f"{sys.executable} -m matfuse_usd.cli requests {example_scene} 2>&-", shell=True,
+                         capture_output=False, stdout=subprocess.PIPE, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 0 and "6 valid" in run.stdout, run.stdout

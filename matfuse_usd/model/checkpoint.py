@@ -92,10 +92,14 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
             raise CheckpointError(f"{folder}: not a model folder (no {name})")
     try:
         config = MatFuseConfig.load(folder / CONFIG_NAME)
-    except (ValueError, KeyError, TypeError) as err:
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
         raise CheckpointError(f"{folder / CONFIG_NAME}: {err}") from None
-    with torch.device("meta"):  # no random initialisation to throw away: the weights are the file's tensors
-        model = MatFuseModel(config, clip_dir=clip_dir)
+    try:
+        with torch.device("meta"):  # no random initialisation to throw away: the weights are the file's tensors
+            model = MatFuseModel(config, clip_dir=clip_dir)
+    except (ValueError, TypeError, KeyError, IndexError, ZeroDivisionError, RuntimeError, AttributeError) as err:
+        raise CheckpointError(f"{folder / CONFIG_NAME}: describes a model that cannot be built "
+                              f"({type(err).__name__}: {' '.join(str(err).split())})") from None
     weights = folder / WEIGHTS_NAME
     if not lazy_encoders:
         load_state(model, _read_safetensors(weights), source=str(weights), assign=True)

@@ -139,6 +139,8 @@ class MatFuseConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "MatFuseConfig":
+        if not isinstance(data, dict):
+            raise ValueError(f"expected a JSON object of model settings, got a {type(data).__name__}")
         parts = {"vq": VQConfig, "unet": UNetConfig, "conditions": ConditionConfig, "schedule": ScheduleConfig}
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
@@ -147,7 +149,7 @@ class MatFuseConfig:
         kwargs = {}
         for key, value in data.items():
             if key in parts:
-                kwargs[key] = _dataclass_from(parts[key], value)
+                kwargs[key] = _dataclass_from(parts[key], value, key)
             else:
                 kwargs[key] = value
         return cls(**kwargs)
@@ -160,11 +162,14 @@ class MatFuseConfig:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 
-def _dataclass_from(kind, values: dict):
+def _dataclass_from(kind, values: dict, key: str = ""):
+    key = key or kind.__name__
+    if not isinstance(values, dict):
+        raise ValueError(f"'{key}' must be a JSON object, got a {type(values).__name__}")
     names = {f.name for f in fields(kind)}
     unknown = set(values) - names
     if unknown:
-        raise ValueError(f"unknown {kind.__name__} keys: {', '.join(sorted(unknown))}")
+        raise ValueError(f"unknown {kind.__name__} keys: {', '.join(sorted(unknown))} (in '{key}')")
     return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
