@@ -147,6 +147,19 @@ def _cmd_batch(args) -> int:
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
 
+def _cmd_batch_report(args) -> int:
+    from .reports import check_report_path, merge_reports, write_merged
+    check_report_path(Path(args.out))
+    merged = merge_reports(args.reports)
+    for scene in merged.scenes:
+        print(scene.line())
+    for problem in merged.problems:
+        print(f"ERR  {problem}")
+    print(merged.summary())
+    print(f"wrote {write_merged(merged, args.out)}")
+    return EXIT_FAILED if merged.failed else EXIT_OK
+
+
 def _add_backend(parser) -> None:
     parser.add_argument("--backend", choices=("auto", "eager", "onnx"), default="auto",
                         help="where the UNet runs: onnx (ONNX Runtime, CPU fp32, ~1.4x eager), eager (PyTorch), "
@@ -373,6 +386,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_backend(p)
     add_delivery_arguments(p)
     p.set_defaults(run=_cmd_batch)
+
+    p = commands.add_parser("batch-report", help="merge the reports of a farm job's batch shards",
+                            description="Merge the JSON reports of `batch --report` (one per shard) into one, "
+                                        "one line per scene; exit 1 when any scene failed or a report is missing.")
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    merge = actions.add_parser("merge", help="merge shard reports into one")
+    merge.add_argument("reports", nargs="+", metavar="REPORT", help="the shards' report files")
+    merge.add_argument("--out", required=True, help="the merged report to write (JSON)")
+    p.set_defaults(run=_cmd_batch_report)
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder")
     p.add_argument("ckpt", metavar="CKPT", help="official Lightning .ckpt (read without running pickled code)")

@@ -1,0 +1,93 @@
+"""The farm on a real scheduler: the shipped Open Job Description job run by `openjd run` (the
+reference runtime of the job format AWS Deadline Cloud runs), and the report merge its last step
+uses."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pxr import Usd
+
+from matfuse_usd.usd.validate import added_errors
+
+from .conftest import EXAMPLES, REPO
+
+TEMPLATE = EXAMPLES / "farm" / "matfuse_batch.openjd.yaml"
+BIN = Path(sys.executable).parent
+
+
+def small_library(root, count=4):
+    """`count` example scenes with distinct seeds in two folders."""
+    for i in range(count):
+        folder = root / ("props" if i % 2 else "sets")
+        if not folder.exists():
+            for sub in ("requests", "materials"):
+                shutil.copytree(EXAMPLES / sub, folder / sub)
+        (folder / f"s{i}.usda").write_text((EXAMPLES / "scene.usda").read_text().replace("seed = 7", f"seed = {60 + i}"))
+    return root
+
+
+def openjd_run(lib, out, model, shards=3):
+    openjd = BIN / "openjd"
+    if not openjd.exists():
+        pytest.skip("openjd-cli is not installed (make setup installs it)")
+    args = [openjd, "run", TEMPLATE, "--step", "MergeReports", "--run-dependencies",
+            "-p", f"Inputs={lib}", "-p", f"OutDir={out}", "-p", f"ShardCount={shards}", "-p", f"Model={model}",
+            "-p", "DeliveryArgs=--steps 1 --resolution 32 --gltf",
+            "-p", f"MatfuseUsd={BIN / 'matfuse-usd'}"]
+    return subprocess.run([str(a) for a in args], capture_output=True, text=True, cwd=REPO, timeout=900)
+
+
+def merged(out):
+    return {r["scene"]: r for r in json.loads((out / "report.json").read_text())}
+
+
+def test_the_openjd_job_runs_every_shard_then_merges(tmp_path, tiny_model):
+    lib, out = small_library(tmp_path / "lib"), tmp_path / "out"
+    check = subprocess.run([str(BIN / "openjd"), "check", str(TEMPLATE)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
+    run = openjd_run(lib, out, tiny_model)
+    assert run.returncode == 0 and "Session ended successfully" in run.stdout, run.stdout[-3000:]
+    assert "Chunks run: 4" in run.stdout  # three shards and the merge
+    report = merged(out)
+    assert sorted(report) == ["props/s1.usda", "props/s3.usda", "sets/s0.usda", "sets/s2.usda"]
+    assert {r["status"] for r in report.values()} == {"OK"}
+    for scene in report:  # each scene's output, once, conformant, with its glTF delivery
+        root = out / Path(scene).with_suffix("") / Path(scene).with_suffix(".usda").name
+        assert added_errors(Usd.Stage.Open(str(lib / scene)), Usd.Stage.Open(str(root))) == [], scene
+        assert root.with_suffix(".glb").is_file() and root.with_name(f"{root.stem}_thumbnail.png").is_file()
+    assert len(list(out.rglob("*.usda"))) == 2 * len(report)  # a root and a materials layer each, nothing more
+    assert not list(out.rglob("*.tmp"))
+
+    again = openjd_run(lib, out, tiny_model)
+    assert again.returncode == 0, again.stdout[-3000:]
+    assert {r["status"] for r in merged(out).values()} == {"SKIP"}
+
+
+def merge(*args):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "batch-report", "merge", *map(str, args)],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+
+
+def test_merge_gates_on_failed_scenes_and_missing_shards(tmp_path, example_scene):
+    one, two = tmp_path / "r1.json", tmp_path / "r2.json"
+    one.write_text(json.dumps([{"scene": "a.usda", "status": "OK"}, {"scene": "b.usda", "status": "ERR",
+                                                                      "reason": "bad request"}]))
+    two.write_text(json.dumps([{"scene": "b.usda", "status": "OK"}, {"scene": "c.usda", "status": "SKIP"}]))
+    run = merge(one, two, "--out", tmp_path / "all.json")  # b was re-queued and then succeeded
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert [r["status"] for r in json.loads((tmp_path / "all.json").read_text())] == ["OK", "OK", "SKIP"]
+    assert "3 scenes: 2 OK, 1 skipped, 0 failed" in run.stdout
+
+    run = merge(two, one, "--out", tmp_path / "all.json")  # the last record of a scene wins
+    assert run.returncode == 1 and "ERR  b.usda: bad request" in run.stdout
+
+    run = merge(one, tmp_path / "r3.json", "--out", tmp_path / "all.json")
+    assert run.returncode == 1 and "r3.json: missing" in run.stdout and "1 report(s) missing" in run.stdout
+
+    before = example_scene.read_bytes()
+    run = merge(one, "--out", example_scene)
+    assert run.returncode == 2 and "not a batch report" in run.stderr and example_scene.read_bytes() == before
