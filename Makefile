@@ -11,8 +11,10 @@ STAMP := $(VENV)/.installed
 setup: $(STAMP)
 
 $(STAMP): requirements.txt setup.cfg pyproject.toml
-	@if ! ldconfig -p | grep -q libOSMesa; then \
-		apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libosmesa6; \
+	@# OSMesa for the thumbnails; Slurm for the farm tests (a one-node test cluster).
+	@if ! ldconfig -p | grep -q libOSMesa || ! command -v sbatch >/dev/null; then \
+		apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libosmesa6 \
+			slurm-wlm munge; \
 	fi
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip

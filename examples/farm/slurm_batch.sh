@@ -1,0 +1,19 @@
+#!/bin/bash
+# One task of a Slurm job array running `matfuse-usd batch`: array task I of N runs shard I/N and
+# writes its report beside the others'. Submit the array, then the merge after it:
+#
+#   export INPUTS=/show/assets OUT=/show/materials MODEL=default BATCH_ARGS="--gltf"
+#   array=$(sbatch --parsable --array=0-15 examples/farm/slurm_batch.sh)
+#   sbatch --dependency=afterany:$array --export=ALL,SHARDS=16 examples/farm/slurm_merge.sh
+#
+# A task that is cancelled or pre-empted leaves nothing partial: requeue it (scontrol requeue) and
+# it finishes what is left; scenes already up to date report SKIP. A scene that fails makes its task
+# exit 1 (Slurm marks it FAILED) after the shard's other scenes are written.
+#SBATCH --job-name=matfuse-batch
+#SBATCH --requeue
+#SBATCH --open-mode=append
+set -euo pipefail
+: "${INPUTS:?set INPUTS to the scene library}" "${OUT:?set OUT to the output root}"
+exec "${MATFUSE_USD:-matfuse-usd}" batch "$INPUTS" --out "$OUT" --model "${MODEL:-default}" \
+    --shard "${SLURM_ARRAY_TASK_ID}/${SLURM_ARRAY_TASK_COUNT}" \
+    --report "$OUT/.reports/shard-${SLURM_ARRAY_TASK_ID}.json" ${BATCH_ARGS:-}
