@@ -116,6 +116,12 @@ def _is_ours(path: Path, out_root: Path | None) -> bool:
         return True
     if path.suffix.lower() != ".usda" or not path.is_file():
         return False
+    try:  # our layers open with customLayerData's matfuse dictionary: most scenes need no parse at all
+        with open(path, "rb") as f:
+            if b"dictionary matfuse = {" not in f.read(1 << 16):
+                return False
+    except OSError:
+        return False
     from .usd.output import is_output_layer
     return is_output_layer(path, role="any")
 
