@@ -52,7 +52,8 @@ def main() -> int:
                                for rw in per_model)
             print(f"  {row['prompt']:36s} {cells}")
     if args.json:
-        Path(args.json).write_text(json.dumps(reports, indent=1) + "\n")
+        plain = lambda v: v.item() if hasattr(v, "item") else str(v)  # noqa: E731  (numpy scalars)
+        Path(args.json).write_text(json.dumps(reports, indent=1, default=plain) + "\n")
     return 0 if all_met else 1
 
 

@@ -9,7 +9,7 @@ import re
 import shutil
 
 import pytest
-from pxr import Sdf, Usd, UsdGeom, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from matfuse_usd.cli import main
 
@@ -239,3 +239,28 @@ def test_a_moved_output_resolves_every_asset_inside_itself(capsys, tmp_path, tin
 
 def _authored_in(attr, layers) -> bool:
     return any(spec.layer in layers for spec in attr.GetPropertyStack())
+
+
+def test_broken_meshes_are_left_out_by_name_and_the_rest_is_drawn(capsys, tmp_path):
+    from matfuse_usd.preview.geometry import stage_meshes
+    stage = Usd.Stage.CreateNew(str(tmp_path / "broken.usda"))
+    for name, points, indices in (("Good", [(0, 0, 0), (1, 0, 0), (1, 1, 0)], [0, 1, 2]),
+                                  ("OutOfRange", [(0, 0, 0), (1, 0, 0), (1, 1, 0)], [0, 1, 99]),
+                                  ("NotFinite", [(0, 0, 0), (float("nan"), 0, 0), (1, 1, 0)], [0, 1, 2])):
+        mesh = UsdGeom.Mesh.Define(stage, f"/World/{name}")
+        mesh.CreatePointsAttr(points)
+        mesh.CreateFaceVertexCountsAttr([3])
+        mesh.CreateFaceVertexIndicesAttr(indices)
+    skewed = UsdGeom.Cube.Define(stage, "/World/Skewed")
+    skewed.AddTransformOp().Set(Gf.Matrix4d(2, 0, 0, 4, 0, 2, 0, 8, 0, 0, 2, 12, 13, 14, 15, 1))
+    flat = UsdGeom.Sphere.Define(stage, "/World/Flat")
+    flat.AddTransformOp().Set(Gf.Matrix4d(1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 0, 0, 0, 0, 1))
+    stage.Save()
+    meshes, warnings = stage_meshes(stage)
+    assert sorted(m.path for m in meshes) == ["/World/Good", "/World/Skewed"]
+    assert any("/World/OutOfRange: a face index is outside" in w for w in warnings)
+    assert any("/World/NotFinite: its points are not all finite" in w for w in warnings)
+    assert any("/World/Skewed: its transform is projective" in w for w in warnings)
+    assert any("/World/Flat: its transform is singular" in w for w in warnings)
+    status, _ = run(capsys, "thumbnail", tmp_path / "broken.usda", "--out", tmp_path / "b.png", "--size", "32")
+    assert status == 0

@@ -78,6 +78,9 @@ def _pose(matrix: np.ndarray, prim: Usd.Prim, warnings: list[str]) -> np.ndarray
         warnings.append(f"{prim.GetPath()}: its transform is projective; drawn with the affine part only")
         matrix = matrix.copy()
         matrix[3] = [0, 0, 0, 1]
+    if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:  # flattens the prim: nothing to see, no normals
+        warnings.append(f"{prim.GetPath()}: its transform is singular (scales to nothing); not drawn")
+        return None
     return matrix
 
 
