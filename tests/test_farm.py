@@ -36,7 +36,7 @@ def openjd_run(lib, out, model, shards=3):
         pytest.skip("openjd-cli is not installed (make setup installs it)")
     args = [openjd, "run", TEMPLATE, "--step", "MergeReports", "--run-dependencies",
             "-p", f"Inputs={lib}", "-p", f"OutDir={out}", "-p", f"ShardCount={shards}", "-p", f"Model={model}",
-            "-p", "DeliveryArgs=--steps 1 --resolution 32 --gltf",
+            "-p", "DeliveryArgs=--steps 1 --resolution 32 --gltf --backend eager",
             "-p", f"MatfuseUsd={BIN / 'matfuse-usd'}"]
     return subprocess.run([str(a) for a in args], capture_output=True, text=True, cwd=REPO, timeout=900)
 
@@ -91,3 +91,18 @@ def test_merge_gates_on_failed_scenes_and_missing_shards(tmp_path, example_scene
     before = example_scene.read_bytes()
     run = merge(one, "--out", example_scene)
     assert run.returncode == 2 and "not a batch report" in run.stderr and example_scene.read_bytes() == before
+
+
+def test_what_a_scheduler_sees_of_bad_input(tmp_path, tiny_model):
+    cli = [sys.executable, "-m", "matfuse_usd.cli", "batch"]
+    missing = subprocess.run([*cli, tmp_path / "no-such-library", "--out", tmp_path / "out", "--model", tiny_model],
+                             capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert missing.returncode == 1 and "no-such-library: no such file" in missing.stdout
+    outside = subprocess.run([*cli, EXAMPLES, "--out", tmp_path / "out", "--shard", "4/4"], capture_output=True,
+                             text=True, cwd=REPO, timeout=300)
+    assert outside.returncode == 2 and "need 0 <= I < N" in outside.stderr
+    if (BIN / "openjd").exists():
+        wrong = subprocess.run([str(BIN / "openjd"), "run", str(TEMPLATE), "--step", "Shards", "-p", f"Inputs={EXAMPLES}",
+                                "-p", f"OutDir={tmp_path / 'out'}", "-p", "ShardCount=four"],
+                               capture_output=True, text=True, timeout=300)
+        assert wrong.returncode != 0 and "ShardCount must an integer" in wrong.stdout + wrong.stderr

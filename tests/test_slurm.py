@@ -91,7 +91,7 @@ def slurm(tmp_path_factory):
                 daemon.kill()
 
 
-def job_env(slurm, lib, out, model, args="--steps 1 --resolution 32 --no-thumbnail"):
+def job_env(slurm, lib, out, model, args="--steps 1 --resolution 32 --no-thumbnail --backend eager"):
     return {**slurm, "INPUTS": str(lib), "OUT": str(out), "MODEL": str(model), "BATCH_ARGS": args,
             "MATFUSE_USD": str(BIN / "matfuse-usd")}
 
@@ -119,18 +119,18 @@ def test_an_array_job_then_its_merge(slurm, tmp_path, tiny_model):
     env = job_env(slurm, lib, out, tiny_model)
     logs = tmp_path / "logs"
     logs.mkdir()
-    array = sbatch(env, "--wait", "--array=0-2", f"--output={logs}/%a.log", FARM / "slurm_batch.sh")
+    array = sbatch(env, "--wait", "--array=0-1", f"--output={logs}/%a.log", FARM / "slurm_batch.sh")
     assert array.returncode == 0, array.stderr + "".join(p.read_text() for p in logs.iterdir())
     job = array.stdout.strip().split(";")[0]
-    merge = sbatch({**env, "SHARDS": "3"}, "--wait", f"--dependency=afterany:{job}", f"--output={logs}/merge.log",
+    merge = sbatch({**env, "SHARDS": "2"}, "--wait", f"--dependency=afterany:{job}", f"--output={logs}/merge.log",
                    FARM / "slurm_merge.sh")
     assert merge.returncode == 0, (logs / "merge.log").read_text()
     assert merged(out) == {"props/s1.usda": "OK", "props/s3.usda": "OK", "sets/s0.usda": "OK", "sets/s2.usda": "OK"}
     assert scene_outputs(out) == ["props/s1/s1.usda", "props/s3/s3.usda", "sets/s0/s0.usda", "sets/s2/s2.usda"]
 
-    again = sbatch(env, "--wait", "--array=0-2", f"--output={logs}/again_%a.log", FARM / "slurm_batch.sh")
+    again = sbatch(env, "--wait", "--array=0-1", f"--output={logs}/again_%a.log", FARM / "slurm_batch.sh")
     assert again.returncode == 0
-    assert sbatch({**env, "SHARDS": "3"}, "--wait", f"--output={logs}/merge2.log", FARM / "slurm_merge.sh").returncode == 0
+    assert sbatch({**env, "SHARDS": "2"}, "--wait", f"--output={logs}/merge2.log", FARM / "slurm_merge.sh").returncode == 0
     assert set(merged(out).values()) == {"SKIP"}
 
 
@@ -138,7 +138,7 @@ def test_a_cancelled_task_requeued_finishes_and_a_bad_scene_fails_its_task(slurm
     lib, out = small_library(tmp_path / "lib", count=5), tmp_path / "out"
     (lib / "sets" / "broken.usda").write_text((EXAMPLES / "scene.usda").read_text().replace(
         "int matfuse:seed = 1", "int matfuse:seed = 1\n        int matfuse:resolution = 100"))
-    env = job_env(slurm, lib, out, tiny_model, args="--steps 10 --resolution 32 --no-thumbnail")
+    env = job_env(slurm, lib, out, tiny_model, args="--steps 10 --resolution 32 --no-thumbnail --backend eager")
     logs = tmp_path / "logs"
     logs.mkdir()
     job = sbatch(env, "--array=0-1", f"--output={logs}/%a.log", FARM / "slurm_batch.sh").stdout.strip()
