@@ -50,11 +50,22 @@ class Frame:
 
 
 def render_stage(stage: Usd.Stage, size: int = 512, camera: str | None = None, max_size: int = MAX_SIZE,
-                 exposure: float | None = None, azimuth: float = 0.0) -> Frame:
+                 exposure: float | None = None, azimuth: float = 0.0, keep_context: bool = False) -> Frame:
     """Render the composed stage in linear HDR, expose it (metered: the median foreground luminance
     to mid-grey, plus an authored camera `exposure`; or `exposure` EV given) and tone-map it.
     `azimuth` (degrees) turns the automatic view about the vertical through the scene's centre.
-    Warnings (unsupported shaders, unreadable textures) are logged and kept."""
+    Warnings (unsupported shaders, unreadable textures) are logged and kept. The GL context is
+    released afterwards unless `keep_context` (more views of the same scene follow): Mesa keeps
+    what a scene's buffers used for the context's life, ~40 MB a Teapot, which grew a long-lived
+    process (batch, a DCC, the asset sweep) by gigabytes."""
+    try:
+        return _render_stage(stage, size, camera, max_size, exposure, azimuth)
+    finally:
+        if not keep_context:
+            _release_renderers()
+
+
+def _render_stage(stage, size, camera, max_size, exposure, azimuth) -> Frame:
     if not 16 <= size <= max_size:
         raise ThumbnailError(f"--size {size} is outside 16..{max_size}")
     meshes, warnings = stage_meshes(stage)
@@ -141,7 +152,8 @@ _RENDERERS: dict[int, pyrender.OffscreenRenderer] = {}
 
 
 def _renderer(size: int) -> pyrender.OffscreenRenderer:
-    """One GL context per size, kept: creating one costs more than a frame."""
+    """One GL context per size, kept while one scene renders (metering, brackets, views): creating
+    one costs more than a frame (~0.1 s)."""
     if size not in _RENDERERS:
         if not _RENDERERS:
             atexit.register(_release_renderers)
@@ -335,9 +347,9 @@ def write_turntable(scene: str | Path, out: str | Path, frames: int, size: int =
     if not 1 <= frames <= 360:
         raise ThumbnailError(f"--turntable {frames} is outside 1..360")
     stage = open_stage_quietly(str(scene))
-    first = render_stage(stage, size, exposure=exposure)
-    views = [first.image] + [render_stage(stage, size, exposure=first.exposure, azimuth=360.0 * i / frames).image
-                             for i in range(1, frames)]
+    first = render_stage(stage, size, exposure=exposure, keep_context=frames > 1)
+    views = [first.image] + [render_stage(stage, size, exposure=first.exposure, azimuth=360.0 * i / frames,
+                                          keep_context=i < frames - 1).image for i in range(1, frames)]
     if str(out).lower().endswith(".gif"):
         images = [Image.fromarray(_u8(v)) for v in views]
         tmp = temp_path(out)

@@ -21,6 +21,7 @@ from pxr import Sdf, Tf, UsdUtils
 
 from ..errors import OutputError, printable
 from ..textures import TextureError, is_stale_temp
+from .scene import quiet_usd
 
 LOCK_NAME = ".matfuse.lock"
 TEXTURE_DIR = "textures"
@@ -57,7 +58,8 @@ def thumbnail_name(stem: str) -> str:
 def source_files(source_root: str | os.PathLike) -> set[Path]:
     """Every file the source scene uses or may use: its layers (sublayers, references, payloads,
     variants not selected too) and the assets its layers name."""
-    layers, assets, _ = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(source_root)))
+    with quiet_usd():  # unresolvable assets are the scene's own business here, not raw USD lines
+        layers, assets, _ = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(source_root)))
     files = {Path(layer.realPath).resolve() for layer in layers if layer.realPath}
     files |= {Path(a).resolve() for a in assets if a}
     files.add(Path(source_root).resolve())
