@@ -48,7 +48,9 @@ def test_requests_and_thumbnail_of_every_scene(capsys, tmp_path):
     # The two scenes USD itself refuses to open (an invalid framesPerSecond) and no other.
     assert sorted(failures) == ["test_assets/foundation/stage_configuration/framesPerSecond/framesPerSecond_-1.usda",
                                 "test_assets/foundation/stage_configuration/framesPerSecond/framesPerSecond_0.usda"]
-    assert pictures >= 146  # every scene with a mesh or a gprim (cubes, spheres, ...) is pictured
+    # Every scene with a mesh or a gprim (cubes, spheres, ...) is pictured, but weird_matrix_transform:
+    # its one cube's matrix is singular (and projective), so there is nothing to see.
+    assert pictures >= 145
 
 
 def drawable_prim(stage):
