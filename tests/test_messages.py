@@ -83,8 +83,9 @@ def test_scene_errors_keep_their_location_and_composition_warnings_are_one_line_
 
 def test_a_scene_without_meshes_is_written_and_its_thumbnail_skipped(tmp_path, tiny_model):
     scene = tmp_path / "cubes.usda"
+    # An Xform with nothing under it (a Cube gprim would be drawn: thumbnails tessellate gprims).
     scene.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\ndef Xform "World" {\n'
-                     '    def Cube "Box" {\n        string matfuse:prompt = "granite"\n    }\n}\n')
+                     '    def Xform "Box" {\n        string matfuse:prompt = "granite"\n    }\n}\n')
     run = cli("generate", scene, "--out", tmp_path / "o", "--model", tiny_model, "--steps", "1", "--quiet",
               "--thumbnail-size", "32")
     assert run.returncode == 0 and "WARN thumbnail skipped" in run.stderr, run.stderr
