@@ -154,6 +154,8 @@ def test_a_cancelled_task_requeued_finishes_and_a_bad_scene_fails_its_task(slurm
         time.sleep(0.3)
     assert job_state(env, f"{job}_0")["JobState"] == "CANCELLED"
     subprocess.run(["scontrol", "requeue", f"{job}_0"], env=env, check=True)
+    # Slurm holds a requeued job for a while (Reason=BeginTime); a farm's operator starts it now so.
+    subprocess.run(["scontrol", "update", f"jobid={job}_0", "StartTime=now"], env=env, check=True)
     wait = subprocess.run(["srun", f"--dependency=afterany:{job}", "--output=/dev/null", "true"], env=env, timeout=900)
     assert wait.returncode == 0
     states = {i: job_state(env, f"{job}_{i}") for i in (0, 1)}
