@@ -393,8 +393,19 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
     counts = {s: sum(r.status == s for r in reports) for s in ("OK", "SKIP", "ERR")}
     print(f"{len(reports)} scenes: {counts['OK']} OK, {counts['SKIP']} skipped, {counts['ERR']} failed", file=out)
     if report_path:
-        from .textures import temp_path
-        tmp = temp_path(report_path)
-        tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
-        os.replace(tmp, report_path)
+        write_report(reports, report_path)
     return reports
+
+
+def write_report(reports: list[SceneReport], path: str | Path) -> Path:
+    """The scene records as JSON, written atomically (a scheduler never reads half a report)."""
+    from .textures import sync_file, temp_path
+    path = Path(path)
+    tmp = temp_path(path)
+    try:
+        tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
+        sync_file(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

@@ -148,7 +148,8 @@ def _cmd_batch(args) -> int:
 
 
 def _cmd_batch_report(args) -> int:
-    from .reports import check_report_path, merge_reports, write_merged
+    from .batch import check_report_path
+    from .reports import merge_reports, write_merged
     check_report_path(Path(args.out))
     merged = merge_reports(args.reports)
     for scene in merged.scenes:

@@ -15,9 +15,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .batch import SceneReport, check_report_path, is_report
+from .batch import SceneReport, is_report, write_report
 from .errors import printable
-from .textures import sync_file, temp_path
 
 
 @dataclass
@@ -51,18 +50,8 @@ def merge_reports(paths: list[str | os.PathLike]) -> MergedReport:
 
 
 def write_merged(merged: MergedReport, out: str | os.PathLike) -> Path:
-    """The merged records, as `batch --report` writes them, to `out` (refused before anything is
-    read if it would replace anything but a batch report)."""
-    from dataclasses import asdict
-    out = Path(out)
-    tmp = temp_path(out)
-    try:
-        tmp.write_text(json.dumps([asdict(r) for r in merged.scenes], indent=2) + "\n")
-        sync_file(tmp)
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return out
+    """The merged records, as `batch --report` writes them, to `out`."""
+    return write_report(merged.scenes, out)
 
 
-__all__ = ["MergedReport", "merge_reports", "write_merged", "check_report_path"]
+__all__ = ["MergedReport", "merge_reports", "write_merged"]
