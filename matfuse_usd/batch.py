@@ -9,6 +9,7 @@ leaves nothing partial: the next run picks up where it stopped.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -24,7 +25,9 @@ from filelock import FileLock
 
 from . import __version__
 from .delivery import Delivery
+from .maps import MAP_NAMES
 from .errors import printable
+from .job import JobOptions
 from .textures import file_digest
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
@@ -54,20 +57,13 @@ class SceneReport:
         return f"{self.status:<4} {printable(self.scene)} ({detail}, {self.seconds:.1f} s)"
 
 
-@dataclass
-class BatchOptions:
+@dataclass(frozen=True)
+class BatchOptions(JobOptions):
+    """JobOptions (what and how to generate) and where and what a batch delivers."""
     out_root: str
-    model: str | None = None
-    steps: int | None = None
-    guidance: float | None = None
-    sampler: str | None = None
-    resolution: int | None = None
-    extent: float | None = None
-    device: str = "auto"
-    backend: str = "auto"
-    feature_cache: int = 0
     force: bool = False
     thumbnail: bool = True
+    thumbnail_size: int = 256
     usdz: bool = False
     delivery: Delivery = field(default_factory=Delivery)  # texture files, MaterialX, glTF
 
@@ -156,23 +152,24 @@ def weights_hash(model: str) -> str:
     return _WEIGHT_HASHES[key]
 
 
-def cache_key(request, model: str, feature_cache: int = 0) -> str:
+def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") -> str:
     """What decides a material's maps (not the backend or device: they differ by float rounding)."""
     parts = {"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
              "sampler": request.sampler, "guidance": request.guidance_scale, "version": __version__}
     if feature_cache > 1:  # caching changes the maps; without it, keys stay those of earlier runs
         parts["featureCache"] = feature_cache
+    if dtype != "fp32":  # so does a lower precision
+        parts["dtype"] = dtype
     blob = json.dumps(parts, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
 def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
     from .errors import MatfuseError
-    from .generate import Overrides, provenance, run_requests
-    from .textures import is_stale_temp, read_maps, temp_path, write_maps
-    from .usd.requests import read_requests
-    from .usd.scene import composition_warnings, open_scene
-    from .usd.writer import GeneratedMaterial, write_output
+    from .job import plan_job, thumbnail_for_output
+    from .usd.output import check_space
+    from .usd.scene import open_scene
+    from .usd.writer import needed_bytes, write_output
 
     start = time.perf_counter()
     report = SceneReport(relative, "OK")
@@ -181,20 +178,16 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         stage = open_scene(scene)
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
-    source = stage.GetRootLayer().realPath
-    scan = read_requests(stage)
-    report.errors = [str(e) for e in scan.errors]
-    report.warnings = [*composition_warnings(stage), *map(str, scan.warnings)]
-    report.requests = len(scan.requests) + len(scan.errors)
-    if not scan.requests:
-        if scan.errors:
-            return _done(report, "ERR", f"{len(scan.errors)} invalid request(s): {report.errors[0]}", start)
+    plan = plan_job(stage, options)
+    report.errors = [str(e) for e in plan.errors]
+    report.warnings = plan.warnings
+    report.requests = len(plan.requests) + len(plan.errors)
+    if not plan.requests:
+        if plan.errors:
+            return _done(report, "ERR", f"{len(plan.errors)} invalid request(s): {report.errors[0]}", start)
         return _done(report, "SKIP", "no requests", start)
-    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler,
-                          resolution=options.resolution, extent=options.extent)
-    requests = [overrides.apply(r) for r in scan.requests]
     try:
-        keys = [cache_key(r, r.model, options.feature_cache) for r in requests]
+        keys = [cache_key(r, r.model, options.feature_cache, options.dtype) for r in plan.requests]
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
     except OSError as err:  # a request's file gone since it was read
@@ -204,34 +197,16 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         report.materials = len(keys)
         report.outputs = [str(root)]
         return _done(report, "SKIP", "up to date", start)
+    resolutions = [r.resolution for r in plan.requests]
+    try:  # the outputs and, at most, a cache entry for each
+        check_space(options.out_root, needed_bytes(resolutions, options.delivery) + sum(40 * r * r for r in resolutions))
+    except MatfuseError as err:
+        return _done(report, "ERR", str(err), start)
 
     _remove_temporaries(out_dir)
-    cache = Path(options.out_root) / CACHE_DIR
-    generated = []
-    for request, key in zip(requests, keys):
-        entry = cache / key[:2] / key
-        with FileLock(str(entry) + ".lock"):
-            if options.force or entry.is_symlink() or not entry.is_dir():
-                made, errors = run_requests([request], _PIPELINES, device=options.device, source=source,
-                                             backend=options.backend, feature_cache=options.feature_cache)
-                if errors:  # one failed request; the others go on
-                    report.errors += [str(e) for e in errors]
-                    continue
-                for stale in entry.parent.glob(f".{key}.*.tmp"):  # a killed writer's half entry
-                    if is_stale_temp(stale):
-                        shutil.rmtree(stale, ignore_errors=True)
-                tmp = temp_path(entry)
-                write_maps(made[0].maps, tmp, "map")
-                if entry.is_symlink() or entry.is_file():  # not an entry this cache wrote: only in the way
-                    entry.unlink()
-                shutil.rmtree(entry, ignore_errors=True)
-                os.replace(tmp, entry)
-                report.generated += 1
-            else:
-                report.cached += 1
-            maps = read_maps({n: entry / f"map_{n}.png" for n in ("diffuse", "normal", "roughness", "specular")})
-        model_id = _PIPELINES[request.model].model_id if request.model in _PIPELINES else str(request.model)
-        generated.append(GeneratedMaterial(request, maps, provenance(request, model_id, cacheKey=key)))
+    generated, errors, report.generated = _cached_materials(plan.requests, keys, options, plan.source)
+    report.errors += map(str, errors)
+    report.cached = len(generated) - report.generated
     if not generated:
         return _done(report, "ERR", report.errors[0] if report.errors else "nothing generated", start)
     written = [g.provenance["cacheKey"] for g in generated]
@@ -244,19 +219,66 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     report.materials = len(generated)
     report.outputs = [str(output.root_layer), str(output.materials_layer)]
     if options.thumbnail:
-        from .preview.registration import record_no_thumbnail
-        from .preview.thumbnail import ThumbnailError, thumbnail_for_output
         try:
-            report.outputs.append(str(thumbnail_for_output(output, size=256)))
-        except ThumbnailError as err:  # nothing to picture (no meshes): the materials are what was asked for
-            report.warnings.append(f"thumbnail skipped: {err}")
-            record_no_thumbnail(output.root_layer, str(err))
+            image, skipped = thumbnail_for_output(output, options.thumbnail_size)
+            report.outputs += [str(image)] if image else []
+            report.warnings += [skipped] if skipped else []
         except Exception as err:
             report.errors.append(f"thumbnail: {err}")
     if options.usdz:
         report.outputs.append(str(_usdz(output.root_layer)))
     status = "ERR" if report.errors else "OK"
     return _done(report, status, f"{len(report.errors)} failed: {report.errors[0]}" if report.errors else "", start)
+
+
+def _cached_materials(requests: list, keys: list[str], options: BatchOptions, source: str):
+    """The requests' maps from the cache, the missing ones generated into it first, together (as
+    `generate` runs them, so their float values are the same) -> (GeneratedMaterials, errors, how
+    many were generated here). A cache entry is a folder holding the maps as float32 EXR (exactly the
+    model's output, whatever the delivery's format) and record.json (the model and how it ran),
+    renamed into place complete; the entries a scene needs are locked while it makes them."""
+    from .job import provenance, run_job
+    from .textures import read_maps
+    from .usd.writer import GeneratedMaterial
+
+    cache = Path(options.out_root) / CACHE_DIR
+    entries = {key: cache / key[:2] / key for key in keys}
+    with contextlib.ExitStack() as locked:
+        for key in sorted(entries):  # one order for every process: no deadlock
+            locked.enter_context(FileLock(str(entries[key]) + ".lock"))
+        missing = {key: request for request, key in zip(requests, keys)
+                   if options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()}
+        made, errors = run_job(list(missing.values()), options, _PIPELINES, source=source)
+        key_of = {id(request): key for key, request in missing.items()}
+        fresh = {key_of[id(g.request)]: g for g in made}
+        for key, material in fresh.items():
+            _write_entry(entries[key], material)
+        failed = set(missing) - set(fresh)
+        materials = []
+        for request, key in zip(requests, keys):
+            if key in failed:
+                continue
+            record = json.loads((entries[key] / "record.json").read_text())
+            maps = fresh[key].maps if key in fresh else read_maps({n: entries[key] / f"map_{n}.exr" for n in MAP_NAMES})
+            model = record.pop("model")
+            materials.append(GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key)))
+    return materials, errors, len(fresh)
+
+
+def _write_entry(entry: Path, material) -> None:
+    from .textures import is_stale_temp, temp_path, write_maps
+    for stale in entry.parent.glob(f".{entry.name}.*.tmp"):  # a killed writer's half entry
+        if is_stale_temp(stale):
+            shutil.rmtree(stale, ignore_errors=True)
+    record = {name: material.provenance[name] for name in ("model", "backend", "dtype", "featureCache")
+              if name in material.provenance}
+    tmp = temp_path(entry)
+    write_maps(material.maps, tmp, "map", fmt="exr32")
+    (tmp / "record.json").write_text(json.dumps(record, sort_keys=True) + "\n")
+    if entry.is_symlink() or entry.is_file():  # not an entry this cache wrote: only in the way
+        entry.unlink()
+    shutil.rmtree(entry, ignore_errors=True)
+    os.replace(tmp, entry)
 
 
 def _done(report: SceneReport, status: str, reason: str, start: float) -> SceneReport:

@@ -54,18 +54,11 @@ def _cmd_import_maps(args) -> int:
 
 
 def _cmd_generate(args) -> int:
-    from .generate import Overrides, generate_scene
-    from .model.pipeline import cpu_has_bf16, resolve_device
-    if args.dtype == "bf16" and resolve_device(args.device).type == "cpu" and cpu_has_bf16() is False:
-        raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "
-                         "slower than fp32); use --dtype fp32")
+    from .generate import generate_scene
+    from .job import thumbnail_for_output
 
-    overrides = Overrides(args.model, args.steps, args.guidance, args.seed, args.sampler, args.resolution,
-                          args.extent)
-    result = generate_scene(args.scene, args.out, overrides,
-                            device=args.device, dtype=args.dtype, max_resolution=args.max_resolution,
-                            progress=sys.stderr.isatty() and not args.quiet, max_image_pixels=args.max_image_pixels,
-                            backend=args.backend, feature_cache=args.feature_cache, delivery=delivery_from_arguments(args))
+    result = generate_scene(args.scene, args.out, _job_options(args), progress=sys.stderr.isatty() and not args.quiet,
+                            delivery=delivery_from_arguments(args))
     for line in result.lines:
         print(line)
     for warning in result.warnings:
@@ -77,12 +70,22 @@ def _cmd_generate(args) -> int:
         for extra in result.output.extras:
             print(f"wrote {extra}")
         if not args.no_thumbnail:
-            from .preview.thumbnail import ThumbnailError, thumbnail_for_output
-            try:
-                print(f"thumbnail {thumbnail_for_output(result.output, size=args.thumbnail_size)}")
-            except ThumbnailError as err:  # the materials are written; a scene without meshes has no picture
-                print(f"WARN thumbnail skipped: {err}", file=sys.stderr)
+            image, skipped = thumbnail_for_output(result.output, args.thumbnail_size)
+            print(f"thumbnail {image}") if image else print(f"WARN {skipped}", file=sys.stderr)
     return EXIT_FAILED if result.errors else EXIT_OK
+
+
+def _job_options(args):
+    """The generation, runtime and limit flags shared by generate and batch, as JobOptions."""
+    from .job import JobOptions
+    from .model.pipeline import cpu_has_bf16, resolve_device
+    if args.dtype == "bf16" and resolve_device(args.device).type == "cpu" and cpu_has_bf16() is False:
+        raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "
+                         "slower than fp32); use --dtype fp32")
+    return JobOptions(model=args.model, steps=args.steps, guidance=args.guidance, seed=args.seed, sampler=args.sampler,
+                      resolution=args.resolution, extent=args.extent, device=args.device, dtype=args.dtype,
+                      backend=args.backend, feature_cache=args.feature_cache, max_resolution=args.max_resolution,
+                      max_image_pixels=args.max_image_pixels)
 
 
 def _cmd_thumbnail(args) -> int:
@@ -138,11 +141,13 @@ def _cmd_eval(args) -> int:
 
 
 def _cmd_batch(args) -> int:
+    import dataclasses
+
     from .batch import BatchOptions, run_batch
 
-    options = BatchOptions(args.out, model=args.model, steps=args.steps, guidance=args.guidance, sampler=args.sampler,
-                           resolution=args.resolution, extent=args.extent, device=args.device, backend=args.backend, feature_cache=args.feature_cache,
-                           force=args.force, thumbnail=not args.no_thumbnail, usdz=args.usdz, delivery=delivery_from_arguments(args))
+    options = BatchOptions(args.out, **dataclasses.asdict(_job_options(args)),
+                           force=args.force, thumbnail=not args.no_thumbnail, thumbnail_size=args.thumbnail_size,
+                           usdz=args.usdz, delivery=delivery_from_arguments(args))
     reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
@@ -159,6 +164,30 @@ def _cmd_batch_report(args) -> int:
     print(merged.summary())
     print(f"wrote {write_merged(merged, args.out)}")
     return EXIT_FAILED if merged.failed else EXIT_OK
+
+
+def _add_generation(parser, thumbnail_size: int) -> None:
+    """The flags of JobOptions (generate and batch take the same) and of the thumbnail."""
+    parser.add_argument("--model", type=_model,
+                        help="'default' (shipped), a model folder, or a converted official folder (wins over matfuse:model)")
+    parser.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps (wins over matfuse:steps)")
+    parser.add_argument("--sampler", choices=SAMPLERS, help="ddim (the paper's), dpmpp-2m or unipc (wins over "
+                                                            "matfuse:sampler)")
+    parser.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE),
+                        help="guidance scale (wins over matfuse:guidanceScale)")
+    parser.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
+    _add_size(parser)
+    parser.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
+    parser.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32",
+                        help="the model's number format (bf16 on CPUs with bf16 instructions, fp16 on GPUs)")
+    _add_backend(parser)
+    parser.add_argument("--max-resolution", type=_int_in(8, None, 8), default=DEFAULT_MAX_RESOLUTION,
+                        help=f"resolution cap, also after --resolution (default {DEFAULT_MAX_RESOLUTION})")
+    parser.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
+                        help="largest sketch, image or mask in pixels (default 8192^2)")
+    parser.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
+    parser.add_argument("--thumbnail-size", type=_int_in(16, 4096), default=thumbnail_size,
+                        help=f"thumbnail size in pixels (default {thumbnail_size})")
 
 
 def _add_backend(parser) -> None:
@@ -308,23 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("generate", help="generate every requested material of a scene")
     p.add_argument("scene")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--model", type=_model, help="'default' (shipped), a model folder, or a converted official folder")
-    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps (wins over matfuse:steps)")
-    p.add_argument("--sampler", choices=SAMPLERS, help="ddim (the paper's), dpmpp-2m or unipc (wins over "
-                                                       "matfuse:sampler)")
-    p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE),
-                   help="guidance scale (wins over matfuse:guidanceScale)")
-    p.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
-    _add_size(p)
-    p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
-    p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32")
-    _add_backend(p)
-    p.add_argument("--max-resolution", type=_int_in(8, None, 8), default=DEFAULT_MAX_RESOLUTION,
-                   help=f"resolution cap (default {DEFAULT_MAX_RESOLUTION})")
-    p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
-                   help="largest sketch, image or mask in pixels (default 8192^2)")
-    p.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
-    p.add_argument("--thumbnail-size", type=_int_in(16, 4096), default=512)
+    _add_generation(p, thumbnail_size=512)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_delivery_arguments(p)
     p.set_defaults(run=_cmd_generate)
@@ -376,15 +389,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: this task's share of the scenes")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--force", action="store_true", help="regenerate even what is cached or up to date")
-    p.add_argument("--no-thumbnail", action="store_true")
     p.add_argument("--usdz", action="store_true", help="also package each output as .usdz")
-    p.add_argument("--model", type=_model, help="wins over matfuse:model")
-    p.add_argument("--steps", type=_int_in(1, MAX_STEPS))
-    p.add_argument("--sampler", choices=SAMPLERS)
-    p.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE))
-    _add_size(p)
-    p.add_argument("--device", type=_device, default="auto")
-    _add_backend(p)
+    _add_generation(p, thumbnail_size=256)
     add_delivery_arguments(p)
     p.set_defaults(run=_cmd_batch)
 
@@ -409,9 +415,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; the only place the package handles Ctrl-C (imported by a host, it leaves
+    Ctrl-C to the host): an interrupt at any point of a command is one line and exit 130."""
     import signal
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # loading is over: Ctrl-C is KeyboardInterrupt
-    args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("matfuse-usd: interrupted", file=sys.stderr)
+        return 130
     from .errors import MatfuseError, OutputError, printable
     try:
         return args.run(args)

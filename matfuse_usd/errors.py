@@ -7,7 +7,7 @@ attribute it concerns; the CLI prints them as they are.
       OutputError         an output folder that cannot take this run (refused before any work, or
                           a write that failed: the previous output is left as it was)
       UsageError          a bad command-line value or option (exit 2)
-      ArgumentError       an API call given the wrong kind of value (None for a stage, ...)
+      ArgumentError       an API call given a wrong value (None for a stage, glTF for a layer, ...)
 """
 
 from __future__ import annotations
@@ -57,8 +57,9 @@ class UsageError(MatfuseError):
     """A bad command-line value (exit 2)."""
 
 
-class ArgumentError(MatfuseError, TypeError):
-    """An API function given the wrong kind of value; the message names the function and argument."""
+class ArgumentError(MatfuseError, TypeError, ValueError):
+    """An API function given a wrong value (of the wrong kind, or one it cannot take); the message
+    names the function and argument."""
 
 
 def require_stage(stage, function: str) -> None:

@@ -4,9 +4,10 @@
     result = process(stage, layer, ProcessOptions())  # materials, bindings, thumbnail -> `layer` only
 
 `process` computes everything with the Usd API first (requests, maps, an authored layer in
-memory), then writes into the layer it is given with Sdf inside one `Sdf.ChangeBlock`. It never
-changes the stage's edit target and never touches any other layer: the host (e.g. the active
-layer of a Houdini Solaris Python LOP) decides where opinions go.
+memory), then writes into the layer it is given with Sdf inside one `Sdf.ChangeBlock`, then
+registers the thumbnail in it (`thumbnail_into_layer`). It never changes the stage's edit target
+and never touches any other layer: the host (e.g. the active layer of a Houdini Solaris Python
+LOP) decides where opinions go.
 """
 
 from __future__ import annotations
@@ -19,34 +20,28 @@ from pxr import Sdf, Usd
 
 from .delivery import Delivery
 from .errors import ArgumentError, RequestError, require_stage
+from .job import JobOptions
 from .usd.requests import read_requests
 from .usd.writer import author_materials
 
 
-@dataclass
-class ProcessOptions:
-    model: str | None = None  # wins over matfuse:model when given
-    steps: int | None = None
-    guidance: float | None = None
-    sampler: str | None = None  # ddim, dpmpp-2m or unipc
-    resolution: int | None = None  # map size in pixels (not for edits)
-    extent: float | None = None  # surface covered, in model tiles (not for edits)
-    device: str = "auto"
-    backend: str = "auto"  # where the UNet runs: auto, eager or onnx
-    feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
+@dataclass(frozen=True)
+class ProcessOptions(JobOptions):
+    """JobOptions (what and how to generate, as `generate` and `batch` take them) and where the
+    hooks write."""
     texture_dir: str | None = None  # default: textures/ beside the target layer's file
     delivery: Delivery | dict = field(default_factory=Delivery)  # texture files, the MaterialX network (a dict
     # of Delivery fields is taken too, as pipeline settings come: {"workflow": "metallic", "mtlx": True})
-
-    def __post_init__(self):
-        if isinstance(self.delivery, dict):
-            self.delivery = Delivery(**self.delivery)
-        if self.delivery.gltf or self.delivery.gltf_materials_only:
-            raise ValueError("the hooks write into a layer, not an output folder: glTF comes from "
-                             "`matfuse-usd generate --gltf` or `batch --gltf`")
     thumbnail: bool = True
     thumbnail_size: int = 256
     progress: bool = False
+
+    def __post_init__(self):
+        if isinstance(self.delivery, dict):
+            object.__setattr__(self, "delivery", Delivery(**self.delivery))
+        if self.delivery.gltf or self.delivery.gltf_materials_only:
+            raise ArgumentError("the hooks write into a layer, not an output folder: glTF comes from "
+                                "`matfuse-usd generate --gltf` or `batch --gltf`")
 
 
 @dataclass
@@ -56,6 +51,7 @@ class ProcessResult:
     thumbnail: Path | None = None
     mtlx: Path | None = None  # the MaterialX document, with `delivery.mtlx` and a saved target layer
     errors: list[RequestError] = field(default_factory=list)  # str() of each is one line
+    warnings: list[str] = field(default_factory=list)  # composition problems, unknown attributes, no thumbnail
 
 
 def validate(stage: Usd.Stage) -> list[str]:
@@ -73,40 +69,43 @@ def validate(stage: Usd.Stage) -> list[str]:
 
 def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
             pipelines: dict | None = None) -> ProcessResult:
-    from .generate import Overrides, run_requests  # heavy imports (torch) only when processing
+    """Raises OutputError when the texture folder's filesystem lacks the room (before generating)."""
+    from .job import plan_job, run_job  # heavy imports (torch) only when processing
+    from .usd.output import check_space
+    from .usd.writer import needed_bytes
 
     require_stage(stage, "process")
     if not isinstance(layer, Sdf.Layer):
         raise ArgumentError(f"process: `layer` must be an Sdf.Layer, not {type(layer).__name__}")
     options = options or ProcessOptions()
-    result = ProcessResult()
-    scan = read_requests(stage)
-    result.errors += scan.errors
-    overrides = Overrides(options.model, options.steps, options.guidance, sampler=options.sampler,
-                          resolution=options.resolution, extent=options.extent)
-    requests = [overrides.apply(r) for r in scan.requests]
-    generated, errors = run_requests(requests, pipelines, device=options.device, backend=options.backend,
-                                     feature_cache=options.feature_cache, progress=options.progress,
-                                     source=stage.GetRootLayer().realPath)
+    plan = plan_job(stage, options)
+    result = ProcessResult(errors=plan.errors, warnings=plan.warnings)
+    texture_dir, prefix = _texture_location(layer, options)
+    if plan.requests:
+        check_space(_existing_parent(texture_dir), needed_bytes([r.resolution for r in plan.requests], options.delivery))
+    generated, errors = run_job(plan.requests, options, pipelines, progress=options.progress, source=plan.source)
     result.errors += errors
     if not generated:
         return result
 
-    texture_dir, prefix = _texture_location(layer, options)
     authored, result.textures, result.materials = author_materials(stage, generated, texture_dir, prefix,
                                                                    options.delivery)
-    thumbnail_asset = None
-    if options.thumbnail:
-        result.thumbnail, thumbnail_asset = _thumbnail(stage, authored, layer, texture_dir, prefix, options)
     with Sdf.ChangeBlock():
         merge_layer(authored, layer)
-        if thumbnail_asset:
-            register_thumbnail_in_layer(layer, stage, thumbnail_asset)
+    if options.thumbnail:
+        result.thumbnail, skipped = thumbnail_into_layer(stage, layer, options.thumbnail_size, texture_dir, prefix)
+        result.warnings += [skipped] if skipped else []
     if options.delivery.mtlx and layer.realPath:  # beside the layer, where its texture paths resolve
         from .delivery.mtlx import write_document
         from .usd.writer import materials_document
         result.mtlx = write_document(materials_document(authored), Path(layer.realPath).with_suffix(".mtlx"))
     return result
+
+
+def _existing_parent(folder: Path) -> Path:
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
 
 
 def _texture_location(layer: Sdf.Layer, options: ProcessOptions) -> tuple[Path, str]:
@@ -117,44 +116,43 @@ def _texture_location(layer: Sdf.Layer, options: ProcessOptions) -> tuple[Path, 
             return folder, f"./{Path(rel).as_posix()}"
         return folder, folder.as_posix()
     if not layer.realPath:
-        raise ValueError("an anonymous target layer needs ProcessOptions.texture_dir")
+        raise ArgumentError("process: an anonymous target layer needs ProcessOptions.texture_dir")
     return Path(layer.realPath).parent / "textures", "./textures"
 
 
-def _thumbnail(stage, authored, layer, texture_dir, prefix, options):
-    """Render the stage as it will compose. The new opinions are saved for a moment beside the target
-    layer, so their relative texture paths resolve as they will there."""
-    from .preview.thumbnail import render_stage
-    from .textures import write_image
-    folder = Path(layer.realPath).parent if layer.realPath else texture_dir
-    from .textures import temp_path
-    tmp = temp_path(folder / "matfuse-preview.usda")
+def thumbnail_into_layer(stage: Usd.Stage, layer: Sdf.Layer, size: int = 256, folder: Path | None = None,
+                         prefix: str = ".") -> tuple[Path | None, str | None]:
+    """The one thumbnail policy of a layer target: `stage` rendered as it composes with `layer`'s
+    opinions on top, the picture written into `folder` (default: beside the layer) as
+    <layer stem>_thumbnail.png and registered (AssetPreviewsAPI, on the stage's default prim) in
+    `layer` only -> (image, None); a stage with nothing to picture -> (None, the reason).
+
+    The layer's opinions are saved for a moment beside its file, so that relative texture paths
+    resolve as they will there."""
+    from .preview.registration import register_thumbnail_in
+    from .preview.thumbnail import ThumbnailError, render_stage
+    from .textures import temp_path, write_image
+    from .usd.output import thumbnail_name
+
+    if folder is None and not layer.realPath:
+        raise ArgumentError("thumbnail_into_layer: an anonymous layer needs `folder`")
+    folder = Path(folder) if folder is not None else Path(layer.realPath).parent
+    beside = Path(layer.realPath).parent if layer.realPath else folder
+    tmp = temp_path(beside / "matfuse-preview.usda")
     try:
-        authored.Export(str(tmp))
+        layer.Export(str(tmp))
         preview = Sdf.Layer.CreateAnonymous(".usda")
         preview.subLayerPaths = [str(tmp), stage.GetRootLayer().identifier]
-        frame = render_stage(Usd.Stage.Open(preview), options.thumbnail_size)
+        frame = render_stage(Usd.Stage.Open(preview), size)
+    except ThumbnailError as err:
+        return None, f"thumbnail skipped: {err}"
     finally:
         tmp.unlink(missing_ok=True)
-    from .usd.output import thumbnail_name
     name = thumbnail_name(Path(layer.realPath).stem) if layer.realPath else "thumbnail.png"  # one per layer
-    image = write_image(texture_dir / name, frame.image)
-    return image, f"{prefix}/{name}"
-
-
-def register_thumbnail_in_layer(layer: Sdf.Layer, stage: Usd.Stage, asset: str) -> None:
-    """AssetPreviewsAPI default thumbnail on the stage's default prim, authored in `layer` only."""
-    prim = stage.GetDefaultPrim()
-    if not prim:
-        return
-    spec = Sdf.CreatePrimInLayer(layer, prim.GetPath())
-    schemas = spec.GetInfo("apiSchemas")
-    items = list(schemas.prependedItems) if schemas else []
-    if "AssetPreviewsAPI" not in items:
-        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=items + ["AssetPreviewsAPI"]))
-    info = dict(spec.assetInfo) if spec.assetInfo else {}
-    info["previews"] = {"thumbnails": {"default": {"defaultImage": Sdf.AssetPath(asset)}}}
-    spec.assetInfo = info
+    image = write_image(folder / name, frame.image)
+    if stage.GetDefaultPrim():
+        register_thumbnail_in(layer, stage.GetDefaultPrim().GetPath(), f"{prefix}/{name}")
+    return image, None
 
 
 def merge_layer(source: Sdf.Layer, target: Sdf.Layer) -> None:

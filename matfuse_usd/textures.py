@@ -21,7 +21,8 @@ import OpenImageIO as oiio
 from .maps import MAP_NAMES, MaterialMaps, linear_to_srgb
 
 READ_EXTENSIONS = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".tga", ".bmp", ".hdr")
-WRITE_FORMATS = {"png8": ("png", "uint8"), "png16": ("png", "uint16"), "exr": ("exr", "half")}
+WRITE_FORMATS = {"png8": ("png", "uint8"), "png16": ("png", "uint16"), "exr": ("exr", "half"),
+                 "exr32": ("exr", "float")}  # exr32: lossless, for the batch cache
 
 
 _HOST = socket.gethostname().replace(".", "_").replace("-", "_") or "host"
@@ -118,6 +119,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, fmt: str = "png8", 
     spec = oiio.ImageSpec(width, height, channels, dtype)
     if ext == "exr":
         spec.attribute("compression", "zip")
+        spec.attribute("DateTime", "")  # else OpenEXR stamps the time: the same pixels would differ in bytes
     try:
         if not out.open(str(tmp), spec) or not out.write_image(pixels):
             raise TextureError(f"{path}: cannot write image: {_space_hint(out.geterror())}")

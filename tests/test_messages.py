@@ -130,11 +130,14 @@ def test_meshes_sharing_a_material_are_drawn_as_one_and_the_triangle_cap_keeps_t
 
 
 def test_ctrl_c_while_the_command_line_loads_is_a_clean_exit():
-    """The package import of the CLI (USD, then torch) takes a while: an interrupt then is one line, 130."""
-    code = ("import os, signal, sys, time; sys.argv = ['matfuse-usd', 'requests']; import matfuse_usd; "
-            "os.kill(os.getpid(), signal.SIGINT); time.sleep(30)")
+    """A command loads USD and torch as it starts: an interrupt then is one line, 130. The package
+    installs no handler at import (the CLI's `main` does), so a host keeps its own Ctrl-C."""
+    code = ("import os, signal, sys, time; from matfuse_usd import cli; "
+            "cli._cmd_requests = lambda args: (os.kill(os.getpid(), signal.SIGINT), time.sleep(30)); "
+            "sys.exit(cli.main(['requests', 'scene.usda']))")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 130 and run.stderr == "matfuse-usd: interrupted\n", run.stderr
-    as_library = subprocess.run([sys.executable, "-c", code.replace("'matfuse-usd'", "'host.py'")],
-                                capture_output=True, text=True, timeout=60)
+    host = ("import os, signal, sys, time; sys.argv = ['matfuse-usd', 'requests']; import matfuse_usd; "
+            "os.kill(os.getpid(), signal.SIGINT); time.sleep(30)")
+    as_library = subprocess.run([sys.executable, "-c", host], capture_output=True, text=True, timeout=60)
     assert "KeyboardInterrupt" in as_library.stderr  # imported by a host, the package leaves Ctrl-C to it

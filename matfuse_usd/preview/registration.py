@@ -18,17 +18,23 @@ class ThumbnailError(MatfuseError):
 
 
 def register_thumbnail(root_layer_path: str | Path, image: str | Path) -> None:
-    """Author AssetPreviewsAPI's default thumbnail on the default prim, in this layer only."""
+    """Author AssetPreviewsAPI's default thumbnail on the layer file's default prim, in this layer
+    only, and save it atomically."""
     layer = Sdf.Layer.FindOrOpen(str(root_layer_path))
-    stage = Usd.Stage.Open(layer, Usd.Stage.LoadNone)
-    stage.SetEditTarget(Usd.EditTarget(layer))
-    prim = stage.GetDefaultPrim()
-    if not prim:
+    if not layer.defaultPrim:
         raise ThumbnailError(f"{root_layer_path}: no default prim to register the thumbnail on")
     rel = os.path.relpath(Path(image).resolve(), Path(root_layer_path).resolve().parent)
-    previews = UsdMedia.AssetPreviewsAPI.Apply(prim)
-    previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(f"./{rel}")))
+    register_thumbnail_in(layer, Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim), f"./{rel}")
     _save_atomically(layer, root_layer_path)
+
+
+def register_thumbnail_in(layer: Sdf.Layer, prim_path: str | Sdf.Path, asset: str) -> None:
+    """The one registration: AssetPreviewsAPI's default thumbnail `asset` on `prim_path`, authored in
+    `layer` alone (an `over` when the layer has no opinion on the prim yet); nothing is saved."""
+    stage = Usd.Stage.Open(layer, Usd.Stage.LoadNone)
+    prim = stage.GetPrimAtPath(prim_path) or stage.OverridePrim(prim_path)
+    previews = UsdMedia.AssetPreviewsAPI.Apply(prim)
+    previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath(asset)))
 
 
 def record_no_thumbnail(root_layer_path: str | Path, reason: str) -> None:

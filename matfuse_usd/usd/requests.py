@@ -43,15 +43,21 @@ def is_request_prim(prim: Usd.Prim) -> bool:
     return prim.HasAPI(SCHEMA_NAME) or bool(prim.GetAuthoredPropertiesInNamespace(NAMESPACE))
 
 
+def request_prims(stage: Usd.Stage):
+    """The prims that ask for a material, in traversal order of the composed stage (instance proxies
+    included): the prims `read_requests` reads."""
+    require_stage(stage, "request_prims")
+    return [prim for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
+            if is_request_prim(prim)]
+
+
 def read_requests(stage: Usd.Stage, max_resolution: int = DEFAULT_MAX_RESOLUTION,
                   max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> RequestScan:
     """All requests of the composed stage (instance proxies included), in traversal order. A request
     that cannot be read, for whatever reason, is one error; the others are still read."""
     require_stage(stage, "read_requests")
     scan = RequestScan()
-    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-        if not is_request_prim(prim):
-            continue
+    for prim in request_prims(stage):
         reader = _AttributeReader(prim, max_image_pixels)
         scan.warnings += [reader.error(name.removeprefix(f"{NAMESPACE}:"), hint)
                           for name, hint in unknown_properties(prim)]

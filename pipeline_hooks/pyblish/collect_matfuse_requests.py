@@ -8,7 +8,7 @@ class CollectMatFuseRequests(pyblish.api.ContextPlugin):
     label = "MatFuse requests"
 
     def process(self, context):
-        from matfuse_usd.usd.requests import is_request_prim
+        from matfuse_usd.usd.requests import request_prims
         from matfuse_usd.usd.scene import open_scene
 
         scene = context.data.get("currentFile")
@@ -16,7 +16,6 @@ class CollectMatFuseRequests(pyblish.api.ContextPlugin):
             raise RuntimeError("context.data['currentFile'] must name the USD scene to publish")
         stage = open_scene(scene)
         context.data["matfuseStage"] = stage
-        for prim in stage.Traverse():
-            if is_request_prim(prim):
-                instance = context.create_instance(str(prim.GetPath()), family="matfuseRequest")
-                instance.data["primPath"] = str(prim.GetPath())
+        for prim in request_prims(stage):  # the prims `matfuse-usd requests` lists, instance proxies too
+            instance = context.create_instance(str(prim.GetPath()), family="matfuseRequest")
+            instance.data["primPath"] = str(prim.GetPath())

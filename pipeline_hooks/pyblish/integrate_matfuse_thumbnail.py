@@ -1,6 +1,5 @@
-"""Renders the scene with its new materials and registers the thumbnail in the materials layer."""
-
-from pathlib import Path
+"""Renders the scene with its new materials and registers the thumbnail in the materials layer
+(`matfuse_usd.hooks.thumbnail_into_layer`: the same picture and registration as `process`)."""
 
 import pyblish.api
 
@@ -10,19 +9,14 @@ class IntegrateMatFuseThumbnail(pyblish.api.ContextPlugin):
     label = "MatFuse thumbnail"
 
     def process(self, context):
-        from pxr import Sdf, Usd
+        from pxr import Sdf
 
-        from matfuse_usd.hooks import register_thumbnail_in_layer
-        from matfuse_usd.preview.thumbnail import render_stage
-        from matfuse_usd.textures import write_image
-        from matfuse_usd.usd.output import thumbnail_name
+        from matfuse_usd.hooks import thumbnail_into_layer
 
-        layer_path = Path(context.data["matfuseLayer"])
-        preview = Sdf.Layer.CreateAnonymous(".usda")
-        preview.subLayerPaths = [str(layer_path), str(Path(context.data["currentFile"]).resolve())]
-        name = thumbnail_name(layer_path.stem)  # beside the layer, named after it
-        image = write_image(layer_path.parent / name, render_stage(Usd.Stage.Open(preview), 256).image)
-        layer = Sdf.Layer.FindOrOpen(str(layer_path))
-        register_thumbnail_in_layer(layer, context.data["matfuseStage"], f"./{name}")
+        layer = Sdf.Layer.FindOrOpen(context.data["matfuseLayer"])
+        image, skipped = thumbnail_into_layer(context.data["matfuseStage"], layer, 256)
+        if skipped:
+            self.log.warning(skipped)
+            return
         layer.Save()
         context.data["matfuseThumbnail"] = str(image)

@@ -1,0 +1,181 @@
+"""The one job path shared by `generate`, `batch` and the pipeline hooks: plan -> run -> publish.
+
+    plan = plan_job(stage, options)      # requests read, options applied, each checked against the limits
+    generated, errors = run_job(plan.requests, options, pipelines, source=plan.source)
+    ... the caller writes `generated` to its target (an output folder, a layer), then
+    thumbnail_for_output(output, size)   # one thumbnail policy for every output folder
+
+USD -> requests -> model -> maps -> USD; this module only wires the stages together.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import __version__
+from .errors import RequestError
+from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest
+from .usd.requests import read_requests
+from .usd.scene import composition_warnings
+from .usd.writer import GeneratedMaterial
+
+# MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
+_FILE_ATTRIBUTES = {"sketch": "matfuse:sketch", "image": "matfuse:image", "photo": "matfuse:photo",
+                    "edit_mask": "matfuse:edit:mask"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class JobOptions:
+    """How a job generates: the same fields for `generate`, `batch` and the hooks.
+
+    The generation fields win over the prim's attribute when given (None: the prim's value)."""
+    model: str | None = None  # 'default', or a model folder
+    steps: int | None = None
+    guidance: float | None = None
+    seed: int | None = None
+    sampler: str | None = None  # ddim, dpmpp-2m or unipc
+    resolution: int | None = None  # map size in pixels (not for edits)
+    extent: float | None = None  # surface covered, in model tiles (not for edits)
+    device: str = "auto"
+    dtype: str = "fp32"  # fp32, bf16 or fp16
+    backend: str = "auto"  # where the UNet runs: auto, eager or onnx
+    feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
+    max_resolution: int = DEFAULT_MAX_RESOLUTION  # the cap, after the options are applied too
+    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # the largest sketch, image or mask
+
+    def apply(self, request: MaterialRequest) -> MaterialRequest:
+        changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed,
+                   "sampler": self.sampler, "resolution": self.resolution, "extent": self.extent}
+        if request.is_edit:  # an edit keeps its source maps' size and density
+            changes.update(resolution=None, extent=None)
+        return dataclasses.replace(request, **{k: v for k, v in changes.items() if v is not None})
+
+    def pipeline_key(self, model: str) -> tuple:
+        """What a loaded pipeline is specific to: one pool entry for each."""
+        return model, self.device, self.dtype, self.backend, self.feature_cache
+
+
+@dataclass
+class Plan:
+    source: str  # the scene's root layer file
+    requests: list[MaterialRequest] = field(default_factory=list)  # valid, with the options applied
+    errors: list[RequestError] = field(default_factory=list)  # one per request that cannot run
+    warnings: list[str] = field(default_factory=list)  # composition problems, unknown attributes
+
+
+def plan_job(stage, options: JobOptions) -> Plan:
+    """Every request of the composed stage with `options` applied; a request that fails the limits,
+    as authored or after the options, is one error naming the file, the prim and the attribute."""
+    source = stage.GetRootLayer().realPath
+    scan = read_requests(stage, max_resolution=options.max_resolution, max_image_pixels=options.max_image_pixels)
+    plan = Plan(source, errors=list(scan.errors), warnings=[*composition_warnings(stage), *map(str, scan.warnings)])
+    for request in map(options.apply, scan.requests):
+        try:
+            request.validate(options.max_resolution)
+            plan.requests.append(request)
+        except RequestError as err:
+            plan.errors.append(err.at(file=source, prim=request.prim_path))
+    return plan
+
+
+def run_job(requests: list[MaterialRequest], options: JobOptions = JobOptions(), pipelines: dict | None = None, *,
+            progress: bool = False, source: str = "") -> tuple[list[GeneratedMaterial], list[RequestError]]:
+    """Generate every request with its model. `pipelines` is the pool, keyed by
+    `options.pipeline_key(model)`: each model is loaded once per device, dtype and backend. A request
+    that fails is one RequestError naming `source`, its prim and, where known, its attribute; the
+    others go on. Returns (generated materials, errors)."""
+    from .model.pipeline import MatFusePipeline  # torch only when generating
+
+    pipelines = {} if pipelines is None else pipelines
+    generated: list[GeneratedMaterial] = []
+    errors: list[RequestError] = []
+    for model_name in dict.fromkeys(r.model for r in requests):
+        batch = [r for r in requests if r.model == model_name]
+        key = options.pipeline_key(model_name)
+        try:
+            if key not in pipelines:
+                pipelines[key] = MatFusePipeline.from_pretrained(model_name, device=options.device, dtype=options.dtype,
+                                                                 backend=options.backend,
+                                                                 feature_cache=options.feature_cache)
+            pipe = pipelines[key]
+        except Exception as err:  # a missing or broken model fails its requests, not the others
+            errors += [RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
+                       for r in batch]
+            continue
+        for request, maps, seconds, error in _generate_batch(pipe, batch, progress):
+            if error is not None:
+                errors.append(_request_error(error, request, source))
+            else:
+                record = provenance(request, pipe.model_id, **_speed(pipe, options.dtype))
+                generated.append(GeneratedMaterial(request, maps, record, seconds))
+    return generated, errors
+
+
+def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
+    """What the Material's customData["matfuse"] records of how it was made."""
+    size = {} if request.is_edit else {"resolution": request.resolution, "extent": request.extent}  # edits: the source's
+    return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps, **size,
+            "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__,
+            "prim": request.prim_path, "prompt": request.prompt,
+            **({"photo": Path(request.photo).name} if request.is_photo else {}), **extra}
+
+
+def thumbnail_for_output(output, size: int) -> tuple[Path | None, str | None]:
+    """The one thumbnail policy of an output folder: the composed output rendered and registered in
+    its root layer -> (image, None). A scene with nothing to picture records why in the root layer
+    (a rerun knows the output is complete without one) -> (None, the reason)."""
+    from .preview.registration import record_no_thumbnail
+    from .preview.thumbnail import ThumbnailError, thumbnail_for_output as render_and_register
+    try:
+        return render_and_register(output, size=size), None
+    except ThumbnailError as err:  # the materials are what was asked for
+        record_no_thumbnail(output.root_layer, str(err))
+        return None, f"thumbnail skipped: {err}"
+
+
+def _speed(pipe, dtype: str) -> dict:
+    """What provenance records of how the UNet ran."""
+    speed = {"backend": pipe.unet_backend}
+    if dtype != "fp32":
+        speed["dtype"] = dtype
+    if pipe.feature_cache > 1:
+        speed["featureCache"] = pipe.feature_cache
+    return speed
+
+
+def _generate_batch(pipe, batch: list[MaterialRequest], progress: bool):
+    """Yields (request, maps, seconds, error); a batch that fails is retried one request at a time."""
+    start = time.perf_counter()
+    try:
+        maps = pipe(batch, progress=progress)
+    except Exception:
+        for request in batch:
+            one = time.perf_counter()
+            try:
+                yield request, pipe(request, progress=progress), time.perf_counter() - one, None
+            except Exception as err:
+                yield request, None, 0.0, err
+        return
+    per_request = (time.perf_counter() - start) / max(len(batch), 1)
+    for request, m in zip(batch, maps):
+        yield request, m, per_request, None
+
+
+def _request_error(err: Exception, request: MaterialRequest, source: str) -> RequestError:
+    """The failure as one line; the attribute is the one whose file the error names, if any."""
+    if isinstance(err, RequestError):
+        return err.at(file=source, prim=request.prim_path)
+    text = str(err)
+    attribute = next((attr for name, attr in _FILE_ATTRIBUTES.items()
+                      if getattr(request, name) and getattr(request, name) in text), "")
+    if not attribute and any(path in text for path in request.edit_source_maps.values()):
+        attribute = "matfuse:edit:source"
+    return RequestError(_reason(err), file=source, prim=request.prim_path, attribute=attribute)
+
+
+def _reason(err: Exception) -> str:
+    text = " ".join(str(err).split())
+    return text or type(err).__name__

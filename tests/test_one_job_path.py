@@ -1,0 +1,183 @@
+"""generate, batch and the hooks share one job path: the same options, limits, maps and thumbnail policy."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pyblish.api
+import pyblish.util
+import pytest
+from pxr import Sdf, Usd
+
+from matfuse_usd.errors import OutputError
+from matfuse_usd.hooks import ProcessOptions, process
+from matfuse_usd.preview.registration import thumbnail_is_current
+from matfuse_usd.textures import read_image
+from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.scene import open_scene
+
+from .conftest import REPO
+
+PLUGINS = REPO / "pipeline_hooks" / "pyblish"
+FAST = ["--steps", "1", "--resolution", "32", "--no-thumbnail"]
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=REPO, timeout=900)
+
+
+def textures(folder):
+    return {p.name: read_image(p) for p in sorted((folder / "textures").iterdir())}
+
+
+def test_batch_exr_maps_equal_generates_float_maps(example_scene, tmp_path, tiny_model):
+    """The batch cache keeps the model's maps exactly: EXR delivered from it (a later run with
+    another delivery) holds the float values `generate` writes, not 8-bit steps."""
+    model = ["--model", tiny_model, *FAST]
+    run = cli("generate", example_scene, "--out", tmp_path / "gen", *model, "--texture-format", "exr", "--quiet")
+    assert run.returncode == 0, run.stderr
+    first = cli("batch", example_scene, "--out", tmp_path / "batch", *model)  # png8: fills the cache
+    assert first.returncode == 0 and "6 generated" in first.stdout, first.stdout + first.stderr
+    second = cli("batch", example_scene, "--out", tmp_path / "batch", *model, "--texture-format", "exr")
+    assert second.returncode == 0 and "0 generated, 6 cached" in second.stdout, second.stdout + second.stderr
+    ours, theirs = textures(tmp_path / "batch" / "scene"), textures(tmp_path / "gen")
+    assert ours.keys() == theirs.keys() and all(name.endswith(".exr") for name in ours)
+    for name, pixels in ours.items():
+        np.testing.assert_array_equal(pixels, theirs[name], err_msg=name)
+    steps = np.concatenate([p.ravel() for p in ours.values()]) * 255
+    assert np.abs(steps - np.round(steps)).max() > 0.01  # float data, not 8-bit values in an EXR
+
+
+def materials(root_layer):
+    stage = Usd.Stage.Open(str(root_layer))
+    return {str(p.GetPath()): dict(p.GetCustomDataByKey("matfuse")) for p in stage.Traverse()
+            if p.GetTypeName() == "Material" and p.GetCustomDataByKey("matfuse")}
+
+
+def test_batch_takes_the_seed_dtype_and_resolution_cap(example_scene, tmp_path, tiny_model):
+    model = ["--model", tiny_model, *FAST]
+    run = cli("batch", example_scene, "--out", tmp_path / "seeded", *model, "--seed", "5")
+    assert run.returncode == 0, run.stdout + run.stderr
+    recorded = materials(tmp_path / "seeded" / "scene" / "scene.usda")
+    assert recorded and all(m["seed"] == 5 and m["backend"] for m in recorded.values())  # the backend, cached too
+    capped = cli("batch", example_scene, "--out", tmp_path / "capped", *model, "--max-resolution", "16")
+    assert capped.returncode == 1 and "ERR" in capped.stdout and "matfuse:resolution" in capped.stdout, capped.stdout
+    assert not (tmp_path / "capped" / "scene").exists()
+    from matfuse_usd.model.pipeline import cpu_has_bf16
+    if cpu_has_bf16():
+        bf16 = cli("batch", example_scene, "--out", tmp_path / "bf16", *model, "--dtype", "bf16")
+        assert bf16.returncode == 0, bf16.stdout + bf16.stderr
+        assert all(m["dtype"] == "bf16" for m in materials(tmp_path / "bf16" / "scene" / "scene.usda").values())
+
+
+def layer_for(tmp_path, name="target.usda"):
+    return Sdf.Layer.CreateNew(str(tmp_path / name))
+
+
+def test_hooks_take_the_seed_and_resolution_cap(example_scene, tmp_path, tiny_model):
+    stage = open_scene(example_scene)
+    fast = dict(model=str(tiny_model), steps=1, resolution=32, thumbnail=False)
+    layer = layer_for(tmp_path)
+    result = process(stage, layer, ProcessOptions(**fast, seed=9))
+    assert not result.errors and result.materials
+    floor = layer.GetPrimAtPath("/World/Looks/Floor")
+    assert floor.customData["matfuse"]["seed"] == 9
+    capped = process(stage, layer_for(tmp_path, "capped.usda"), ProcessOptions(**fast, max_resolution=16))
+    assert not capped.materials and capped.errors
+    assert all(e.attribute in ("matfuse:resolution", "matfuse:edit:source") and "cap of 16" in str(e)
+               for e in capped.errors), capped.errors
+
+
+def mount_tmpfs(folder):
+    folder.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(folder)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root, or no mount permission)")
+    free = shutil.disk_usage(folder).free
+    (folder / "filler").write_bytes(b"\0" * (free - 100_000))  # 100 KB left
+
+
+def test_batch_and_hooks_check_the_space_before_generating(example_scene, tmp_path, tiny_model):
+    disk = tmp_path / "disk"
+    mount_tmpfs(disk)
+    try:
+        run = cli("batch", example_scene, "--out", disk / "out", "--model", tiny_model, "--steps", "1",
+                  "--resolution", "512", "--no-thumbnail")
+        assert run.returncode == 1 and "no space left (needed ~" in run.stdout, run.stdout + run.stderr
+        assert not list((disk / "out").rglob("*.exr")) and not (disk / "out" / "scene").exists()
+        options = ProcessOptions(model=str(tiny_model), steps=1, resolution=512, thumbnail=False,
+                                 texture_dir=str(disk / "textures"))
+        with pytest.raises(OutputError, match="no space left"):
+            process(open_scene(example_scene), Sdf.Layer.CreateAnonymous(".usda"), options)
+        assert not (disk / "textures").exists()
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def meshless_scene(tmp_path):
+    scene = tmp_path / "meshless.usda"
+    scene.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\n\ndef Xform "World"\n{\n'
+                     '    def Xform "Slot" (\n        prepend apiSchemas = ["MatFuseRequestAPI"]\n    )\n    {\n'
+                     '        string matfuse:prompt = "oak planks"\n    }\n}\n')
+    return scene
+
+
+def test_one_thumbnail_policy_for_a_scene_with_nothing_to_picture(tmp_path, tiny_model):
+    """generate records why there is no picture (as batch does); the hooks warn instead of failing."""
+    scene = meshless_scene(tmp_path)
+    run = cli("generate", scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "1",
+              "--resolution", "32", "--quiet")
+    assert run.returncode == 0 and "WARN thumbnail skipped" in run.stderr, run.stderr
+    assert thumbnail_is_current(tmp_path / "out" / "meshless.usda")  # a batch rerun takes it as complete
+    result = process(open_scene(scene), layer_for(tmp_path),
+                     ProcessOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail_size=32))
+    assert not result.errors and result.materials and result.thumbnail is None
+    assert any("thumbnail skipped" in w for w in result.warnings), result.warnings
+
+
+def test_the_pyblish_collector_finds_the_requests_that_requests_lists(tmp_path):
+    """Request prims inside instances (instance proxies) are requests for the collector too."""
+    scene = tmp_path / "instanced.usda"
+    scene.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\n\nclass Xform "Proto"\n{\n'
+                     '    def Cube "Box" (\n        prepend apiSchemas = ["MatFuseRequestAPI"]\n    )\n    {\n'
+                     '        string matfuse:prompt = "rusted metal"\n    }\n}\n\n'
+                     'def Xform "World"\n{\n    def Xform "A" (\n        instanceable = true\n'
+                     '        prepend references = </Proto>\n    )\n    {\n    }\n'
+                     '    def Cube "Plain" (\n        prepend apiSchemas = ["MatFuseRequestAPI"]\n    )\n    {\n'
+                     '        string matfuse:prompt = "oak"\n    }\n}\n')
+    scan = read_requests(open_scene(scene))  # the one inside the instance is listed as an error
+    listed = [r.prim_path for r in scan.requests] + [e.prim for e in scan.errors]
+    assert sorted(listed) == ["/World/A/Box", "/World/Plain"]
+    pyblish.api.deregister_all_paths()
+    pyblish.api.register_plugin_path(str(PLUGINS))
+    context = pyblish.api.Context()
+    context.data["currentFile"] = str(scene)
+    collectors = [p for p in pyblish.api.discover() if p.order < pyblish.api.ValidatorOrder]
+    pyblish.util.publish(context=context, plugins=collectors)
+    assert sorted(i.data["primPath"] for i in context) == sorted(listed)
+
+
+def test_a_cache_entry_of_the_older_layout_is_generated_again(example_scene, tmp_path, tiny_model):
+    """Entries from before the float cache (8-bit PNG maps, no record) are replaced, not read."""
+    args = ["--model", tiny_model, *FAST]
+    assert cli("batch", example_scene, "--out", tmp_path / "out", *args).returncode == 0
+    entries = [e for e in (tmp_path / "out" / ".cache").glob("*/*") if e.is_dir()]
+    for entry in entries:
+        (entry / "record.json").unlink()
+    run = cli("batch", example_scene, "--out", tmp_path / "out", *args, "--texture-format", "exr")
+    assert run.returncode == 0 and "6 generated" in run.stdout, run.stdout + run.stderr
+    assert all(json.loads((e / "record.json").read_text())["model"] for e in entries)
+
+
+def test_exr_files_of_the_same_pixels_are_the_same_bytes(tmp_path):
+    """No time stamp in an EXR header: content-named textures keep their names from run to run."""
+    import time
+
+    from matfuse_usd.textures import write_image
+    pixels = np.random.default_rng(0).random((8, 8, 3), dtype=np.float32)
+    first = write_image(tmp_path / "a" / "map.exr", pixels, "exr", content_named=True)
+    time.sleep(1.1)  # the header's DateTime has whole seconds
+    second = write_image(tmp_path / "b" / "map.exr", pixels, "exr", content_named=True)
+    assert first.name == second.name and first.read_bytes() == second.read_bytes()
