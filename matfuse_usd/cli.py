@@ -84,7 +84,8 @@ def _job_options(args):
                          "slower than fp32); use --dtype fp32")
     return JobOptions(model=args.model, steps=args.steps, guidance=args.guidance, seed=args.seed, sampler=args.sampler,
                       resolution=args.resolution, extent=args.extent, device=args.device, dtype=args.dtype,
-                      backend=args.backend, feature_cache=args.feature_cache, max_resolution=args.max_resolution,
+                      backend=args.backend, feature_cache=args.feature_cache, clip_dir=args.clip_dir,
+                      max_resolution=args.max_resolution,
                       max_image_pixels=args.max_image_pixels)
 
 
@@ -181,6 +182,9 @@ def _add_generation(parser, thumbnail_size: int) -> None:
     parser.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32",
                         help="the model's number format (bf16 on CPUs with bf16 instructions, fp16 on GPUs)")
     _add_backend(parser)
+    parser.add_argument("--clip-dir", metavar="FOLDER", type=_clip_dir,
+                        help="OpenAI CLIP ViT-B/16 saved with transformers' save_pretrained: the official model's "
+                             "text and image encoder (default: $MATFUSE_CLIP_DIR)")
     parser.add_argument("--max-resolution", type=_int_in(8, None, 8), default=DEFAULT_MAX_RESOLUTION,
                         help=f"resolution cap, also after --resolution (default {DEFAULT_MAX_RESOLUTION})")
     parser.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
@@ -250,6 +254,13 @@ def _model(text: str) -> str:
     if not (folder / "config.json").is_file():
         raise argparse.ArgumentTypeError(f"{text}: not a model folder ('default', or a folder with config.json "
                                          "and model.safetensors)")
+    return str(folder)
+
+
+def _clip_dir(text: str) -> str:
+    folder = Path(text).expanduser()
+    if not (folder / "config.json").is_file():
+        raise argparse.ArgumentTypeError(f"{text}: not a saved CLIP folder (no config.json)")
     return str(folder)
 
 

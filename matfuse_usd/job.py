@@ -43,6 +43,7 @@ class JobOptions:
     dtype: str = "fp32"  # fp32, bf16 or fp16
     backend: str = "auto"  # where the UNet runs: auto, eager or onnx
     feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
+    clip_dir: str | None = None  # OpenAI CLIP ViT-B/16 saved locally: the official model's prompt towers
     max_resolution: int = DEFAULT_MAX_RESOLUTION  # the cap, after the options are applied too
     max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # the largest sketch, image or mask
 
@@ -55,7 +56,7 @@ class JobOptions:
 
     def pipeline_key(self, model: str) -> tuple:
         """What a loaded pipeline is specific to: one pool entry for each."""
-        return model, self.device, self.dtype, self.backend, self.feature_cache
+        return model, self.device, self.dtype, self.backend, self.feature_cache, self.clip_dir
 
 
 @dataclass
@@ -98,7 +99,7 @@ def run_job(requests: list[MaterialRequest], options: JobOptions = JobOptions(),
         try:
             if key not in pipelines:
                 pipelines[key] = MatFusePipeline.from_pretrained(model_name, device=options.device, dtype=options.dtype,
-                                                                 backend=options.backend,
+                                                                 backend=options.backend, clip_dir=options.clip_dir,
                                                                  feature_cache=options.feature_cache)
             pipe = pipelines[key]
         except Exception as err:  # a missing or broken model fails its requests, not the others

@@ -181,3 +181,24 @@ def test_exr_files_of_the_same_pixels_are_the_same_bytes(tmp_path):
     time.sleep(1.1)  # the header's DateTime has whole seconds
     second = write_image(tmp_path / "b" / "map.exr", pixels, "exr", content_named=True)
     assert first.name == second.name and first.read_bytes() == second.read_bytes()
+
+
+def test_generate_and_batch_take_a_clip_folder(example_scene, tmp_path):
+    """A model with the official (CLIP) prompt towers runs from the command line with --clip-dir."""
+    import torch
+
+    from matfuse_usd.model.checkpoint import save_pretrained
+    from matfuse_usd.model.config import MatFuseConfig, tiny
+    from matfuse_usd.model.matfuse import MatFuseModel
+
+    from .test_prompt_towers import save_small_clip
+    config = tiny().to_dict()
+    config["conditions"]["prompt_encoder"] = "clip"
+    torch.manual_seed(0)
+    model = save_pretrained(MatFuseModel(MatFuseConfig.from_dict(config)), tmp_path / "clip-model")
+    clip = save_small_clip(tmp_path / "clip", projection_dim=config["unet"]["context_dim"])
+    missing = cli("generate", example_scene, "--out", tmp_path / "none", "--model", model, *FAST, "--quiet")
+    assert missing.returncode == 1 and "MATFUSE_CLIP_DIR" in missing.stderr, missing.stderr
+    for command, out in (("generate", "gen"), ("batch", "batch")):
+        run = cli(command, example_scene, "--out", tmp_path / out, "--model", model, "--clip-dir", clip, *FAST)
+        assert run.returncode == 0, run.stdout + run.stderr

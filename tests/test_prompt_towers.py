@@ -13,28 +13,34 @@ def test_missing_clip_folder_says_what_to_place_where(tmp_path, monkeypatch):
         ClipPromptTowers(tmp_path / "nothing").encode_text(["x"])
 
 
-def test_clip_towers_from_a_local_folder(tmp_path):
-    """A small randomly initialised CLIP saved with transformers stands in for ViT-B/16."""
+def save_small_clip(folder, projection_dim=16):
+    """A small randomly initialised CLIP saved with transformers, standing in for ViT-B/16."""
     from transformers import CLIPConfig, CLIPImageProcessor, CLIPModel, CLIPProcessor, CLIPTokenizerFast
     from tokenizers import Tokenizer, models, pre_tokenizers
 
+    folder.mkdir(parents=True, exist_ok=True)
     letters = "abcdefghijklmnopqrstuvwxyz"
     symbols = ["<|startoftext|>", "<|endoftext|>", "[UNK]", *letters, *(c + "</w>" for c in letters)]
     vocab = {s: i for i, s in enumerate(symbols)}
     tok = Tokenizer(models.BPE(vocab=vocab, merges=[], unk_token="[UNK]", end_of_word_suffix="</w>"))
     tok.pre_tokenizer = pre_tokenizers.Whitespace()
-    tok.save(str(tmp_path / "tokenizer.json"))
-    tokenizer = CLIPTokenizerFast(tokenizer_file=str(tmp_path / "tokenizer.json"), bos_token="<|startoftext|>",
-                                  eos_token="<|endoftext|>", unk_token="[UNK]", pad_token="<|endoftext|>")
+    tok.save(str(folder / "tokenizer.json"))
+    tokenizer = CLIPTokenizerFast(tokenizer_file=str(folder / "tokenizer.json"), bos_token="<|startoftext|>",
+                                  eos_token="<|endoftext|>", unk_token="[UNK]", pad_token="<|endoftext|>",
+                                  model_max_length=16)  # as ViT-B/16 saves 77
     config = CLIPConfig(text_config=dict(vocab_size=len(vocab), hidden_size=32, intermediate_size=64, num_hidden_layers=1,
                                          num_attention_heads=2, max_position_embeddings=16, eos_token_id=1, bos_token_id=0),
                         vision_config=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1,
                                            num_attention_heads=2, image_size=32, patch_size=8),
-                        projection_dim=16)
-    CLIPModel(config).save_pretrained(tmp_path / "clip")
+                        projection_dim=projection_dim)
+    CLIPModel(config).save_pretrained(folder)
     CLIPProcessor(image_processor=CLIPImageProcessor(size={"shortest_edge": 32}, crop_size=32),
-                  tokenizer=tokenizer).save_pretrained(tmp_path / "clip")
+                  tokenizer=tokenizer).save_pretrained(folder)
+    return folder
 
+
+def test_clip_towers_from_a_local_folder(tmp_path):
+    save_small_clip(tmp_path / "clip")
     towers = ClipPromptTowers(tmp_path / "clip")
     text = towers.encode_text(["red bricks", ""])
     assert text.shape == (2, 16) and not torch.allclose(text[0], text[1])
