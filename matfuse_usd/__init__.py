@@ -1,6 +1,6 @@
 """matfuse_usd: MatFuse-generated PBR materials for USD pipelines."""
 
-__version__ = "0.1.0"
+from .version import __version__
 
 try:
     from .usd import schema as _schema

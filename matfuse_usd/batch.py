@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 from filelock import FileLock
 
-from . import __version__
+from .version import __version__
 from .delivery import Delivery
 from .maps import MAP_NAMES
 from .errors import printable

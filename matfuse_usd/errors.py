@@ -60,10 +60,3 @@ class UsageError(MatfuseError):
 class ArgumentError(MatfuseError, TypeError, ValueError):
     """An API function given a wrong value (of the wrong kind, or one it cannot take); the message
     names the function and argument."""
-
-
-def require_stage(stage, function: str) -> None:
-    """USD aborts the whole process on a null stage: refuse anything but an open Usd.Stage first."""
-    from pxr import Usd
-    if not isinstance(stage, Usd.Stage):
-        raise ArgumentError(f"{function}: `stage` must be an open Usd.Stage, not {type(stage).__name__}")

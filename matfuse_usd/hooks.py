@@ -19,9 +19,10 @@ from pathlib import Path
 from pxr import Sdf, Usd
 
 from .delivery import Delivery
-from .errors import ArgumentError, RequestError, require_stage
+from .errors import ArgumentError, RequestError
 from .job import JobOptions
 from .usd.requests import read_requests
+from .usd.scene import require_stage
 from .usd.writer import author_materials
 
 

@@ -14,13 +14,14 @@ from pathlib import Path
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
-from ..errors import printable, require_stage
+from ..errors import printable
 from ..textures import image_size
 from ..maps import MAP_NAMES
 from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_EXTENT, MAX_GUIDANCE,
                        MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
                          local_file, unknown_properties)
+from .scene import require_stage
 from .schema import NAMESPACE, SCHEMA_NAME
 
 # USD's legacy colour-space tokens, and the names Gf.ColorSpace knows them by.

@@ -15,9 +15,9 @@ from pathlib import Path
 
 from pxr import Tf, Usd, UsdUtils
 
-from ..errors import SceneError, printable
+from ..errors import ArgumentError, SceneError, printable
 
-__all__ = ["SceneError", "open_scene", "open_stage_quietly", "composition_warnings", "quiet_usd"]
+__all__ = ["SceneError", "open_scene", "open_stage_quietly", "composition_warnings", "quiet_usd", "require_stage"]
 
 
 def open_scene(path: str | os.PathLike) -> Usd.Stage:
@@ -75,3 +75,9 @@ def _tf_reason(err: Exception, path: Path) -> str:
     quoted = text.rsplit(" : '", 1)
     reason = quoted[-1].rstrip("'") if len(quoted) == 2 else text
     return printable(f"{path}: not a USD scene ({reason})")
+
+
+def require_stage(stage, function: str) -> None:
+    """USD aborts the whole process on a null stage: refuse anything but an open Usd.Stage first."""
+    if not isinstance(stage, Usd.Stage):
+        raise ArgumentError(f"{function}: `stage` must be an open Usd.Stage, not {type(stage).__name__}")

@@ -26,7 +26,7 @@ from pathlib import Path
 from filelock import FileLock
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
-from .. import __version__
+from ..version import __version__
 from ..errors import OutputError, RequestError
 from ..delivery import Delivery
 from ..delivery.textures import delivered_textures

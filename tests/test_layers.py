@@ -1,0 +1,38 @@
+"""The package's layers point down (import-linter's contracts in setup.cfg), with nothing done at import."""
+
+import configparser
+import subprocess
+import sys
+from pathlib import Path
+
+from .conftest import REPO
+
+
+def test_import_contracts_are_kept():
+    """Layers (cli -> front doors -> job -> usd writer -> delivery -> preview -> usd readers -> model
+    -> core), the runtime apart from the lab, and the model apart from USD."""
+    lint = Path(sys.executable).with_name("lint-imports")
+    run = subprocess.run([str(lint), "--config", "setup.cfg", "--no-cache"], capture_output=True, text=True,
+                         cwd=REPO, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr
+    assert run.stdout.count("KEPT") == 3 and "BROKEN" not in run.stdout
+
+
+def test_importing_the_package_changes_nothing_in_the_process():
+    """No signal handler, no environment variable, no stderr redirect at import, for the
+    package and the modules a host uses (the renderer sets OpenGL's platform when it loads)."""
+    code = ("import os, signal, sys; import OpenImageIO, cv2, pxr.Usd; "  # libraries that set variables of their own
+            "before = (signal.getsignal(signal.SIGINT), dict(os.environ), os.fstat(2).st_ino); "
+            "sys.argv = ['matfuse-usd']; "
+            "import matfuse_usd, matfuse_usd.hooks, matfuse_usd.job, matfuse_usd.batch, matfuse_usd.cli; "
+            "after = (signal.getsignal(signal.SIGINT), dict(os.environ), os.fstat(2).st_ino); "
+            "print('same' if before == after else f'changed: {set(after[1].items()) ^ set(before[1].items())}')")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.stdout.strip() == "same", run.stdout + run.stderr
+
+
+def test_the_version_is_the_one_setup_cfg_installs():
+    from matfuse_usd import __version__
+    config = configparser.ConfigParser()
+    config.read(REPO / "setup.cfg")
+    assert __version__ == config["metadata"]["version"]
