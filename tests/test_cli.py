@@ -81,3 +81,26 @@ def test_import_maps_generates_the_maps_a_folder_lacks(example_scene, tmp_path, 
     textures = {p.name.split("_")[-1].split(".")[0]: p for p in (tmp_path / "out" / "textures").glob("*.png")}
     assert np.array_equal(read_image(textures["diffuse"]), read_image(only / "diffuse.png")[..., :3])  # kept
     assert read_image(textures["normal"]).std() > 0
+
+
+def test_every_command_has_a_description_and_every_flag_a_help_line_without_figures():
+    import argparse
+    import re
+
+    from matfuse_usd.cli import build_parser
+
+    problems = []
+
+    def walk(parser, name):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for command, sub in action.choices.items():
+                    if not sub.description:
+                        problems.append(f"{name} {command}: no description")
+                    walk(sub, f"{name} {command}")
+            elif action.dest != "help" and not action.help:
+                problems.append(f"{name} {action.option_strings or action.dest}: no help")
+            elif re.search(r"\d(\.\d+)?x\b|\bms\b|\d s\b|~\d", action.help or ""):
+                problems.append(f"{name} {action.option_strings}: a measurement in its help: {action.help}")
+    walk(build_parser(), "matfuse-usd")
+    assert not problems, problems
