@@ -26,7 +26,7 @@ from filelock import FileLock
 from .version import __version__
 from .delivery import Delivery
 from .maps import MAP_NAMES
-from .errors import printable
+from .errors import MatfuseError, OutputError, RequestError, printable
 from .job import JobOptions
 from .textures import file_digest
 
@@ -146,7 +146,6 @@ def weights_hash(model: str) -> str:
         try:
             _WEIGHT_HASHES[key] = file_digest(weights)
         except OSError as err:
-            from .errors import RequestError
             raise RequestError(f"cannot read the model's weights {printable(weights)}: {err.strerror}",
                                attribute="matfuse:model") from None
     return _WEIGHT_HASHES[key]
@@ -165,7 +164,6 @@ def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") 
 
 
 def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
-    from .errors import MatfuseError
     from .job import plan_job, thumbnail_for_output
     from .usd.output import check_space
     from .usd.scene import open_scene
@@ -330,7 +328,7 @@ def _usdz(root_layer: Path) -> Path:
     out = root_layer.with_suffix(".usdz")
     tmp = temp_path(out)
     if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
-        raise RuntimeError(f"{root_layer}: usdz packaging failed")
+        raise OutputError(f"{printable(root_layer)}: usdz packaging failed")
     os.replace(tmp, out)
     return out
 
@@ -351,7 +349,6 @@ def is_report(path: Path) -> bool:
 def check_report_path(path: Path) -> None:
     """Refuse, before any scene, a report that would replace anything but a previous report (a scene,
     a texture, the output's root layer, a folder) or that cannot be written."""
-    from .errors import OutputError, printable
     from .usd.output import check_output_dir
     if path.is_dir():
         raise OutputError(f"{printable(path)}: the report path is a folder; give a file name such as "

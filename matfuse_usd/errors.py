@@ -6,7 +6,7 @@ attribute it concerns; the CLI prints them as they are.
       SceneError          a source scene that cannot be opened
       OutputError         an output folder that cannot take this run (refused before any work, or
                           a write that failed: the previous output is left as it was)
-      UsageError          a bad command-line value or option (exit 2)
+      UsageError          a bad option value or combination, refused before any work (exit 2)
       ArgumentError       an API call given a wrong value (None for a stage, glTF for a layer, ...)
 """
 
@@ -53,8 +53,8 @@ class OutputError(MatfuseError):
         self.refused = refused
 
 
-class UsageError(MatfuseError):
-    """A bad command-line value (exit 2)."""
+class UsageError(MatfuseError, ValueError):
+    """A bad option value or combination (a flag, a training config), refused before any work (exit 2)."""
 
 
 class ArgumentError(MatfuseError, TypeError, ValueError):

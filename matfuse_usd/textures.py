@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
+from .errors import MatfuseError
 from .maps import MAP_NAMES, MaterialMaps, linear_to_srgb
 
 READ_EXTENSIONS = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".tga", ".bmp", ".hdr")
@@ -52,7 +53,7 @@ def is_stale_temp(path: str | os.PathLike, max_age: float = 86400.0) -> bool:
     return False
 
 
-class TextureError(Exception):
+class TextureError(MatfuseError):
     """A texture that cannot be read or written; the message names the file."""
 
 

@@ -135,7 +135,7 @@ def test_ldm_v_prediction_trains_and_samples(tmp_path):
     ldm = [*train, "ldm", "--vq", str(vq_run), "--prediction", "v_prediction", "--steps", "2", *COMMON]
     refused = subprocess.run([*ldm, "--out", str(tmp_path / "refused"), "--high-noise-weight", "20"],
                              capture_output=True, text=True, env=env)
-    assert refused.returncode == 1 and "--high-noise-weight is for epsilon" in refused.stderr
+    assert refused.returncode == 2 and "--high-noise-weight is for epsilon" in refused.stderr
     assert not (tmp_path / "refused" / "state.pt").exists()
     out = subprocess.run([*ldm, "--out", str(tmp_path / "ldm"), "--model-out", str(model_dir)],
                          capture_output=True, text=True, env=env)
@@ -152,7 +152,7 @@ def test_ldm_v_prediction_trains_and_samples(tmp_path):
     ldm[ldm.index("--vq") + 1] = str(other)
     mixed = subprocess.run([*ldm, "--out", str(tmp_path / "ldm"), "--steps", "3"], capture_output=True, text=True,
                            env=env)
-    assert mixed.returncode == 1 and "was encoded by another VQ" in mixed.stderr, mixed.stderr[-2000:]
+    assert mixed.returncode == 2 and "was encoded by another VQ" in mixed.stderr, mixed.stderr[-2000:]
 
 
 def test_vq_decoder_fine_tune_keeps_the_latent_space(tmp_path):
@@ -164,7 +164,7 @@ def test_vq_decoder_fine_tune_keeps_the_latent_space(tmp_path):
     vq = [sys.executable, "-m", "matfuse_usd.cli", "train", "vq", "--steps", "2", "--crop", "32", *COMMON]
     refused = subprocess.run([*vq, "--out", str(tmp_path / "all"), "--init", str(init), "--model-out",
                               str(model_dir)], capture_output=True, text=True, env=env)
-    assert refused.returncode == 1 and "--model-out needs --train decoder" in refused.stderr
+    assert refused.returncode == 2 and "--model-out needs --train decoder" in refused.stderr
     assert not (tmp_path / "all" / "state.pt").exists() and not model_dir.exists()
     out = subprocess.run([*vq, "--out", str(tmp_path / "dec"), "--init", str(init), "--train", "decoder",
                           "--model-out", str(model_dir), "--restart-every", "1", "--mix-maps", "0.5"], capture_output=True, text=True,

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..errors import MatfuseError
 from ..conditions import extract_palette, extract_sketch, pad_palette
 from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
 from ..textures import READ_EXTENSIONS, TextureError, read_image, read_maps
@@ -24,7 +25,7 @@ from . import procedural
 log = logging.getLogger(__name__)
 
 
-class DatasetError(Exception):
+class DatasetError(MatfuseError):
     pass
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from ..errors import ArgumentError
+
 WORKFLOWS = ("specular", "metallic")
 NORMAL_CONVENTIONS = ("opengl", "directx")
 TEXTURE_FORMATS = ("png8", "png16", "exr")
@@ -29,10 +31,10 @@ class Delivery:
                                      ("normal convention", self.normal_convention, NORMAL_CONVENTIONS),
                                      ("texture format", self.texture_format, TEXTURE_FORMATS)):
             if value not in allowed:
-                raise ValueError(f"unknown {name} {value!r} (one of {', '.join(allowed)})")
+                raise ArgumentError(f"Delivery: unknown {name} {value!r} (one of {', '.join(allowed)})")
         size = self.texture_size
         if size is not None and (size < 1 or size > MAX_TEXTURE_SIZE or size & (size - 1)):
-            raise ValueError(f"texture size {size} is not a power of two from 1 to {MAX_TEXTURE_SIZE}")
+            raise ArgumentError(f"Delivery: texture size {size} is not a power of two from 1 to {MAX_TEXTURE_SIZE}")
 
     @property
     def texture_names(self) -> tuple[str, ...]:

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+from ..errors import UsageError
+
 
 def option(default, help: str, **meta):
     """A field with its command-line help; `choices`, `required` and `parse` (a checking type) go to argparse."""
@@ -19,13 +21,13 @@ def option(default, help: str, **meta):
 def _seeds(text: str) -> str:
     start, colon, stop = text.partition(":")
     if not (colon and start.isdigit() and stop.isdigit() and int(start) < int(stop)):
-        raise ValueError(f"{text!r} is not START:STOP (whole numbers, START < STOP)")
+        raise UsageError(f"{text!r} is not START:STOP (whole numbers, START < STOP)")
     return text
 
 
 def _densities(text: str) -> str:
     if text and not all(d.strip().isdigit() and int(d) >= 2 for d in text.split(",")):
-        raise ValueError(f"{text!r} is not a list of whole texel densities >= 2, e.g. 2,4,8")
+        raise UsageError(f"{text!r} is not a list of whole texel densities >= 2, e.g. 2,4,8")
     return text
 
 
@@ -48,7 +50,7 @@ def parse_family_weights(text: str) -> dict[str, float]:
         except ValueError:
             weight = -1.0
         if not (equals and name.strip() and weight > 0):
-            raise ValueError(f"{text!r} is not a list of FAMILY=WEIGHT with positive weights, e.g. bark=3,grass=2")
+            raise UsageError(f"{text!r} is not a list of FAMILY=WEIGHT with positive weights, e.g. bark=3,grass=2")
         weights[name.strip()] = weight
     return weights
 
@@ -83,13 +85,13 @@ class TrainConfig:
 
     def __post_init__(self):
         if not self.out:
-            raise ValueError("a training run needs an output folder (out)")
+            raise UsageError("a training run needs an output folder (out)")
         if not 0 <= self.cooldown <= self.steps:
-            raise ValueError(f"cooldown must be between 0 and steps ({self.steps}), not {self.cooldown}")
+            raise UsageError(f"cooldown must be between 0 and steps ({self.steps}), not {self.cooldown}")
         if self.minutes < 0:
-            raise ValueError(f"minutes must be >= 0 (0: no limit), not {self.minutes}")
+            raise UsageError(f"minutes must be >= 0 (0: no limit), not {self.minutes}")
         if self.cooldown_minutes and not 0 < self.cooldown_minutes <= self.minutes:
-            raise ValueError(f"cooldown_minutes must be between 0 and minutes ({self.minutes:g}; it counts down "
+            raise UsageError(f"cooldown_minutes must be between 0 and minutes ({self.minutes:g}; it counts down "
                              f"the --minutes budget), not {self.cooldown_minutes:g}")
         _seeds(self.train_seeds)
 
@@ -120,7 +122,7 @@ class VQTrainConfig(TrainConfig):
     def __post_init__(self):
         super().__post_init__()
         if not 0 <= self.mix_maps <= 1:
-            raise ValueError(f"mix_maps is a probability, between 0 and 1, not {self.mix_maps}")
+            raise UsageError(f"mix_maps is a probability, between 0 and 1, not {self.mix_maps}")
 
 
 @dataclass
@@ -154,12 +156,12 @@ class LDMTrainConfig(TrainConfig):
     def __post_init__(self):
         super().__post_init__()
         if not self.vq:
-            raise ValueError("an LDM run needs the VQ it trains on (vq)")
+            raise UsageError("an LDM run needs the VQ it trains on (vq)")
         _densities(self.densities)
         _seeds(self.density_seeds)
         _family_weights(self.family_weights)
         if not 0 <= self.short_captions <= 1:
-            raise ValueError(f"short_captions is a share, between 0 and 1, not {self.short_captions}")
+            raise UsageError(f"short_captions is a share, between 0 and 1, not {self.short_captions}")
 
 
 def add_arguments(parser, config_class: type[TrainConfig]) -> None:

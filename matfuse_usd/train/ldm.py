@@ -140,7 +140,7 @@ def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, de
     same run's density-1 materials is kept as it is)."""
     crops = {"densities": cfg.densities, "seeds": cfg.density_seeds, "crops": cfg.density_crops}
     if cache.get("density_crops", crops) != crops:
-        raise ValueError(f"{cfg.out}/latents.pt holds the crops of --densities {cache['density_crops']['densities']} "
+        raise UsageError(f"{cfg.out}/latents.pt holds the crops of --densities {cache['density_crops']['densities']} "
                          f"--density-seeds {cache['density_crops']['seeds']}: give the run a new --out")
     if "density_crops" in cache:
         return cache
@@ -223,7 +223,7 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
         raise UsageError(f"train ldm trains the offline prompt towers; the {config.name} config uses "
                          f"{config.conditions.prompt_encoder!r} towers (CLIP stays frozen and is not trained here)")
     if config.schedule.prediction_type == "v_prediction" and cfg.high_noise_weight > 1:
-        raise ValueError("--high-noise-weight is for epsilon prediction: v-prediction's own loss "
+        raise UsageError("--high-noise-weight is for epsilon prediction: v-prediction's own loss "
                          "already weights the noise error by 1 / a_t")
     model = load_vq_model(cfg.vq, config).to(env.device)
     model.vq.requires_grad_(False).eval()
@@ -232,7 +232,7 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     cache_file = run / "latents.pt"
     cache = load_state(cache_file)
     if cache is not None and cache.get("vq", fingerprint) != fingerprint:  # caches before the check have none
-        raise ValueError(f"{cache_file} was encoded by another VQ than --vq {cfg.vq}: give the run a new --out")
+        raise UsageError(f"{cache_file} was encoded by another VQ than --vq {cfg.vq}: give the run a new --out")
     if cache is None:
         if env.main:
             print("encoding the dataset once ...", flush=True)

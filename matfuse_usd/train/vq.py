@@ -24,6 +24,7 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DataLoader, DistributedSampler
 
+from ..errors import UsageError
 from ..model.config import MatFuseConfig, VQConfig
 from ..model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
@@ -66,9 +67,9 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
             print(f"initialised from {cfg.init}; {len(fresh)} tensors kept their fresh initialisation")
     part = state.get("train", "all") if state else cfg.train
     if part == "decoder" and not (state or cfg.init):
-        raise ValueError("train vq --train decoder needs --init: a fresh encoder has no latent space to keep")
+        raise UsageError("train vq --train decoder needs --init: a fresh encoder has no latent space to keep")
     if cfg.model_out and (part != "decoder" or not cfg.init or not (Path(cfg.init) / "config.json").is_file()):
-        raise ValueError("train vq --model-out needs --train decoder and --init MODEL_FOLDER: a retrained "
+        raise UsageError("train vq --model-out needs --train decoder and --init MODEL_FOLDER: a retrained "
                          "encoder changes the latents the model's diffusion UNet was trained on")
     if part == "decoder":
         for frozen in (vq.encoders, vq.quant_convs, vq.codebooks):
