@@ -324,12 +324,11 @@ def _remove_temporaries(folder: Path) -> None:
 
 def _usdz(root_layer: Path) -> Path:
     from pxr import UsdUtils
-    from .textures import temp_path
+    from .textures import replacing
     out = root_layer.with_suffix(".usdz")
-    tmp = temp_path(out)
-    if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
-        raise OutputError(f"{printable(root_layer)}: usdz packaging failed")
-    os.replace(tmp, out)
+    with replacing(out) as tmp:
+        if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
+            raise OutputError(f"{printable(root_layer)}: usdz packaging failed")
     return out
 
 
@@ -418,13 +417,8 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
 
 def write_report(reports: list[SceneReport], path: str | Path) -> Path:
     """The scene records as JSON, written atomically (a scheduler never reads half a report)."""
-    from .textures import sync_file, temp_path
+    from .textures import replacing
     path = Path(path)
-    tmp = temp_path(path)
-    try:
+    with replacing(path) as tmp:
         tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
-        sync_file(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path

@@ -6,6 +6,7 @@ decoding belongs to whoever interprets the map, as USD's `sourceColorSpace` says
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import os
@@ -35,6 +36,25 @@ def temp_path(path: str | os.PathLike) -> Path:
     their writer by it) and the name says which host and process writes it."""
     path = Path(path)
     return path.with_name(f".{path.stem}.{_HOST}-{os.getpid()}.tmp{path.suffix}")
+
+
+@contextlib.contextmanager
+def replacing(path: str | os.PathLike):
+    """The one atomic write of a file: yields a temporary name beside `path` to write to; when the
+    block ends it is flushed to the disk and renamed over `path` (a reader sees the old file or the
+    new one, never part of one); when the block raises it is removed and `path` is left as it was.
+
+        with replacing(report) as tmp:
+            tmp.write_text(text)
+    """
+    path = Path(path)
+    tmp = temp_path(path)
+    try:
+        yield tmp
+        sync_file(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def is_stale_temp(path: str | os.PathLike, max_age: float = 86400.0) -> bool:

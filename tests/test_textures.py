@@ -72,3 +72,17 @@ def test_a_photo_reads_as_srgb_rgb_whatever_its_channels_and_depth(tmp_path):
     linear = np.full((8, 8, 4), [0.2, 0.5, 2.0, 1.0], np.float32)  # scene-linear, over 1 in blue
     exr = write_image(tmp_path / "photo.exr", linear, fmt="exr")
     assert np.allclose(read_colour_image(exr), linear_to_srgb(np.minimum(read_image(exr)[..., :3], 1)), atol=1e-6)
+
+
+def test_replacing_leaves_the_old_file_when_the_write_fails(tmp_path):
+    from matfuse_usd.textures import replacing
+    target = tmp_path / "report.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with replacing(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed mid-write")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+    with replacing(target) as tmp:
+        tmp.write_text("new")
+    assert target.read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]

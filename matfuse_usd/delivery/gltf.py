@@ -139,17 +139,12 @@ class _Builder:
         self.gltf.scenes[0].nodes.append(len(self.gltf.nodes) - 1)
 
     def save(self, path: Path) -> Path:
-        from ..textures import sync_file, temp_path
+        from ..textures import replacing
         self.gltf.buffers[0].byteLength = len(self.blob)
         self.gltf.set_binary_blob(bytes(self.blob))
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = temp_path(path)
-        try:
+        with replacing(path) as tmp:
             tmp.write_bytes(b"".join(self.gltf.save_to_bytes()))
-            sync_file(tmp)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
         return path
 
 

@@ -119,14 +119,9 @@ def well_formed(xml: str) -> str:
 def write_document(doc, path: str | os.PathLike) -> Path:
     """Validated, then written atomically."""
     import MaterialX as mx
-    from ..textures import sync_file, temp_path
+    from ..textures import replacing
     validate(doc)
     path = Path(path)
-    tmp = temp_path(path)
-    try:
+    with replacing(path) as tmp:
         tmp.write_text(well_formed(mx.writeToXmlString(doc)), encoding="utf-8")
-        sync_file(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path

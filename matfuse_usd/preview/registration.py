@@ -8,8 +8,8 @@ from pathlib import Path
 
 from pxr import Sdf, Usd, UsdMedia
 
-from ..errors import MatfuseError
-from ..textures import sync_file, temp_path
+from ..errors import MatfuseError, OutputError, printable
+from ..textures import replacing
 from ..usd.output import thumbnail_name
 
 
@@ -48,10 +48,9 @@ def record_no_thumbnail(root_layer_path: str | Path, reason: str) -> None:
 
 
 def _save_atomically(layer: Sdf.Layer, path: str | Path) -> None:
-    tmp = temp_path(path)
-    layer.Export(str(tmp))
-    sync_file(tmp)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        if not layer.Export(str(tmp)):
+            raise OutputError(f"{printable(path)}: cannot write the layer")
     layer.Reload()
 
 

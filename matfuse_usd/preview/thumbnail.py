@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import atexit
 import logging
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import pyrender  # noqa: E402
 from pxr import Gf, Usd, UsdGeom  # noqa: E402
 
 from ..maps import linear_to_srgb  # noqa: E402
-from ..textures import sync_file, temp_path, write_image  # noqa: E402
+from ..textures import replacing, write_image  # noqa: E402
 from ..usd.output import thumbnail_name  # noqa: E402
 from .registration import ThumbnailError, register_thumbnail  # noqa: E402
 from .exposure import BRACKET, merge, metered_ev, to_display  # noqa: E402
@@ -352,13 +351,8 @@ def write_turntable(scene: str | Path, out: str | Path, frames: int, size: int =
                                           keep_context=i < frames - 1).image for i in range(1, frames)]
     if str(out).lower().endswith(".gif"):
         images = [Image.fromarray(_u8(v)) for v in views]
-        tmp = temp_path(out)
-        try:
+        with replacing(out) as tmp:
             images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=120, loop=0)
-            sync_file(tmp)
-            os.replace(tmp, out)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
         return Path(out)
     return write_image(out, np.concatenate(views, axis=1))
 
