@@ -12,7 +12,7 @@ import numpy as np
 from skimage.color import rgb2lab
 from vq_arguments import parse_vq_arguments
 
-from matfuse_usd.conditions import extract_palette
+from matfuse_usd.palette_sketch import extract_palette
 from matfuse_usd.evaluate import _at_size, _round_trip, palette_delta_e, real_materials
 from matfuse_usd.textures import read_maps
 

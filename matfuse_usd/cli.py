@@ -15,7 +15,7 @@ from .parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, build_parser
 
 
 def _cmd_requests(args) -> int:
-    from .usd.requests import describe, read_requests
+    from .usd.reader import describe, read_requests
     from .usd.scene import composition_warnings, open_scene
 
     stage = open_scene(args.scene)

@@ -31,7 +31,7 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from skimage.color import deltaE_cie76, rgb2lab
 
-from .conditions import extract_palette, extract_sketch
+from .palette_sketch import extract_palette, extract_sketch
 from .data.families import FAMILIES
 from .data.procedural import FAMILY_NAMES, generate
 from .evaluate_prompts import evaluate_prompts

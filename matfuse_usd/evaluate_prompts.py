@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from skimage.color import rgb2lab
 
-from .conditions import extract_sketch
+from .palette_sketch import extract_sketch
 from .data.procedural import FAMILY_NAMES
 from .maps import MaterialMaps
 from .request import MaterialRequest

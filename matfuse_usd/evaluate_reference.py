@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .conditions import extract_palette, extract_sketch
+from .palette_sketch import extract_palette, extract_sketch
 from .maps import MaterialMaps
 from .request import MaterialRequest
 

@@ -21,7 +21,7 @@ from pxr import Sdf, Usd
 from .delivery import Delivery
 from .errors import ArgumentError, RequestError
 from .job import JobOptions
-from .usd.requests import read_requests
+from .usd.reader import read_requests
 from .usd.scene import require_stage
 from .usd.writer import author_materials
 

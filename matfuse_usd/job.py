@@ -18,7 +18,7 @@ from pathlib import Path
 from .version import __version__
 from .errors import RequestError
 from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest
-from .usd.requests import read_requests
+from .usd.reader import read_requests
 from .usd.scene import composition_warnings
 from .usd.writer import GeneratedMaterial
 

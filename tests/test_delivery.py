@@ -12,14 +12,14 @@ from pxr import Usd, UsdGeom, UsdShade
 
 from matfuse_usd.data.procedural import procedural_maps
 from matfuse_usd.delivery import Delivery
-from matfuse_usd.delivery.textures import resized, to_directx
+from matfuse_usd.delivery.texture_maps import resized, to_directx
 from matfuse_usd.errors import OutputError
 from matfuse_usd.maps import MaterialMaps
 from matfuse_usd.preview.geometry import stage_meshes
 from matfuse_usd.preview.thumbnail import render_stage
 from matfuse_usd.textures import read_image
 from matfuse_usd.usd.import_maps import import_maps
-from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.reader import read_requests
 from matfuse_usd.usd.scene import open_scene
 from matfuse_usd.usd.validate import added_errors
 from matfuse_usd.usd.writer import GeneratedMaterial, write_output

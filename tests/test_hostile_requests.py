@@ -15,7 +15,7 @@ from pxr import Gf, Sdf, Usd
 
 from matfuse_usd.textures import write_image
 from matfuse_usd.usd.attributes import ATTRIBUTES
-from matfuse_usd.usd.requests import describe, read_requests
+from matfuse_usd.usd.reader import describe, read_requests
 
 from .conftest import REPO
 

@@ -19,7 +19,7 @@ from matfuse_usd.delivery.export import export_library
 from matfuse_usd.errors import OutputError
 from matfuse_usd.textures import read_maps
 from matfuse_usd.usd.output import collect_garbage
-from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.reader import read_requests
 from matfuse_usd.usd.scene import open_scene
 from matfuse_usd.usd.writer import GeneratedMaterial, write_output
 
@@ -195,7 +195,7 @@ def test_a_fifo_named_like_a_layer_in_the_output_does_not_block_the_cleanup(exam
 
 # --- hosts ----------------------------------------------------------------------------------------
 def test_a_null_stage_is_an_error_not_an_abort():
-    code = ("from matfuse_usd import hooks\nfrom matfuse_usd.usd.requests import read_requests\n"
+    code = ("from matfuse_usd import hooks\nfrom matfuse_usd.usd.reader import read_requests\n"
             "for call in (lambda: read_requests(None), lambda: hooks.validate(None)):\n"
             "    try:\n        call()\n    except TypeError as err:\n        print('refused:', err)\n")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)

@@ -15,7 +15,7 @@ from matfuse_usd.errors import OutputError
 from matfuse_usd.hooks import ProcessOptions, process
 from matfuse_usd.preview.registration import thumbnail_is_current
 from matfuse_usd.textures import read_image
-from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.reader import read_requests
 from matfuse_usd.usd.scene import open_scene
 
 from .conftest import REPO

@@ -14,7 +14,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade
 from matfuse_usd import textures
 from matfuse_usd.errors import OutputError
 from matfuse_usd.textures import read_image, read_maps
-from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.reader import read_requests
 from matfuse_usd.usd.scene import open_scene
 from matfuse_usd.usd.writer import GeneratedMaterial, write_output
 

@@ -4,7 +4,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade
 
 from matfuse_usd.request import MaterialRequest, RequestError
 from matfuse_usd.textures import write_image
-from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.reader import read_requests
 
 from .conftest import EXAMPLES
 

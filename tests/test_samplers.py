@@ -13,7 +13,7 @@ from matfuse_usd.model.sampling import (SAMPLERS, Conditioning, Inpainting, guid
                                         sample_ddim)
 from matfuse_usd.request import MaterialRequest
 from matfuse_usd.textures import read_maps, write_image
-from matfuse_usd.usd.requests import read_requests
+from matfuse_usd.usd.reader import read_requests
 
 from .test_official_parity import conditions, official  # noqa: F401  (the official fixture set)
 

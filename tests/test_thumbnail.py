@@ -217,7 +217,7 @@ def test_turntable_and_paged_contact_sheets(example_scene, tmp_path):
     from matfuse_usd.preview.sheet import CELL, LABEL, contact_sheet
     from matfuse_usd.data.procedural import procedural_maps
     from matfuse_usd.preview.thumbnail import write_turntable
-    from matfuse_usd.usd.requests import read_requests
+    from matfuse_usd.usd.reader import read_requests
     from matfuse_usd.usd.scene import open_scene
     from matfuse_usd.usd.writer import GeneratedMaterial, write_output
     gif = write_turntable(example_scene, tmp_path / "turn.gif", 4, size=64)

@@ -11,7 +11,7 @@ import torch
 from scipy.ndimage import uniform_filter
 from skimage.color import deltaE_cie76, rgb2lab
 
-from ..conditions import extract_palette, extract_sketch, pad_palette
+from ..palette_sketch import extract_palette, extract_sketch, pad_palette
 from ..maps import MaterialMaps
 from ..render.svbrdf import render, sample_lighting
 from ..textures import write_image

@@ -26,7 +26,7 @@ from pathlib import Path
 from ..maps import MaterialMaps
 from ..textures import find_map_files, read_maps, temp_path, write_image
 from .mtlx import document, network, write_document
-from .textures import to_directx
+from .texture_maps import to_directx
 
 
 def export_library(source: str | os.PathLike, folder: str | os.PathLike) -> list[Path]:

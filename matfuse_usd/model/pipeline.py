@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..conditions import binarize_sketch, extract_palette, extract_sketch, pad_palette
+from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest
 from ..textures import read_colour_image, read_image, read_maps

@@ -29,7 +29,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 from ..version import __version__
 from ..errors import OutputError, RequestError
 from ..delivery import Delivery
-from ..delivery.textures import delivered_textures
+from ..delivery.texture_maps import delivered_textures
 from ..maps import MaterialMaps
 from ..request import MaterialRequest
 from ..textures import (WRITE_FORMATS, TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file,
@@ -148,7 +148,7 @@ def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Deliver
     if delivery.mtlx:
         from ..delivery.mtlx import write_document
         extras.append(write_document(materials_document(materials_layer), root_path.with_suffix(".mtlx")))
-    from ..delivery.textures import resized
+    from ..delivery.texture_maps import resized
     size = delivery.texture_size
     made = {materials[g.request.prim_path]: (resized(g.maps, size, g.request.tileable) if size else g.maps,
                                              g.request.tileable) for g in generated}

@@ -8,7 +8,7 @@ class CollectMatFuseRequests(pyblish.api.ContextPlugin):
     label = "MatFuse requests"
 
     def process(self, context):
-        from matfuse_usd.usd.requests import request_prims
+        from matfuse_usd.usd.reader import request_prims
         from matfuse_usd.usd.scene import open_scene
 
         scene = context.data.get("currentFile")
