@@ -9,7 +9,7 @@ import argparse
 
 import numpy as np
 
-from matfuse_usd.evaluate import held_out_materials, palette_delta_e, palette_requests
+from matfuse_usd.lab.evaluate import held_out_materials, palette_delta_e, palette_requests
 from matfuse_usd.model.pipeline import MatFusePipeline
 
 parser = argparse.ArgumentParser()

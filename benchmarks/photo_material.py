@@ -21,8 +21,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from matfuse_usd.evaluate import _at_size, held_out_materials, real_materials, real_sketch  # noqa: E402
-from matfuse_usd.evaluate_reference import (fit_luminance_strength, image_prompt_figures,  # noqa: E402
+from matfuse_usd.lab.evaluate import _at_size, held_out_materials, real_materials, real_sketch  # noqa: E402
+from matfuse_usd.lab.evaluate_reference import (fit_luminance_strength, image_prompt_figures,  # noqa: E402
                                             photo_figures, photo_route_figures)
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 from matfuse_usd.textures import read_maps  # noqa: E402

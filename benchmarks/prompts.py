@@ -1,4 +1,4 @@
-"""Prompts as artists type them (matfuse_usd/evaluate_prompts.py): family, colour, metal, adjective.
+"""Prompts as artists type them (matfuse_usd/lab/evaluate_prompts.py): family, colour, metal, adjective.
 
     python benchmarks/prompts.py [MODEL ...] [--seeds 2] [--json OUT]
 
@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from matfuse_usd.evaluate import FamilyClassifier  # noqa: E402
-from matfuse_usd.evaluate_prompts import evaluate_prompts  # noqa: E402
+from matfuse_usd.lab.evaluate import FamilyClassifier  # noqa: E402
+from matfuse_usd.lab.evaluate_prompts import evaluate_prompts  # noqa: E402
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 
 TARGETS = {"family": 0.75, "colour": 0.85, "metal": 0.85}

@@ -13,7 +13,7 @@ from skimage.color import rgb2lab
 from vq_arguments import parse_vq_arguments
 
 from matfuse_usd.palette_sketch import extract_palette
-from matfuse_usd.evaluate import _at_size, _round_trip, palette_delta_e, real_materials
+from matfuse_usd.lab.evaluate import _at_size, _round_trip, palette_delta_e, real_materials
 from matfuse_usd.textures import read_maps
 
 args, vq = parse_vq_arguments(__doc__.splitlines()[0])

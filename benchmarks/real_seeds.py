@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from matfuse_usd.palette_sketch import extract_palette, extract_sketch
-from matfuse_usd.evaluate import _at_size, _render, edge_f1, palette_delta_e, real_materials, real_sketch
+from matfuse_usd.lab.evaluate import _at_size, _render, edge_f1, palette_delta_e, real_materials, real_sketch
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 from matfuse_usd.textures import read_maps, write_image

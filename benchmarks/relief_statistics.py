@@ -19,8 +19,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from matfuse_usd.data.procedural import FAMILY_NAMES, procedural_maps  # noqa: E402
-from matfuse_usd.evaluate import _at_size, real_materials  # noqa: E402
+from matfuse_usd.lab.data.procedural import FAMILY_NAMES, procedural_maps  # noqa: E402
+from matfuse_usd.lab.evaluate import _at_size, real_materials  # noqa: E402
 from matfuse_usd.textures import read_maps  # noqa: E402
 
 OCTAVES = [(2, 4), (4, 8), (8, 16), (16, 32), (32, 64), (64, 128)]

@@ -19,8 +19,8 @@ from collections import Counter
 import numpy as np
 import torch
 
-from matfuse_usd.data.procedural import FAMILY_NAMES, generate
-from matfuse_usd.evaluate import HELD_OUT_SEED, FamilyClassifier, _round_trip, family_prompt
+from matfuse_usd.lab.data.procedural import FAMILY_NAMES, generate
+from matfuse_usd.lab.evaluate import HELD_OUT_SEED, FamilyClassifier, _round_trip, family_prompt
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 

@@ -14,11 +14,11 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.evaluate import evaluate_vq, held_out_materials, palette_delta_e
+from matfuse_usd.lab.evaluate import evaluate_vq, held_out_materials, palette_delta_e
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.pipeline import DEFAULT_MODEL
 from matfuse_usd.model.vq import MultiEncoderVQ
-from matfuse_usd.train.common import read_vq
+from matfuse_usd.lab.train.common import read_vq
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--vq", default="default", help="a model folder or a `train vq` run folder")

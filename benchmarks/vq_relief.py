@@ -14,8 +14,8 @@ held-out procedural materials: what the training data teaches.
 import numpy as np
 from vq_arguments import parse_vq_arguments
 
-from matfuse_usd.data.procedural import generate
-from matfuse_usd.evaluate import HELD_OUT_SEED, _round_trip, real_materials
+from matfuse_usd.lab.data.procedural import generate
+from matfuse_usd.lab.evaluate import HELD_OUT_SEED, _round_trip, real_materials
 from matfuse_usd.textures import find_map_files, read_maps
 
 

@@ -127,7 +127,7 @@ def _cmd_export(args) -> int:
 def _cmd_eval(args) -> int:
     import json
 
-    from .evaluate import evaluate
+    from .lab.evaluate import evaluate
     if args.real_only and not args.real:
         raise UsageError("--real-only needs --real FOLDER")
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
@@ -173,16 +173,16 @@ def _cmd_convert_checkpoint(args) -> int:
 
 
 def _cmd_train(args) -> int:
-    from .train.config import LDMTrainConfig, VQTrainConfig
+    from .lab.train.config import LDMTrainConfig, VQTrainConfig
     try:
         config = (VQTrainConfig if args.stage == "vq" else LDMTrainConfig).from_namespace(args)
     except ValueError as err:
         raise UsageError(str(err)) from None
     if args.stage == "vq":
-        from .train.vq import train_vq
+        from .lab.train.vq import train_vq
         train_vq(config)
     else:
-        from .train.ldm import train_ldm
+        from .lab.train.ldm import train_ldm
         train_ldm(config)
     return EXIT_OK
 

@@ -9,15 +9,15 @@ import sys
 import numpy as np
 import torch
 
-from matfuse_usd.data.datasets import ProceduralCropsDataset
-from matfuse_usd.data.procedural import procedural_maps
+from matfuse_usd.lab.data.datasets import ProceduralCropsDataset
+from matfuse_usd.lab.data.procedural import procedural_maps
 from matfuse_usd.model.backends import OnnxUNet
 from matfuse_usd.model.checkpoint import from_pretrained
 from matfuse_usd.model.config import tiny
 from matfuse_usd.model.highres import add_detail
 from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.sampling import Conditioning
-from matfuse_usd.train.common import load_state
+from matfuse_usd.lab.train.common import load_state
 
 from .conftest import REPO
 from .test_train import COMMON
@@ -105,7 +105,7 @@ def test_ldm_trains_with_density_crops_and_resumes(tmp_path):
     assert out.returncode == 0 and "encoding" not in out.stdout, out.stderr[-2000:]
     assert from_pretrained(model_dir).config.unet.density_condition
     other = subprocess.run([*ldm, "--steps", "4", "--densities", "8"], capture_output=True, text=True, env=env)
-    assert other.returncode == 1 and "give the run a new --out" in other.stderr, other.stderr[-2000:]
+    assert other.returncode == 2 and "give the run a new --out" in other.stderr, other.stderr[-2000:]
 
 
 def test_feature_caching_keeps_the_density_in_both_branches():

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from matfuse_usd.data.procedural import FAMILY_NAMES, generate
-from matfuse_usd.evaluate import FamilyClassifier, _blur_maps, edge_f1, palette_delta_e
+from matfuse_usd.lab.data.procedural import FAMILY_NAMES, generate
+from matfuse_usd.lab.evaluate import FamilyClassifier, _blur_maps, edge_f1, palette_delta_e
 
 
 def test_palette_delta_e_separates_a_material_from_another():
@@ -33,7 +33,7 @@ def test_family_classifier_recognises_held_out_families_sharp_and_blurred():
 def test_generation_figures_come_out_of_a_tiny_model():
     """The whole generation evaluation, on a random tiny model: every figure a finite number in range
     (the palettes it requests are numpy values, as the held-out materials give them)."""
-    from matfuse_usd.evaluate import evaluate_generation
+    from matfuse_usd.lab.evaluate import evaluate_generation
     from matfuse_usd.model.pipeline import MatFusePipeline
     pipe = MatFusePipeline.from_pretrained("tiny", device="cpu")
     report = evaluate_generation(pipe, count=2, steps=1, size=64, per_family=1, sampler="dpmpp-2m")

@@ -41,3 +41,17 @@ def test_schema_found_after_non_editable_install(tmp_path):
                          cwd=tmp_path, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_the_schema_declares_the_request_defaults():
+    """MaterialRequest holds the defaults; the schema's fallbacks (what a DCC shows) are the same."""
+    from dataclasses import fields
+
+    from matfuse_usd.request import MaterialRequest
+    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition("MatFuseRequestAPI")
+    defaults = {f.name: f.default for f in fields(MaterialRequest)}
+    attributes = {"prompt": "prompt", "image:mode": "image_mode", "seed": "seed", "resolution": "resolution",
+                  "extent": "extent", "steps": "steps", "sampler": "sampler", "guidanceScale": "guidance_scale",
+                  "tileable": "tileable", "model": "model"}
+    declared = {name: definition.GetAttributeFallbackValue(f"matfuse:{name}") for name in attributes}
+    assert declared == {name: defaults[field] for name, field in attributes.items()}

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
@@ -17,12 +17,15 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 from ..errors import printable
 from ..textures import image_size
 from ..maps import MAP_NAMES
-from ..request import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, MAX_EXTENT, MAX_GUIDANCE,
+from ..request import (DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE,
                        MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
                          local_file, unknown_properties)
 from .scene import require_stage
 from .schema import NAMESPACE, SCHEMA_NAME
+
+# A request's defaults are MaterialRequest's (the schema declares the same: tests/test_schema.py checks).
+DEFAULTS = {f.name: f.default for f in fields(MaterialRequest)}
 
 # USD's legacy colour-space tokens, and the names Gf.ColorSpace knows them by.
 _LEGACY_COLOUR_SPACES = {"linear": "lin_rec709_scene", "sRGB": "srgb_rec709_scene", "raw": "raw"}
@@ -99,19 +102,19 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
     photo_size = reader.photo_size(photo) if photo else None
     own_size = photo_size if photo_size and not reader.authored("resolution") else None
     request = dict(
-        prompt=reader.get("prompt", ""),
+        prompt=reader.get("prompt", DEFAULTS["prompt"]),
         palette=reader.palette(),
         sketch=reader.image_file("sketch"),
         image=reader.image_file("image"),
-        image_mode=str(reader.get("image:mode", "full")),
+        image_mode=str(reader.get("image:mode", DEFAULTS["image_mode"])),
         photo=photo,
-        seed=reader.number("seed", 0, 0, MAX_SEED),
-        resolution=own_size or reader.number("resolution", 256, 8, 2**31),  # the cap is checked by validate()
-        extent=float(reader.number("extent", 1.0, 0.0, MAX_EXTENT)),  # validate() refuses 0
-        steps=reader.number("steps", DEFAULT_STEPS, 1, MAX_STEPS),
-        guidance_scale=float(reader.number("guidanceScale", 5.0, 0.0, MAX_GUIDANCE)),
-        sampler=str(reader.get("sampler", DEFAULT_SAMPLER)),
-        tileable=bool(reader.get("tileable", True)),
+        seed=reader.number("seed", DEFAULTS["seed"], 0, MAX_SEED),
+        resolution=own_size or reader.number("resolution", DEFAULTS["resolution"], 8, 2**31),  # validate() caps it
+        extent=float(reader.number("extent", DEFAULTS["extent"], 0.0, MAX_EXTENT)),  # validate() refuses 0
+        steps=reader.number("steps", DEFAULTS["steps"], 1, MAX_STEPS),
+        guidance_scale=float(reader.number("guidanceScale", DEFAULTS["guidance_scale"], 0.0, MAX_GUIDANCE)),
+        sampler=str(reader.get("sampler", DEFAULTS["sampler"])),
+        tileable=bool(reader.get("tileable", DEFAULTS["tileable"])),
         model=reader.model(),
         edit_maps=edit_maps,
         edit_mask=reader.image_file("edit:mask"),

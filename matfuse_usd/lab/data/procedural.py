@@ -11,10 +11,10 @@ import torch
 from scipy.ndimage import uniform_filter
 from skimage.color import deltaE_cie76, rgb2lab
 
-from ..palette_sketch import extract_palette, extract_sketch, pad_palette
-from ..maps import MaterialMaps
-from ..render.svbrdf import render, sample_lighting
-from ..textures import write_image
+from ...palette_sketch import extract_palette, extract_sketch, pad_palette
+from ...maps import MaterialMaps
+from ...render.svbrdf import render, sample_lighting
+from ...textures import write_image
 from .families import FAMILIES
 from .families.surface import METALS_F0
 from .noise import fbm, height_to_normal

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from ..errors import UsageError
+from ...errors import UsageError
 
 
 def option(default, help: str, **meta):

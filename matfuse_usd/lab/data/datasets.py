@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..errors import MatfuseError
-from ..palette_sketch import extract_palette, extract_sketch, pad_palette
-from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
-from ..textures import READ_EXTENSIONS, TextureError, read_image, read_maps
+from ...errors import MatfuseError
+from ...palette_sketch import extract_palette, extract_sketch, pad_palette
+from ...maps import MaterialMaps, linear_to_srgb, srgb_to_linear
+from ...textures import READ_EXTENSIONS, TextureError, read_image, read_maps
 from . import procedural
 
 log = logging.getLogger(__name__)

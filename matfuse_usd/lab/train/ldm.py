@@ -25,11 +25,11 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DataLoader
 
-from ..model.checkpoint import from_pretrained, save_pretrained
-from ..model.config import MatFuseConfig
-from ..model.matfuse import MatFuseModel, circular_padding
+from ...model.checkpoint import from_pretrained, save_pretrained
+from ...model.config import MatFuseConfig
+from ...model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
-from ..errors import UsageError
+from ...errors import UsageError
 from .config import LDMTrainConfig, parse_densities, parse_family_weights
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
@@ -207,7 +207,11 @@ def loss_weights(alphas_cumprod: torch.Tensor, cap: float) -> torch.Tensor:
 
 
 def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
-    """Trains and returns this process's model (every rank ends with the same weights)."""
+    """Trains and returns this process's model (every rank ends with the same weights).
+
+    One function on purpose (about 140 lines), as nanoGPT's train.py: set-up, the loop and the
+    checkpoint read top to bottom, and the state they share (models, optimisers, step, generators)
+    stays in one scope instead of being threaded through helpers."""
     env = setup_distributed(cfg.device)
     deadline = Deadline(cfg.minutes, env)
     run = Path(cfg.out)

@@ -31,14 +31,14 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from skimage.color import deltaE_cie76, rgb2lab
 
-from .palette_sketch import extract_palette, extract_sketch
+from ..palette_sketch import extract_palette, extract_sketch
 from .data.families import FAMILIES
 from .data.procedural import FAMILY_NAMES, generate
 from .evaluate_prompts import evaluate_prompts
 from .evaluate_reference import fit_luminance_strength, image_prompt_figures, photo_figures
-from .maps import MAP_NAMES, MaterialMaps
-from .render.svbrdf import preview_lighting, render
-from .request import MaterialRequest
+from ..maps import MAP_NAMES, MaterialMaps
+from ..render.svbrdf import preview_lighting, render
+from ..request import MaterialRequest
 
 HELD_OUT_SEED = 1_000_000  # training uses seeds far below this
 GENERATION_SEED = HELD_OUT_SEED + 10_000  # the materials whose palettes and sketches the generation figures request
@@ -190,7 +190,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     palette_vq = [palette_delta_e(s.palette, _round_trip(pipe.model.vq, s.maps).diffuse) for s in samples]
 
     import tempfile
-    from .textures import write_image
+    from ..textures import write_image
     with tempfile.TemporaryDirectory() as tmp:
         sk_req = []
         for i, s in enumerate(samples):
@@ -232,7 +232,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
 
 def real_materials(folder: str | Path) -> list[Path]:
     """The material folders under `folder` (or `folder` itself): those holding the four maps."""
-    from .textures import TextureError, find_map_files
+    from ..textures import TextureError, find_map_files
     folder = Path(folder)
     found = []
     for candidate in [folder, *sorted(p for p in folder.iterdir() if p.is_dir())] if folder.is_dir() else []:
@@ -249,7 +249,7 @@ def real_materials(folder: str | Path) -> list[Path]:
 def real_sketch(folder: Path, maps: MaterialMaps) -> np.ndarray:
     """The sketch condition of a real material, (H, W) in {0, 1} at its maps' size: the folder's own
     sketch.png, else the edges of its render."""
-    from .textures import read_image
+    from ..textures import read_image
     own = folder / "sketch.png"
     if not own.is_file():
         return (extract_sketch(_render(maps)) > 0.5).astype(np.float32)
@@ -262,7 +262,7 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
     """The VQ, palette and sketch figures on real materials (see the module's docstring)."""
     import tempfile
 
-    from .textures import read_maps, write_image
+    from ..textures import read_maps, write_image
     folders = real_materials(folder)
     size = pipe.model.config.resolution
     materials = [_at_size(read_maps(f), size) for f in folders]
@@ -313,7 +313,7 @@ def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 3
              feature_cache: int = 0, real: str | Path | None = None, real_only: bool = False) -> dict:
     """The procedural figures, and with `real` those of a folder of real materials (`real_only`:
     those alone)."""
-    from .model.pipeline import MatFusePipeline
+    from ..model.pipeline import MatFusePipeline
     pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend, feature_cache=feature_cache)
     report = {"model": str(model_folder)}
     if not real_only:

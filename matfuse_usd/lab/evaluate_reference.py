@@ -19,9 +19,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .palette_sketch import extract_palette, extract_sketch
-from .maps import MaterialMaps
-from .request import MaterialRequest
+from ..palette_sketch import extract_palette, extract_sketch
+from ..maps import MaterialMaps
+from ..request import MaterialRequest
 
 HEIGHT_BLUR = 2.0  # px at 256^2: the luminance-height baseline's blur (sigma)
 STRENGTHS = (0.5, 1, 2, 4, 8, 16, 32)  # the baseline's Sobel strengths tried on procedural materials
@@ -66,7 +66,7 @@ def photo_figures(pipe, materials: list[MaterialMaps], strength: float, seeds: i
     """Per material: the photo material's normal angular error and roughness RMSE (mean over
     `seeds`) beside the baselines'. `size`: the maps' size (default the material's own)."""
     from .evaluate import _at_size, _round_trip
-    from .textures import write_image
+    from ..textures import write_image
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, m in enumerate(materials):
@@ -98,7 +98,7 @@ def photo_route_figures(pipe, materials: list[MaterialMaps], size: int, seeds: i
     import time
 
     from .evaluate import _at_size
-    from .textures import write_image
+    from ..textures import write_image
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, m in enumerate(materials):
@@ -126,7 +126,7 @@ def image_prompt_figures(pipe, materials: list[MaterialMaps], sketches: list[np.
     """Mean over materials and seeds: palette delta E of the result against the reference's palette,
     and edge F1 of its render against the reference's sketch, for each image mode and without image."""
     from .evaluate import _render, edge_f1, palette_delta_e
-    from .textures import write_image
+    from ..textures import write_image
     size = materials[0].resolution[0]
     figures: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
