@@ -197,3 +197,15 @@ def test_tileable_photo_is_made_seamless_and_kept_away_from_its_edges(pipe, phot
     assert np.abs(out.diffuse[centre] - rgb[centre]).max() < 1e-4  # the photo, exactly, away from its edges
     for name in ("normal", "roughness", "specular"):
         assert seam_ratio(getattr(out, name)) < 1.2, name
+
+
+def test_an_edit_decodes_each_source_map_once(pipe, edit_setup, monkeypatch):
+    """Sorting, grouping and batching an edit read the source's size from a file header; the maps
+    themselves are decoded once, where they are kept."""
+    import matfuse_usd.textures as textures
+    _, files, _ = edit_setup
+    decoded = []
+    real = textures.read_image
+    monkeypatch.setattr(textures, "read_image", lambda path: decoded.append(str(path)) or real(path))
+    pipe(request(prompt="moss", edit_maps=("diffuse",), edit_source_maps=files), progress=False)
+    assert sorted(decoded) == sorted(map(str, files.values())), decoded

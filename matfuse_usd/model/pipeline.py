@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest
-from ..textures import read_colour_image, read_image, read_maps
+from ..textures import image_size, read_colour_image, read_image, read_maps
 from . import checkpoint, photo
 from .backends import resolve_backend, unet_backend
 from .config import PRESETS
@@ -119,8 +119,9 @@ class MatFusePipeline:
         single = isinstance(requests, MaterialRequest)
         requests = [requests] if single else list(requests)
         results: list[MaterialMaps | None] = [None] * len(requests)
-        order = sorted(range(len(requests)), key=lambda i: self._batch_key(requests[i]))
-        for _, group in groupby(order, key=lambda i: self._batch_key(requests[i])):
+        keys = [self._batch_key(r) for r in requests]  # reads file headers: once per request
+        order = sorted(range(len(requests)), key=keys.__getitem__)
+        for _, group in groupby(order, key=keys.__getitem__):
             group = list(group)
             for start in range(0, len(group), self.batch_size):
                 chunk = group[start:start + self.batch_size]
@@ -133,7 +134,7 @@ class MatFusePipeline:
 
     def _resolution(self, r: MaterialRequest) -> int:
         if r.is_edit:  # edits run at the source maps' size so that kept pixels come back unchanged
-            return read_maps(r.edit_source_maps).resolution[0]
+            return image_size(r.edit_source_maps["diffuse"])[0]  # the header only: the maps are read once, later
         return r.resolution
 
     def structure_size(self, r: MaterialRequest) -> int:
