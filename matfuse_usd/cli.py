@@ -38,6 +38,8 @@ def _cmd_import_maps(args) -> int:
 
     from .delivery import Delivery
     from .generate import complete_maps
+    if not args.no_generate:
+        _check_device(args.device)
     complete = None if args.no_generate else functools.partial(
         complete_maps, tileable=not args.clamp, model=args.model or "default", seed=args.seed, steps=args.steps,
         device=args.device)
@@ -71,10 +73,18 @@ def _cmd_generate(args) -> int:
     return EXIT_FAILED if result.errors else EXIT_OK
 
 
+def _check_device(device: str) -> None:
+    from .model.pipeline import device_problem
+    problem = device_problem(device)
+    if problem:
+        raise UsageError(f"--device {device}: {problem}")
+
+
 def _job_options(args):
     """The generation, runtime and limit flags shared by generate and batch, as JobOptions."""
     from .job import JobOptions
     from .model.pipeline import cpu_has_bf16, resolve_device
+    _check_device(args.device)
     if args.dtype == "bf16" and resolve_device(args.device).type == "cpu" and cpu_has_bf16() is False:
         raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "
                          "slower than fp32); use --dtype fp32")
@@ -130,6 +140,7 @@ def _cmd_eval(args) -> int:
     from .lab.evaluate import evaluate
     if args.real_only and not args.real:
         raise UsageError("--real-only needs --real FOLDER")
+    _check_device(args.device)
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
                       device=args.device, sampler=args.sampler, backend=args.backend,
                       feature_cache=args.feature_cache, real=args.real, real_only=args.real_only)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .version import __version__
-from .errors import RequestError
+from .errors import ArgumentError, RequestError
 from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest
 from .usd.reader import read_requests
 from .usd.scene import composition_warnings
@@ -87,9 +87,13 @@ def run_job(requests: list[MaterialRequest], options: JobOptions = JobOptions(),
     """Generate every request with its model. `pipelines` is the pool, keyed by
     `options.pipeline_key(model)`: each model is loaded once per device, dtype and backend. A request
     that fails is one RequestError naming `source`, its prim and, where known, its attribute; the
-    others go on. Returns (generated materials, errors)."""
-    from .model.pipeline import MatFusePipeline  # torch only when generating
+    others go on. Returns (generated materials, errors); raises ArgumentError when the device
+    cannot run here."""
+    from .model.pipeline import MatFusePipeline, device_problem  # torch only when generating
 
+    problem = device_problem(options.device) if requests else None
+    if problem:  # the whole job's, not one request's or its model's
+        raise ArgumentError(f"device {options.device!r}: {problem}")
     pipelines = {} if pipelines is None else pipelines
     generated: list[GeneratedMaterial] = []
     errors: list[RequestError] = []

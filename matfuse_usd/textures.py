@@ -82,15 +82,21 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     path = str(path)
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        raise TextureError(f"{path}: cannot read image: {oiio.geterror() or 'unknown format'}")
+        raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
     try:
         pixels = inp.read_image(0, 0, 0, inp.spec().nchannels, "float")
         if pixels is None:
-            raise TextureError(f"{path}: cannot read image: {inp.geterror()}")
+            raise TextureError(f"{path}: cannot decode the image, it is cut short or corrupt "
+                               f"({_first_line(inp.geterror())})")
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32)
     return pixels[..., None] if pixels.ndim == 2 else pixels
+
+
+def _first_line(message: str) -> str:
+    """The first line of a decoder's report (libpng's come as several, repeating themselves)."""
+    return next((line.strip() for line in message.splitlines() if line.strip()), "")
 
 
 def read_colour_image(path: str | os.PathLike) -> np.ndarray:
@@ -108,7 +114,7 @@ def image_size(path: str | os.PathLike, with_format: bool = False):
     """(width, height) from the header alone; with `with_format`, (width, height, pixel type name)."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise TextureError(f"{path}: cannot read image: {oiio.geterror() or 'unknown format'}")
+        raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
     spec = inp.spec()
     inp.close()
     return (spec.width, spec.height, str(spec.format)) if with_format else (spec.width, spec.height)

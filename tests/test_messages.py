@@ -141,3 +141,43 @@ def test_ctrl_c_while_the_command_line_loads_is_a_clean_exit():
             "os.kill(os.getpid(), signal.SIGINT); time.sleep(30)")
     as_library = subprocess.run([sys.executable, "-c", host], capture_output=True, text=True, timeout=60)
     assert "KeyboardInterrupt" in as_library.stderr  # imported by a host, the package leaves Ctrl-C to it
+
+
+def test_names_too_long_for_the_filesystem_are_refused_in_one_line(tmp_path):
+    long_folder = tmp_path / ("x" * 300)
+    one_line(cli("generate", EXAMPLES / "scene.usda", "--out", long_folder, "--quiet"), 2, "cannot write there")
+    one_line(cli("thumbnail", EXAMPLES / "scene.usda", "--out", tmp_path / ("y" * 250 + ".png")), 2,
+             "the file name is too long")
+
+
+def test_a_read_only_picture_folder_is_refused_before_rendering(tmp_path):
+    disk = tmp_path / "ro"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(disk)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root, or no mount permission)")
+    try:
+        for command in ("thumbnail", "preview"):
+            one_line(cli(command, EXAMPLES / "scene.usda", "--out", disk / "picture.png"), 2,
+                     "cannot write there", "Read-only file system")
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_a_device_this_machine_lacks_is_a_usage_error(tmp_path, tiny_model):
+    import torch
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    for command, target in (("generate", EXAMPLES / "scene.usda"), ("batch", EXAMPLES / "scene.usda")):
+        run = cli(command, target, "--out", tmp_path / command, "--model", tiny_model, "--device", "cuda")
+        one_line(run, 2, "--device cuda:")
+        assert "matfuse:model" not in run.stderr and not (tmp_path / command / "scene.usda").exists()
+
+
+def test_a_cut_short_image_is_one_line_naming_the_attribute(example_scene, tmp_path, tiny_model):
+    sketch = example_scene.parent / "requests" / "sketch.png"
+    sketch.write_bytes(sketch.read_bytes()[: sketch.stat().st_size // 3])
+    run = cli("generate", example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "1",
+              "--resolution", "32", "--no-thumbnail", "--quiet")
+    (line,) = [line for line in run.stderr.splitlines() if "sketch" in line]
+    assert run.returncode == 1 and "matfuse:sketch" in line and "cut short or corrupt" in line, run.stderr
+    assert "\\n" not in line and "PNG library error" not in line

@@ -46,6 +46,21 @@ def resolve_device(device: str = "auto") -> torch.device:
     return torch.device(device)
 
 
+def device_problem(device: str) -> str | None:
+    """Why `device` cannot run here (None when it can): a CUDA or MPS device this machine or this
+    torch build lacks."""
+    kind, _, index = device.partition(":")
+    if kind == "cuda":
+        if not torch.cuda.is_available():
+            build = "a CPU-only torch build" if torch.version.cuda is None else "no CUDA device visible"
+            return f"{build} here (use cpu or auto)"
+        if index and int(index) >= torch.cuda.device_count():
+            return f"this machine has {torch.cuda.device_count()} CUDA device(s)"
+    if kind == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        return "MPS is not available here (use cpu or auto)"
+    return None
+
+
 def cpu_has_bf16() -> bool | None:
     """Whether this CPU has bf16 instructions (AVX512-BF16 or AMX); None where it cannot be told.
     Without them torch emulates bf16: a 256² official-size material took over 15 min, not 3."""

@@ -79,15 +79,7 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
         raise OutputError(f"{printable(out)}: a backslash in the output folder's path: USD reads it as a folder "
                           "separator when it resolves the output's relative paths; give a folder without one",
                           refused=True)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{printable(out)}: exists and is not a folder", refused=True)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".matfuse-probe-{uuid.uuid4().hex}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as err:
-        raise OutputError(f"{printable(out)}: cannot write there ({err.strerror})", refused=True) from None
+    writable_folder(out)
     for name in (TEXTURE_DIR, "materials"):  # the folders a run writes into must be the output's own
         inner = out / name
         if inner.is_symlink() and not inner.resolve().is_relative_to(out):
@@ -112,15 +104,45 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
     return out
 
 
+def writable_folder(folder: str | os.PathLike) -> Path:
+    """`folder`, created; raises OutputError (refused, before any work) when it cannot take files:
+    not a folder, on a read-only filesystem, a name too long, no permission."""
+    folder = Path(folder)
+    try:
+        if folder.exists() and not folder.is_dir():
+            raise OutputError(f"{printable(folder)}: exists and is not a folder", refused=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".matfuse-probe-{uuid.uuid4().hex}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise OutputError(f"{printable(folder)}: cannot write there ({err.strerror})", refused=True) from None
+    return folder
+
+
+def check_file_name(path: str | os.PathLike) -> None:
+    """Refuse a file name longer than its filesystem takes (with room for the temporary name beside it)."""
+    path = Path(path)
+    try:
+        limit = os.pathconf(path.parent if path.parent.exists() else "/", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if len(os.fsencode(path.name)) + 40 > limit:
+        raise OutputError(f"{printable(path)}: the file name is too long ({len(os.fsencode(path.name))} bytes; "
+                          f"this filesystem takes {limit - 40} here)", refused=True)
+
+
 def check_picture_target(out: str | os.PathLike, source: str | os.PathLike, register: bool = False) -> None:
     """Refuse (before any work) a picture path that is a folder or a file the source uses (its layers,
     textures and other assets; a maps folder's files), other than the picture the source registers
     itself. With `register` (the source is an output that will point at the picture) the picture
     must lie inside the source's folder, so the delivered folder stays self-contained."""
     out, source = Path(out), Path(source)
+    check_file_name(out)
     if out.is_dir():
         raise OutputError(f"{printable(out)}: is a folder; give an image file name", refused=True)
     target = out.resolve()
+    writable_folder(target.parent)
     if source.is_dir():
         used = {p.resolve() for p in source.iterdir()}
     else:
