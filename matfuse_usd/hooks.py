@@ -39,7 +39,13 @@ class ProcessOptions(JobOptions):
 
     def __post_init__(self):
         if isinstance(self.delivery, dict):
-            object.__setattr__(self, "delivery", Delivery(**self.delivery))
+            try:
+                object.__setattr__(self, "delivery", Delivery(**self.delivery))
+            except TypeError as err:  # a key Delivery does not have
+                raise ArgumentError(f"ProcessOptions: `delivery`: {err}") from None
+        if not isinstance(self.delivery, Delivery):
+            raise ArgumentError(f"ProcessOptions: `delivery` must be a Delivery or a dict of its fields, "
+                                f"not {type(self.delivery).__name__}")
         if self.delivery.gltf or self.delivery.gltf_materials_only:
             raise ArgumentError("the hooks write into a layer, not an output folder: glTF comes from "
                                 "`matfuse-usd generate --gltf` or `batch --gltf`")
@@ -79,6 +85,8 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     if not isinstance(layer, Sdf.Layer):
         raise ArgumentError(f"process: `layer` must be an Sdf.Layer, not {type(layer).__name__}")
     options = options or ProcessOptions()
+    if not isinstance(options, ProcessOptions):
+        raise ArgumentError(f"process: `options` must be a ProcessOptions, not {type(options).__name__}")
     plan = plan_job(stage, options)
     result = ProcessResult(errors=plan.errors, warnings=plan.warnings)
     texture_dir, prefix = _texture_location(layer, options)

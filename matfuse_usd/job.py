@@ -19,7 +19,7 @@ from .version import __version__
 from .errors import ArgumentError, RequestError
 from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest
 from .usd.reader import read_requests
-from .usd.scene import composition_warnings
+from .usd.scene import composition_warnings, require_stage
 from .usd.writer import GeneratedMaterial
 
 # MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
@@ -70,6 +70,9 @@ class Plan:
 def plan_job(stage, options: JobOptions) -> Plan:
     """Every request of the composed stage with `options` applied; a request that fails the limits,
     as authored or after the options, is one error naming the file, the prim and the attribute."""
+    require_stage(stage, "plan_job")
+    if not isinstance(options, JobOptions):
+        raise ArgumentError(f"plan_job: `options` must be a JobOptions, not {type(options).__name__}")
     source = stage.GetRootLayer().realPath
     scan = read_requests(stage, max_resolution=options.max_resolution, max_image_pixels=options.max_image_pixels)
     plan = Plan(source, errors=list(scan.errors), warnings=[*composition_warnings(stage), *map(str, scan.warnings)])

@@ -6,10 +6,11 @@ import hashlib
 import json
 import math
 import numbers
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from .errors import RequestError
+from .errors import RequestError, printable
 from .maps import MAP_NAMES
 
 MAX_PALETTE_COLOURS = 5
@@ -81,6 +82,10 @@ class MaterialRequest:
         def fail(attribute, message):
             raise RequestError(message, prim=self.prim_path, attribute=attribute)
 
+        if not isinstance(self.prompt, str):
+            fail("matfuse:prompt", f"expected text, got {type(self.prompt).__name__}")
+        if not _is_sequence(self.palette) or not all(_is_sequence(c) for c in self.palette):
+            fail("matfuse:palette", f"expected a list of (r, g, b) colours, got {printable(repr(self.palette))[:80]}")
         if len(self.palette) > MAX_PALETTE_COLOURS:
             fail("matfuse:palette", f"{len(self.palette)} colours given, at most {MAX_PALETTE_COLOURS}")
         for colour in self.palette:
@@ -108,6 +113,8 @@ class MaterialRequest:
             fail("matfuse:photo", "a photo material cannot also edit another material (matfuse:edit:maps)")
         if self.sampler not in SAMPLERS:
             fail("matfuse:sampler", f"unknown sampler {self.sampler!r} (expected {', '.join(SAMPLERS)})")
+        if not _is_sequence(self.edit_maps):
+            fail("matfuse:edit:maps", f"expected a list of map names, got {type(self.edit_maps).__name__}")
         unknown = [m for m in self.edit_maps if m not in MAP_NAMES]
         if unknown:
             fail("matfuse:edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")
@@ -117,8 +124,10 @@ class MaterialRequest:
                 fail("matfuse:edit:source", f"the source material has no {kept[0]} texture to edit")
         for attribute, path in (("matfuse:sketch", self.sketch), ("matfuse:image", self.image),
                                 ("matfuse:photo", self.photo), ("matfuse:edit:mask", self.edit_mask)):
+            if path is not None and not isinstance(path, (str, os.PathLike)):
+                fail(attribute, f"expected a file path, got {type(path).__name__}")
             if path is not None and not Path(path).is_file():
-                fail(attribute, f"file not found: {path}")
+                fail(attribute, f"file not found: {printable(path)}")
 
     @property
     def is_edit(self) -> bool:
@@ -144,6 +153,11 @@ class MaterialRequest:
         fields["edit_source_maps"] = {k: _file_digest(v) for k, v in sorted(self.edit_source_maps.items())}
         blob = json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
+
+
+def _is_sequence(value) -> bool:
+    """A list, tuple or array (not text, bytes or a mapping, which have a length too)."""
+    return hasattr(value, "__len__") and hasattr(value, "__getitem__") and not isinstance(value, (str, bytes, dict))
 
 
 def _file_digest(path: str) -> str:

@@ -21,6 +21,8 @@ __all__ = ["SceneError", "open_scene", "open_stage_quietly", "composition_warnin
 
 
 def open_scene(path: str | os.PathLike) -> Usd.Stage:
+    if not isinstance(path, (str, os.PathLike)):
+        raise ArgumentError(f"open_scene: `path` must be a file path, not {type(path).__name__}")
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"{printable(path)}: no such file")

@@ -34,6 +34,7 @@ from ..maps import MaterialMaps
 from ..request import MaterialRequest
 from ..textures import (WRITE_FORMATS, TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file,
                         temp_path, write_image)
+from .scene import require_stage
 from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files,
                      space_error)
 
@@ -102,6 +103,7 @@ def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[G
 
     Raises OutputError when the folder cannot take the output (refused before anything is written)
     or when a write fails (a full disk): the previous output is then left exactly as it was."""
+    require_stage(stage, "write_output")
     source = Path(stage.GetRootLayer().realPath).resolve()
     out = check_output_dir(out_dir, source)
     root_path, materials_name = output_paths(source, out)
