@@ -14,7 +14,7 @@ from matfuse_usd.model.config import tiny
 from matfuse_usd.model.highres import resize_maps, structure_size
 from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.model.sampling import SAMPLERS
+from matfuse_usd.model.sampling import SCHEDULES, sample
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest
 from matfuse_usd.textures import read_image
@@ -40,7 +40,7 @@ def test_wrapped_resizing_tiles(size):
     assert not torch.allclose(resize_maps(maps, size, wrap=False), one, atol=1e-3)
 
 
-@pytest.mark.parametrize("sampler", list(SAMPLERS))
+@pytest.mark.parametrize("sampler", list(SCHEDULES))
 def test_sampling_from_part_way_with_a_perfect_denoiser_returns_its_target(sampler):
     """SDEdit start: the last steps of every sampler, from init noised to the first step kept,
     end on init when the denoiser knows it (a wrong noise level or step count would not)."""
@@ -55,7 +55,8 @@ def test_sampling_from_part_way_with_a_perfect_denoiser_returns_its_target(sampl
         return (x - a.sqrt() * target) / (1 - a).sqrt()
     assert model.config.schedule.prediction_type == "epsilon"
     noise = torch.randn(1, 12, 8, 8)
-    out = SAMPLERS[sampler](model, oracle, noise, 10, progress=False, init=target, strength=0.4)
+    schedule = SCHEDULES[sampler](model, 10, strength=0.4)
+    out = sample(oracle, schedule.start(target, noise), schedule, progress=False)
     if sampler == "ddim":  # the paper's DDIM ends on alpha_0 < 1: the start's noise, scaled, is left
         a0 = model.alphas_cumprod[0]
         target = a0.sqrt() * target + (1 - a0).sqrt() * noise

@@ -9,8 +9,8 @@ from pxr import Usd, UsdGeom
 from matfuse_usd.model.config import tiny
 from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.model.sampling import (SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback,
-                                        sample_ddim)
+from matfuse_usd.model.sampling import (SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample,
+                                        volumetric_inpainting)
 from matfuse_usd.request import MaterialRequest
 from matfuse_usd.textures import read_maps, write_image
 from matfuse_usd.usd.reader import read_requests
@@ -44,8 +44,8 @@ def test_ddim_is_bit_identical_to_the_loop_it_replaced(official):  # noqa: F811
     steps, scale = sampler["ddim_steps"], sampler["unconditional_guidance_scale"]
     inpaint = Inpainting(ref["inpaint_x0"], ref["inpaint_mask"], lambda i: ref["inpaint_noise"][i])
     for paint in (None, inpaint):
-        new = sample_ddim(model, guided_denoiser(model, cond, uncond, scale), ref["ddim_xT"], steps,
-                          callback=inpainting_callback(model, paint) if paint else None, progress=False)
+        new = sample(guided_denoiser(model, cond, uncond, scale), ref["ddim_xT"], SCHEDULES["ddim"](model, steps),
+                     inpaint=volumetric_inpainting(model, paint) if paint else None, progress=False)
         assert torch.equal(new, ddim_as_it_was(model, ref["ddim_xT"], cond, uncond, steps, scale, paint))
 
 
@@ -70,12 +70,14 @@ def test_few_step_solvers_land_near_a_long_ddim_run(tiny_setup):
     """On the tiny model (random weights, guidance 5 and 2): 10 solver steps are far closer to 200 DDIM
     steps than 10 DDIM steps are, and 25 solver steps closer than 50 DDIM steps."""
     model, x, denoise = tiny_setup
-    reference = sample_ddim(model, denoise, x, 200, progress=False)
-    ddim10 = relative_rmse(sample_ddim(model, denoise, x, 10, progress=False), reference)
-    ddim50 = relative_rmse(sample_ddim(model, denoise, x, 50, progress=False), reference)
+    def run(name, steps):
+        return sample(denoise, x, SCHEDULES[name](model, steps), progress=False)
+    reference = run("ddim", 200)
+    ddim10 = relative_rmse(run("ddim", 10), reference)
+    ddim50 = relative_rmse(run("ddim", 50), reference)
     for name in ("dpmpp-2m", "unipc"):
-        solver10 = relative_rmse(SAMPLERS[name](model, denoise, x, 10, progress=False), reference)
-        solver25 = relative_rmse(SAMPLERS[name](model, denoise, x, 25, progress=False), reference)
+        solver10 = relative_rmse(run(name, 10), reference)
+        solver25 = relative_rmse(run(name, 25), reference)
         print(f"{name}: 10 steps {solver10:.3f} (DDIM 10: {ddim10:.3f}), 25 steps {solver25:.3f} (DDIM 50: {ddim50:.3f})")
         assert solver10 < ddim10 / 2 and solver25 < ddim50
 
@@ -121,3 +123,34 @@ def test_the_sampler_is_read_from_usd_and_validated(tmp_path):
     opened = Usd.Stage.Open(str(path))
     fallback = opened.GetPrimAtPath("/C").GetAttribute("matfuse:sampler")
     assert fallback.Get() == "dpmpp-2m" and "ddim" in fallback.GetMetadata("allowedTokens")  # the schema declares it
+
+
+@pytest.mark.parametrize("name", list(SCHEDULES))
+@torch.no_grad()
+def test_the_callback_observes_each_step_and_changes_nothing(tiny_setup, name):
+    """Live previews: every step's x, t and x0 estimate, and the same result as without a callback."""
+    model, x, denoise = tiny_setup
+    seen = []
+    with_callback = sample(denoise, x, SCHEDULES[name](model, 6), callback=seen.append, progress=False)
+    assert torch.equal(with_callback, sample(denoise, x, SCHEDULES[name](model, 6), progress=False))
+    assert [s["i"] for s in seen] == list(range(6)) and all(s["denoised"].shape == x.shape for s in seen)
+    target = torch.randn_like(x)
+
+    def oracle(z, t):  # the noise that makes x0 = target: the estimate must be the target
+        a = model.alphas_cumprod[int(t)]
+        return (z - a.sqrt() * target) / (1 - a).sqrt()
+    estimates = []
+    sample(oracle, x, SCHEDULES[name](model, 4), callback=lambda s: estimates.append(s["denoised"]), progress=False)
+    for estimate in estimates:
+        torch.testing.assert_close(estimate, target, atol=1e-4, rtol=1e-4)
+
+
+def test_the_pipeline_passes_a_live_preview_callback(tiny_model):
+    pipe = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager")
+    request = MaterialRequest(prompt="oak", steps=3, resolution=64, seed=4)
+    seen = []
+    maps = pipe(request, progress=False, callback=seen.append)
+    assert [s["i"] for s in seen] == [0, 1, 2]
+    assert np.array_equal(maps.diffuse, pipe(request, progress=False).diffuse)
+    preview = pipe.model.from_latent(seen[-1]["denoised"].float())  # decodes to packed maps
+    assert preview.shape[-1] == 64

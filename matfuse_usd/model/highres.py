@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from .matfuse import MatFuseModel, circular_padding
-from .sampling import SAMPLERS, Conditioning, guided_denoiser
+from .sampling import SCHEDULES, Conditioning, guided_denoiser, sample
 from .windows import WindowedUNet
 
 DETAIL_STRENGTH = 0.3  # the share of the sampler's steps the detail pass runs (0.5 invented cells in cells)
@@ -80,7 +80,8 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     window = model.config.resolution // model.config.vq.downsample
     windowed = WindowedUNet(unet, window, window // 4, wrap=tileable)  # no circular convs: windows wrap
     denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, windowed)
-    x0 = SAMPLERS[sampler](model, denoise, noise.to(init), steps, progress=False, init=init, strength=strength)
+    schedule = SCHEDULES[sampler](model, steps, strength)
+    x0 = sample(denoise, schedule.start(init, noise.to(init)), schedule, progress=False)
     with circular_padding(model.vq.decoder) if tileable else contextlib.nullcontext():
         detailed = model.from_latent(x0, tile=tile, norm_sample=norm_sample)
     return keep_structure(detailed, coarse, tileable)

@@ -27,7 +27,7 @@ from .config import PRESETS
 from .feature_cache import CachedUNet
 from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
 from .matfuse import MatFuseModel, circular_padding
-from .sampling import SAMPLERS, Conditioning, Inpainting, guided_denoiser, inpainting_callback
+from .sampling import SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample, volumetric_inpainting
 from .windows import WindowedUNet
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -124,13 +124,17 @@ class MatFusePipeline:
     def resolution_step(self) -> int:
         return self.model.config.vq.downsample
 
-    def __call__(self, requests: MaterialRequest | list[MaterialRequest], progress: bool = True):
+    def __call__(self, requests: MaterialRequest | list[MaterialRequest], progress: bool = True,
+                 callback=None):
+        """Maps for one request (or a list: batched through the UNet where they can be). `callback`
+        observes every step of the structure pass: {"x", "i", "t", "denoised"} (latents of the batch
+        being sampled; `self.model.from_latent(denoised)` decodes a live preview)."""
         # One call at a time: tiling switches the model's convolutions to circular padding while it
         # samples, so two threads sharing a pipeline would each see the other's padding.
         with self._lock:
-            return self._call(requests, progress)
+            return self._call(requests, progress, callback)
 
-    def _call(self, requests, progress):
+    def _call(self, requests, progress, callback=None):
         single = isinstance(requests, MaterialRequest)
         requests = [requests] if single else list(requests)
         results: list[MaterialMaps | None] = [None] * len(requests)
@@ -140,7 +144,7 @@ class MatFusePipeline:
             group = list(group)
             for start in range(0, len(group), self.batch_size):
                 chunk = group[start:start + self.batch_size]
-                for i, maps in zip(chunk, self._generate([requests[i] for i in chunk], progress)):
+                for i, maps in zip(chunk, self._generate([requests[i] for i in chunk], progress, callback)):
                     results[i] = maps
         return results[0] if single else results
 
@@ -164,7 +168,7 @@ class MatFusePipeline:
 
     # --- one batch -----------------------------------------------------------------------
     @torch.no_grad()
-    def _generate(self, batch: list[MaterialRequest], progress: bool) -> list[MaterialMaps]:
+    def _generate(self, batch: list[MaterialRequest], progress: bool, callback=None) -> list[MaterialMaps]:
         model, dev = self.model, self.device
         final_size, size, steps, tileable, sampler = self._batch_key(batch[0])
         if final_size % self.resolution_step:
@@ -185,14 +189,14 @@ class MatFusePipeline:
         padding = circular_padding(model.unet, model.vq.decoder) if tileable else contextlib.nullcontext()
         with padding:
             with self._autocast(), torch.no_grad():
-                callback = inpainting_callback(model, inpaint) if inpaint is not None else None
+                blend = volumetric_inpainting(model, inpaint) if inpaint is not None else None
                 unet = self._unet
                 if self.window and latent > self.window:  # the UNet sees one window at a time
                     unet = WindowedUNet(unet, self.window, self.window // 4, wrap=tileable)
                 elif self.feature_cache > 1:
                     unet = CachedUNet(model, self.feature_cache)
                 denoise = guided_denoiser(model, cond, uncond, guidance, unet)
-                x0 = SAMPLERS[sampler](model, denoise, x_t, steps, callback=callback, progress=progress)
+                x0 = sample(denoise, x_t, SCHEDULES[sampler](model, steps), callback, blend, progress)
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
             decoded = [model.from_latent(x[None].float(), tile=self.vq_tile).clamp(-1, 1) for x in x0]
         out = []
