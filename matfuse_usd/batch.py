@@ -167,7 +167,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     from .job import plan_job, thumbnail_for_output
     from .usd.output import check_space
     from .usd.scene import open_scene
-    from .usd.writer import needed_bytes, write_output
+    from .usd.output_folder import OutputWriter
+    from .usd.writer import needed_bytes
 
     start = time.perf_counter()
     report = SceneReport(relative, "OK")
@@ -202,19 +203,25 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         return _done(report, "ERR", str(err), start)
 
     _remove_temporaries(out_dir)
-    generated, errors, report.generated = _cached_materials(plan.requests, keys, options, plan.source)
-    report.errors += map(str, errors)
-    report.cached = len(generated) - report.generated
-    if not generated:
-        return _done(report, "ERR", report.errors[0] if report.errors else "nothing generated", start)
-    written = [g.provenance["cacheKey"] for g in generated]
-    complete = len(written) == len(keys)  # only a complete output can be found up to date later
+    written, counts = [], {"generated": 0}
     try:
-        output = write_output(stage, out_dir, generated, options.delivery,
-                              extra_layer_data={"cacheKeys": " ".join(sorted(written))} if complete else {})
+        with contextlib.ExitStack() as stack:
+            writer = None  # opened with the first material: a scene whose requests all fail gets no folder
+            for item in _cached_materials(plan.requests, keys, options, plan.source, counts):
+                if isinstance(item, RequestError):
+                    report.errors.append(str(item))
+                    continue
+                writer = writer or stack.enter_context(OutputWriter(stage, out_dir, options.delivery))
+                writer.add(item)  # its textures written now, its maps not kept
+                written.append(item.provenance["cacheKey"])
+            report.generated, report.cached = counts["generated"], len(written) - counts["generated"]
+            if not written:
+                return _done(report, "ERR", report.errors[0] if report.errors else "nothing generated", start)
+            complete = len(written) == len(keys)  # only a complete output can be found up to date later
+            output = writer.finish({"cacheKeys": " ".join(sorted(written))} if complete else {})
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
-    report.materials = len(generated)
+    report.materials = len(written)
     report.outputs = [str(output.root_layer), str(output.materials_layer)]
     if options.thumbnail:
         try:
@@ -229,13 +236,14 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     return _done(report, status, f"{len(report.errors)} failed: {report.errors[0]}" if report.errors else "", start)
 
 
-def _cached_materials(requests: list, keys: list[str], options: BatchOptions, source: str):
-    """The requests' maps from the cache, the missing ones generated into it first, together (as
-    `generate` runs them, so their float values are the same) -> (GeneratedMaterials, errors, how
-    many were generated here). A cache entry is a folder holding the maps as float32 EXR (exactly the
-    model's output, whatever the delivery's format) and record.json (the model and how it ran),
-    renamed into place complete; the entries a scene needs are locked while it makes them."""
-    from .job import provenance, run_job
+def _cached_materials(requests: list, keys: list[str], options: BatchOptions, source: str, counts: dict):
+    """Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
+    RequestError; the missing ones are generated into it first, together (as `generate` runs them,
+    so their float values are the same), and counted in counts["generated"]. A cache entry is a
+    folder holding the maps as float32 EXR (exactly the model's output, whatever the delivery's
+    format) and record.json (the model and how it ran), renamed into place complete; the entries a
+    scene needs stay locked while it reads them."""
+    from .job import iter_job, provenance
     from .textures import read_maps
     from .usd.writer import GeneratedMaterial
 
@@ -246,21 +254,21 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
             locked.enter_context(FileLock(str(entries[key]) + ".lock"))
         missing = {key: request for request, key in zip(requests, keys)
                    if options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()}
-        made, errors = run_job(list(missing.values()), options, _PIPELINES, source=source)
         key_of = {id(request): key for key, request in missing.items()}
-        fresh = {key_of[id(g.request)]: g for g in made}
-        for key, material in fresh.items():
-            _write_entry(entries[key], material)
-        failed = set(missing) - set(fresh)
-        materials = []
-        for request, key in zip(requests, keys):
-            if key in failed:
+        failed = set(missing)
+        for item in iter_job(list(missing.values()), options, _PIPELINES, source=source):
+            if isinstance(item, RequestError):
+                yield item
                 continue
-            record = json.loads((entries[key] / "record.json").read_text())
-            maps = fresh[key].maps if key in fresh else read_maps({n: entries[key] / f"map_{n}.exr" for n in MAP_NAMES})
-            model = record.pop("model")
-            materials.append(GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key)))
-    return materials, errors, len(fresh)
+            _write_entry(entries[key_of[id(item.request)]], item)  # its maps are not kept
+            failed.discard(key_of[id(item.request)])
+            counts["generated"] += 1
+        for request, key in zip(requests, keys):
+            if key not in failed:
+                record = json.loads((entries[key] / "record.json").read_text())
+                maps = read_maps({n: entries[key] / f"map_{n}.exr" for n in MAP_NAMES})  # float32: exact
+                model = record.pop("model")
+                yield GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key))
 
 
 def _write_entry(entry: Path, material) -> None:

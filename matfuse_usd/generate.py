@@ -7,10 +7,11 @@ from pathlib import Path
 
 from .delivery import Delivery
 from .errors import RequestError
-from .job import JobOptions, plan_job, run_job
+from .job import JobOptions, iter_job, job_order, plan_job, run_job
 from .request import MaterialRequest
+from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
-from .usd.writer import OutputPaths, needed_bytes, write_output
+from .usd.writer import OutputPaths, needed_bytes
 
 
 @dataclass
@@ -26,19 +27,27 @@ def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions =
                    delivery: Delivery = Delivery()) -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
     the run: refused before generating, or a write failed and the previous output stands)."""
-    from .usd.output import check_output_dir, check_space
+    from .usd.output import check_output_dir
     stage = open_scene(scene)
     out = check_output_dir(out_dir, stage.GetRootLayer().realPath)  # before any work: a bad --out costs nothing
     plan = plan_job(stage, options)
     result = GenerateResult(output=None, errors=plan.errors, warnings=plan.warnings)
-    if plan.requests:
-        check_space(out, needed_bytes([r.resolution for r in plan.requests], delivery))
-    generated, errors = run_job(plan.requests, options, pipelines, progress=progress, source=plan.source)
-    result.errors += errors
-    if generated:
-        result.output = write_output(stage, out, generated, delivery)
-        result.lines = [f"{g.request.prim_path} -> {result.output.materials[g.request.prim_path]} "
-                        f"({g.seconds:.1f} s)" for g in generated]
+    if not plan.requests:
+        return result
+    needed = needed_bytes([r.resolution for r in plan.requests], delivery)
+    seconds = {}  # id(request) -> the model's time for it
+    with OutputWriter(stage, out, delivery, needed) as output:  # each material's textures written as it is made
+        for item in iter_job(plan.requests, options, pipelines, progress=progress, source=plan.source):
+            if isinstance(item, RequestError):
+                result.errors.append(item)
+                continue
+            output.add(item)
+            seconds[id(item.request)] = item.seconds
+        if seconds:
+            order = [r for r in job_order(plan.requests) if id(r) in seconds]
+            result.output = output.finish(order=order)
+            result.lines = [f"{r.prim_path} -> {result.output.materials[r.prim_path]} ({seconds[id(r)]:.1f} s)"
+                            for r in order]
     return result
 
 

@@ -87,19 +87,26 @@ def plan_job(stage, options: JobOptions) -> Plan:
 
 def run_job(requests: list[MaterialRequest], options: JobOptions = JobOptions(), pipelines: dict | None = None, *,
             progress: bool = False, source: str = "") -> tuple[list[GeneratedMaterial], list[RequestError]]:
-    """Generate every request with its model. `pipelines` is the pool, keyed by
-    `options.pipeline_key(model)`: each model is loaded once per device, dtype and backend. A request
-    that fails is one RequestError naming `source`, its prim and, where known, its attribute; the
-    others go on. Returns (generated materials, errors); raises ArgumentError when the device
-    cannot run here."""
+    """Every request through its model -> (generated materials, errors); see `iter_job`."""
+    generated, errors = [], []
+    for item in iter_job(requests, options, pipelines, progress=progress, source=source):
+        (errors if isinstance(item, RequestError) else generated).append(item)
+    return generated, errors
+
+
+def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions(), pipelines: dict | None = None, *,
+             progress: bool = False, source: str = ""):
+    """Generate every request with its model, yielding each GeneratedMaterial as its batch is done
+    (a caller that writes and drops it holds one batch's maps at a time), or a RequestError naming
+    `source`, its prim and, where known, its attribute; the others go on. `pipelines` is the pool,
+    keyed by `options.pipeline_key(model)`: each model is loaded once per device, dtype and backend.
+    Raises ArgumentError when the device cannot run here."""
     from .model.pipeline import MatFusePipeline, device_problem  # torch only when generating
 
     problem = device_problem(options.device) if requests else None
     if problem:  # the whole job's, not one request's or its model's
         raise ArgumentError(f"device {options.device!r}: {problem}")
     pipelines = {} if pipelines is None else pipelines
-    generated: list[GeneratedMaterial] = []
-    errors: list[RequestError] = []
     for model_name in dict.fromkeys(r.model for r in requests):
         batch = [r for r in requests if r.model == model_name]
         key = options.pipeline_key(model_name)
@@ -110,16 +117,21 @@ def run_job(requests: list[MaterialRequest], options: JobOptions = JobOptions(),
                                                                  feature_cache=options.feature_cache)
             pipe = pipelines[key]
         except Exception as err:  # a missing or broken model fails its requests, not the others
-            errors += [RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
-                       for r in batch]
+            for r in batch:
+                yield RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
             continue
-        for request, maps, seconds, error in _generate_batch(pipe, batch, progress):
+        for request, maps, seconds, error in _generate_batches(pipe, batch, progress):
             if error is not None:
-                errors.append(_request_error(error, request, source))
+                yield _request_error(error, request, source)
             else:
                 record = provenance(request, pipe.model_id, **_speed(pipe, options.dtype))
-                generated.append(GeneratedMaterial(request, maps, record, seconds))
-    return generated, errors
+                yield GeneratedMaterial(request, maps, record, seconds)
+
+
+def job_order(requests: list[MaterialRequest]) -> list[MaterialRequest]:
+    """The order a job's materials are named and listed in: each model's requests (models in the
+    order the scene first names them), in scene order."""
+    return [r for model in dict.fromkeys(r.model for r in requests) for r in requests if r.model == model]
 
 
 def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
@@ -154,22 +166,25 @@ def _speed(pipe, dtype: str) -> dict:
     return speed
 
 
-def _generate_batch(pipe, batch: list[MaterialRequest], progress: bool):
-    """Yields (request, maps, seconds, error); a batch that fails is retried one request at a time."""
-    start = time.perf_counter()
-    try:
-        maps = pipe(batch, progress=progress)
-    except Exception:
-        for request in batch:
-            one = time.perf_counter()
-            try:
-                yield request, pipe(request, progress=progress), time.perf_counter() - one, None
-            except Exception as err:
-                yield request, None, 0.0, err
-        return
-    per_request = (time.perf_counter() - start) / max(len(batch), 1)
-    for request, m in zip(batch, maps):
-        yield request, m, per_request, None
+def _generate_batches(pipe, requests: list[MaterialRequest], progress: bool):
+    """Yields (request, maps, seconds, error), one UNet batch at a time; a batch that fails is
+    retried one request at a time. `seconds`: the batch's time over its requests."""
+    for indices in pipe.batches(requests):
+        batch = [requests[i] for i in indices]
+        start = time.perf_counter()
+        try:
+            maps = pipe(batch, progress=progress)
+        except Exception:
+            for request in batch:
+                one = time.perf_counter()
+                try:
+                    yield request, pipe(request, progress=progress), time.perf_counter() - one, None
+                except Exception as err:
+                    yield request, None, 0.0, err
+            continue
+        per_request = (time.perf_counter() - start) / len(batch)
+        for request, m in zip(batch, maps):
+            yield request, m, per_request, None
 
 
 def _request_error(err: Exception, request: MaterialRequest, source: str) -> RequestError:

@@ -14,7 +14,7 @@ from matfuse_usd.job import JobOptions, plan_job
 from matfuse_usd.request import MaterialRequest
 from matfuse_usd.usd.reader import read_requests, request_prims
 from matfuse_usd.usd.scene import open_scene
-from matfuse_usd.usd.writer import write_output
+from matfuse_usd.usd.output_folder import write_output
 
 from .conftest import EXAMPLES
 

@@ -21,7 +21,8 @@ from matfuse_usd.textures import read_maps
 from matfuse_usd.usd.output import collect_garbage
 from matfuse_usd.usd.reader import read_requests
 from matfuse_usd.usd.scene import open_scene
-from matfuse_usd.usd.writer import GeneratedMaterial, write_output
+from matfuse_usd.usd.output_folder import write_output
+from matfuse_usd.usd.writer import GeneratedMaterial
 
 from .conftest import EXAMPLES, REPO
 

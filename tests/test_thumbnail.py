@@ -219,7 +219,8 @@ def test_turntable_and_paged_contact_sheets(example_scene, tmp_path):
     from matfuse_usd.preview.thumbnail import write_turntable
     from matfuse_usd.usd.reader import read_requests
     from matfuse_usd.usd.scene import open_scene
-    from matfuse_usd.usd.writer import GeneratedMaterial, write_output
+    from matfuse_usd.usd.output_folder import write_output
+    from matfuse_usd.usd.writer import GeneratedMaterial
     gif = write_turntable(example_scene, tmp_path / "turn.gif", 4, size=64)
     with Image.open(gif) as animation:
         assert animation.n_frames == 4

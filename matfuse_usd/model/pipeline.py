@@ -138,15 +138,22 @@ class MatFusePipeline:
         single = isinstance(requests, MaterialRequest)
         requests = [requests] if single else list(requests)
         results: list[MaterialMaps | None] = [None] * len(requests)
+        for chunk in self.batches(requests):
+            for i, maps in zip(chunk, self._generate([requests[i] for i in chunk], progress, callback)):
+                results[i] = maps
+        return results[0] if single else results
+
+    def batches(self, requests: list[MaterialRequest]) -> list[list[int]]:
+        """How requests go through the UNet: their indices grouped by what one batch shares (sizes,
+        steps, tiling, sampler), at most `batch_size` a batch. A caller that runs the batches one
+        by one (`self([requests[i] for i in batch])`) gets the maps of one call, a batch at a time."""
         keys = [self._batch_key(r) for r in requests]  # reads file headers: once per request
         order = sorted(range(len(requests)), key=keys.__getitem__)
+        batches = []
         for _, group in groupby(order, key=keys.__getitem__):
             group = list(group)
-            for start in range(0, len(group), self.batch_size):
-                chunk = group[start:start + self.batch_size]
-                for i, maps in zip(chunk, self._generate([requests[i] for i in chunk], progress, callback)):
-                    results[i] = maps
-        return results[0] if single else results
+            batches += [group[start:start + self.batch_size] for start in range(0, len(group), self.batch_size)]
+        return batches
 
     def _batch_key(self, r: MaterialRequest):
         return (self._resolution(r), self.structure_size(r), r.steps, r.tileable, r.sampler)

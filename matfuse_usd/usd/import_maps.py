@@ -11,7 +11,8 @@ from ..delivery import Delivery
 from ..maps import MAP_NAMES
 from ..request import MaterialRequest, RequestError
 from ..textures import find_map_files, read_maps
-from .writer import GeneratedMaterial, OutputPaths, write_output
+from .output_folder import write_output
+from .writer import GeneratedMaterial, OutputPaths
 
 
 def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir: str | Path,

@@ -209,6 +209,10 @@ def collect_garbage(out_dir: Path, keep: set[Path]) -> list[Path]:
         candidates += [(p, lambda p: bool(_OWNED_TEXTURE.match(p.name))) for p in textures.iterdir()]
     removed = []
     for path, owned in candidates:
+        if path.is_dir() and not path.is_symlink() and is_stale_temp(path):  # a dead writer's staging folder
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+            continue
         if not path.is_file() or path.resolve() in referenced:
             continue
         if is_stale_temp(path) or owned(path):

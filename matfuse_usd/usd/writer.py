@@ -12,6 +12,8 @@ scene is referred to by its absolute path, so the folder can be moved anywhere (
 area, a review share) while the library scene stays where it is. Textures and the materials
 layer are content-named (`Floor_diffuse.1a2b3c4d.png`) and verified before the root layer is
 replaced, the run's one switch (see `output.py`): an interrupted run leaves the previous output.
+Writing a whole output folder (textures as each material is made, then the layers) is
+`output_folder.py`'s; this module authors.
 """
 
 from __future__ import annotations
@@ -23,20 +25,17 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from filelock import FileLock
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
-from ..version import __version__
-from ..errors import OutputError, RequestError
 from ..delivery import Delivery
 from ..delivery.texture_maps import delivered_textures
+from ..errors import RequestError
 from ..maps import MaterialMaps
 from ..request import MaterialRequest
-from ..textures import (WRITE_FORMATS, TextureError, estimated_bytes, fault_point, file_digest, sync_dir, sync_file,
-                        temp_path, write_image)
-from .scene import require_stage
-from .output import (LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files,
-                     space_error)
+from ..textures import (WRITE_FORMATS, estimated_bytes, fault_point, file_digest, sync_dir, sync_file, temp_path,
+                        write_image)
+from ..version import __version__
+from .output import TEXTURE_DIR
 
 
 # texture name: (UsdPreviewSurface input, its type, UsdUVTexture output, its type, sourceColorSpace)
@@ -67,7 +66,7 @@ MAX_STEM = 48  # texture file stems longer than this are cut and given a hash (f
 class GeneratedMaterial:
     """Maps for one request, with what produced them (stored in the Material's customData)."""
     request: MaterialRequest
-    maps: MaterialMaps
+    maps: MaterialMaps | None  # None once its textures are written (usd/output_folder.py)
     provenance: dict = field(default_factory=dict)
     seconds: float = 0.0  # time the model took for it
 
@@ -94,75 +93,6 @@ def needed_bytes(resolutions, delivery: Delivery = Delivery()) -> int:
     files = len(delivery.texture_names) * (2 if delivery.gltf or delivery.gltf_materials_only else 1)
     sizes = [delivery.texture_size or r for r in resolutions]
     return sum(estimated_bytes(r, delivery.texture_format) * files // 4 for r in sizes) + (1 << 20)
-
-
-def write_output(stage: Usd.Stage, out_dir: str | os.PathLike, generated: list[GeneratedMaterial],
-                 delivery: Delivery = Delivery(), extra_layer_data: dict | None = None) -> OutputPaths:
-    """Write textures, the materials layer and the root layer for `stage`'s root layer: all or nothing;
-    then the delivery's MaterialX document and glTF files beside them.
-
-    Raises OutputError when the folder cannot take the output (refused before anything is written)
-    or when a write fails (a full disk): the previous output is then left exactly as it was."""
-    require_stage(stage, "write_output")
-    source = Path(stage.GetRootLayer().realPath).resolve()
-    out = check_output_dir(out_dir, source)
-    root_path, materials_name = output_paths(source, out)
-    needed = needed_bytes([g.maps.resolution[0] for g in generated], delivery)
-    check_space(out, needed)
-    keep = source_files(source)
-    with FileLock(str(out / LOCK_NAME)):
-        collect_garbage(out, keep)  # what dead runs left
-        try:
-            layer, textures, materials = author_materials(stage, generated, out / TEXTURE_DIR, f"./{TEXTURE_DIR}",
-                                                          delivery)
-            materials_path = _export_atomic(layer, materials_name, content_named=True)
-            root = _root_layer([f"./{materials_path.name}", str(source)], stage,
-                               {"materialsLayer": materials_path.name, "delivery": delivery.signature(),
-                                **(extra_layer_data or {})})
-            _export_atomic(root, root_path)  # the switch: from here on the output is this run's
-            extras = _write_extras(root_path, layer, delivery, generated, materials)
-        except Exception as err:
-            collect_garbage(out, keep)  # this run's files: the previous output is left as it was
-            if isinstance(err, (OSError, TextureError)):
-                raise space_error(err, out, needed) or OutputError(f"{out}: {err}") from None
-            raise
-        collect_garbage(out, keep)  # the previous run's files
-        _remove_undelivered(root_path, delivery, keep)
-    return OutputPaths(root_path, materials_path, textures, materials, extras)
-
-
-def _remove_undelivered(root_path: Path, delivery: Delivery, keep: set[Path]) -> None:
-    """An earlier run's <stem>.mtlx or <stem>.glb that this run's delivery does not include: the
-    .mtlx names textures the garbage collection has just removed, the .glb shows the old materials.
-    Only files this package wrote (their marker) are removed; a user's own file of that name stays."""
-    from ..delivery.gltf import is_our_glb
-    from ..delivery.mtlx import is_our_document
-    for suffix, wanted, ours in ((".mtlx", delivery.mtlx, is_our_document), (".glb", delivery.gltf, is_our_glb)):
-        stale = root_path.with_suffix(suffix)
-        if not wanted and stale.resolve() not in keep and ours(stale):
-            stale.unlink(missing_ok=True)
-
-
-def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Delivery,
-                  generated: list[GeneratedMaterial], materials: dict[str, str]) -> list[Path]:
-    """OUT/<stem>.mtlx and the glTF files, from the output just written."""
-    extras = []
-    if delivery.mtlx:
-        from ..delivery.mtlx import write_document
-        extras.append(write_document(materials_document(materials_layer), root_path.with_suffix(".mtlx")))
-    from ..delivery.texture_maps import resized
-    size = delivery.texture_size
-    made = {materials[g.request.prim_path]: (resized(g.maps, size, g.request.tileable) if size else g.maps,
-                                             g.request.tileable) for g in generated}
-    if delivery.gltf:
-        from ..delivery.gltf import write_scene_glb
-        extras.append(write_scene_glb(Usd.Stage.Open(str(root_path)), made, root_path.with_suffix(".glb")))
-    if delivery.gltf_materials_only:
-        from ..delivery.gltf import write_material_glb
-        for path, (maps, tileable) in made.items():
-            name = delivery_record(materials_layer, path)["name"]
-            extras.append(write_material_glb(name, maps, tileable, root_path.parent / "materials" / f"{name}.glb"))
-    return extras
 
 
 def delivery_record(layer: Sdf.Layer, material_path: str) -> dict:
@@ -195,27 +125,50 @@ def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], textu
 
     `texture_prefix` is how the layer's asset paths begin (e.g. "./textures" for a layer saved
     beside the folder)."""
+    names = MaterialNames(stage)
+    placed = []
+    for item in generated:
+        path = names.material_path(item.request)
+        stem = names.texture_stem(path)
+        ext = WRITE_FORMATS[delivery.texture_format][0]
+        files = {name: write_image(texture_dir / f"{stem}_{name}.{ext}", pixels, delivery.texture_format,
+                                   content_named=True)
+                 for name, pixels in delivered_textures(item.maps, delivery, item.request.tileable).items()}
+        placed.append(PlacedMaterial(item.request, item.provenance, path, stem, files))
+    return author_layer(stage, placed, texture_prefix, delivery)
+
+
+@dataclass
+class PlacedMaterial:
+    """A generated material whose textures are on disk, with its place in the output."""
+    request: MaterialRequest
+    provenance: dict
+    path: Sdf.Path  # the Material prim
+    stem: str  # its texture files' stem, unique in the output
+    files: dict[str, Path]  # texture name -> file
+
+
+def author_layer(stage: Usd.Stage, placed: list[PlacedMaterial], texture_prefix: str,
+                 delivery: Delivery = Delivery()) -> tuple[Sdf.Layer, list[Path], dict[str, str]]:
+    """An anonymous layer holding the materials and bindings (`over`s) for `stage`, from textures
+    already on disk -> (layer, texture files, {request prim: material path})."""
     materials_layer = Sdf.Layer.CreateAnonymous(".usda")
     authoring = Usd.Stage.Open(_root_layer([materials_layer.identifier, stage.GetRootLayer().identifier], stage))
     authoring.SetEditTarget(authoring.GetEditTargetForLocalLayer(materials_layer))
-    names = _MaterialNames(stage)
-    if not authoring.GetPrimAtPath(names.looks) and any(g.request.target == "geometry" for g in generated):
-        UsdGeom.Scope.Define(authoring, names.looks)
+    looks = MaterialNames(stage).looks
+    if not authoring.GetPrimAtPath(looks) and any(p.request.target == "geometry" for p in placed):
+        UsdGeom.Scope.Define(authoring, looks)
     textures, materials = [], {}
-    for item in generated:
+    for item in placed:
         req = item.request
-        material_path = names.material_path(req)
-        stem, ext = names.texture_stem(material_path), WRITE_FORMATS[delivery.texture_format][0]
-        files = {name: write_image(texture_dir / f"{stem}_{name}.{ext}", pixels, delivery.texture_format,
-                                   content_named=True)
-                 for name, pixels in delivered_textures(item.maps, delivery, req.tileable).items()}
-        textures.extend(files.values())
-        material = _author_material(authoring, material_path, files, req.tileable, texture_prefix, delivery, stem)
+        textures.extend(item.files.values())
+        material = _author_material(authoring, item.path, item.files, req.tileable, texture_prefix, delivery,
+                                    item.stem)
         material.GetPrim().SetCustomDataByKey("matfuse", {"version": __version__, **item.provenance,
                                                           **delivery.provenance()})
         if req.target == "geometry":
             _bind(authoring, req.prim_path, material)
-        materials[req.prim_path] = str(material_path)
+        materials[req.prim_path] = str(item.path)
     prefix = texture_prefix.rstrip("/")
     materials_layer.customLayerData = {"matfuse": {"version": __version__, "role": "materials",
                                                    "textures": Vt.StringArray([f"{prefix}/{f.name}" for f in textures])}}
@@ -326,7 +279,7 @@ def _join_material_bind_family(subset: UsdGeom.Subset) -> None:
             binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.nonOverlapping)
 
 
-class _MaterialNames:
+class MaterialNames:
     """Deterministic, collision-free material paths and texture stems."""
 
     def __init__(self, stage: Usd.Stage):
