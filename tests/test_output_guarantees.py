@@ -200,3 +200,25 @@ def test_batch_report_and_out_are_checked_before_any_scene(tmp_path, tiny_model)
     run = cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--report", tmp_path / "file" / "r.json",
               "--model", tiny_model)
     assert run.returncode == 2 and "not a folder" in run.stderr and not (tmp_path / "o" / "scene").exists()
+
+
+# --- many requests --------------------------------------------------------------------------------
+def test_textures_are_written_as_materials_are_added_and_their_maps_dropped(example_scene, tmp_path):
+    """A scene of thousands of requests holds one batch of maps: each added material's textures are
+    on disk at once (in the writer's staging folder) and its maps are not kept; a writer left
+    without finishing leaves nothing."""
+    from matfuse_usd.usd.output_folder import OutputWriter
+    stage = open_scene(example_scene)
+    bricks = read_maps(BRICKS)
+    out = tmp_path / "out"
+    with OutputWriter(stage, out) as writer:
+        for material in materials_for(stage, lambda i: shifted(bricks, 0.02 * i)):
+            writer.add(material)
+            kept, staged = writer.added[-1]
+            assert kept.maps is None and all(f.is_file() and f.parent == writer.staging for f in staged.values())
+        paths = writer.finish()
+    assert not writer.staging.exists() and len(paths.textures) == 4 * len(writer.added)
+    assert all(t.parent == out / "textures" and t.is_file() for t in paths.textures)
+    with OutputWriter(stage, tmp_path / "abandoned") as writer:
+        writer.add(materials_for(stage, lambda i: bricks)[0])
+    assert not writer.staging.exists() and not (tmp_path / "abandoned" / "textures").exists()
