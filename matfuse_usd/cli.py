@@ -73,6 +73,11 @@ def _cmd_generate(args) -> int:
     return EXIT_FAILED if result.errors else EXIT_OK
 
 
+def _check_picture_name(out: str, suffixes: tuple[str, ...]) -> None:
+    if Path(out).suffix.lower() not in suffixes:
+        raise UsageError(f"--out {out}: a picture's name ends in {' or '.join(suffixes)}")
+
+
 def _check_device(device: str) -> None:
     from .model.pipeline import device_problem
     problem = device_problem(device)
@@ -100,6 +105,7 @@ def _cmd_thumbnail(args) -> int:
     from .usd.scene import open_scene
     from .usd.output import check_picture_target, is_output_layer
 
+    _check_picture_name(args.out, (".png", ".gif") if args.turntable else (".png",))
     open_scene(args.scene)  # a clear error for a missing or broken scene
     register = is_output_layer(args.scene) and not args.turntable
     check_picture_target(args.out, args.scene, register=register)
@@ -117,6 +123,7 @@ def _cmd_thumbnail(args) -> int:
 def _cmd_preview(args) -> int:
     from .preview.sheet import contact_sheet
     from .usd.output import check_picture_target
+    _check_picture_name(args.out, (".png",))
     if not Path(args.source).is_dir():
         from .usd.scene import open_scene
         open_scene(args.source)  # a clear error for a missing or broken scene

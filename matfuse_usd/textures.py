@@ -80,6 +80,7 @@ class TextureError(MatfuseError):
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """(H, W, C) float32; 8/16-bit files scaled to [0, 1], float files as stored."""
     path = str(path)
+    _require_regular(path)
     inp = oiio.ImageInput.open(path)
     if inp is None:
         raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
@@ -92,6 +93,13 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32)
     return pixels[..., None] if pixels.ndim == 2 else pixels
+
+
+def _require_regular(path: str | os.PathLike) -> None:
+    """A device or FIFO (a link to /dev/zero) would be read for ever: only regular files are images."""
+    if not os.path.isfile(path):
+        kind = "no such file" if not os.path.lexists(path) else "not a regular file (a folder, device or FIFO)"
+        raise TextureError(f"{path}: {kind}")
 
 
 def _first_line(message: str) -> str:
@@ -112,6 +120,7 @@ def read_colour_image(path: str | os.PathLike) -> np.ndarray:
 
 def image_size(path: str | os.PathLike, with_format: bool = False):
     """(width, height) from the header alone; with `with_format`, (width, height, pixel type name)."""
+    _require_regular(path)
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
@@ -255,6 +264,7 @@ def find_map_files(folder: str | os.PathLike, all_maps: bool = True) -> dict[str
         matches = sorted(p for p in folder.iterdir()
                          if p.stem.lower() == name and p.suffix.lower() in READ_EXTENSIONS)
         if matches:
+            _require_regular(matches[0])  # before anything reads it (a link to /dev/zero reads for ever)
             found[name] = matches[0]
         elif all_maps or (name == MAP_NAMES[-1] and not found):
             missing = name if all_maps else MAP_NAMES[0]

@@ -10,7 +10,7 @@ from pxr import Usd, UsdGeom, UsdShade
 from ..delivery import Delivery
 from ..maps import MAP_NAMES
 from ..request import MaterialRequest, RequestError
-from ..textures import find_map_files, read_maps
+from ..textures import find_map_files, open_regular, read_maps
 from .output_folder import write_output
 from .writer import GeneratedMaterial, OutputPaths
 
@@ -35,8 +35,12 @@ def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir:
                            file=source, prim=prim_path)
     files = find_map_files(maps_dir, all_maps=complete is None)
     missing = [name for name in MAP_NAMES if name not in files]
-    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in files.values())).hexdigest()
-    provenance = {"model": "import-maps", "source": str(Path(maps_dir).resolve()), "requestHash": digest}
+    digest = hashlib.sha256()  # of the files' bytes one after another
+    for file in files.values():
+        with open_regular(file) as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                digest.update(chunk)
+    provenance = {"model": "import-maps", "source": str(Path(maps_dir).resolve()), "requestHash": digest.hexdigest()}
     if missing:
         maps, generated = complete(files, missing)
         provenance.update(generated, generatedMaps=missing)

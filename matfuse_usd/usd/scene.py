@@ -25,7 +25,9 @@ def open_scene(path: str | os.PathLike) -> Usd.Stage:
         raise ArgumentError(f"open_scene: `path` must be a file path, not {type(path).__name__}")
     path = Path(path)
     if not path.is_file():
-        raise SceneError(f"{printable(path)}: no such file")
+        kind = "no such file" if not (path.exists() or path.is_symlink()) else \
+            "is a folder" if path.is_dir() else "not a regular file (a device or FIFO)"
+        raise SceneError(f"{printable(path)}: {kind}")
     if not os.access(path, os.R_OK):
         raise SceneError(f"{printable(path)}: not readable")
     try:
