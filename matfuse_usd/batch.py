@@ -17,7 +17,7 @@ import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
@@ -27,34 +27,12 @@ from .version import __version__
 from .delivery import Delivery
 from .maps import MAP_NAMES
 from .errors import MatfuseError, OutputError, RequestError, printable
+from .reports import SceneReport, check_report_path, write_report
 from .job import JobOptions
 from .textures import file_digest
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 CACHE_DIR = ".cache"
-
-
-@dataclass
-class SceneReport:
-    scene: str
-    status: str  # OK, SKIP, ERR
-    reason: str = ""
-    requests: int = 0
-    materials: int = 0
-    generated: int = 0
-    cached: int = 0
-    errors: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)  # composition problems, unknown attributes
-    seconds: float = 0.0
-    outputs: list[str] = field(default_factory=list)
-
-    def line(self) -> str:
-        if self.status == "ERR":
-            return f"ERR  {printable(self.scene)}: {' '.join(self.reason.split())[:300]}"
-        detail = self.reason or f"{self.materials} materials, {self.generated} generated, {self.cached} cached"
-        if self.warnings:  # their text is in the report (--report)
-            detail += f", {len(self.warnings)} warning{'s' * (len(self.warnings) > 1)}"
-        return f"{self.status:<4} {printable(self.scene)} ({detail}, {self.seconds:.1f} s)"
 
 
 @dataclass(frozen=True)
@@ -341,32 +319,6 @@ def _usdz(root_layer: Path) -> Path:
 
 
 # --- many scenes ----------------------------------------------------------------------------
-def is_report(path: Path) -> bool:
-    """Whether `path` is a regular file holding a batch report (a JSON list of scene records)."""
-    if path.is_symlink() or not path.is_file():
-        return False
-    try:
-        with open(path, "rb") as f:
-            records = json.loads(f.read(1 << 28))
-    except (OSError, ValueError):
-        return False
-    return isinstance(records, list) and all(isinstance(r, dict) and {"scene", "status"} <= r.keys() for r in records)
-
-
-def check_report_path(path: Path) -> None:
-    """Refuse, before any scene, a report that would replace anything but a previous report (a scene,
-    a texture, the output's root layer, a folder) or that cannot be written."""
-    from .usd.output import check_output_dir
-    if path.is_dir():
-        raise OutputError(f"{printable(path)}: the report path is a folder; give a file name such as "
-                          f"{printable(path / 'report.json')}", refused=True)
-    if (path.exists() or path.is_symlink()) and not is_report(path):
-        raise OutputError(f"{printable(path)}: exists and is not a batch report; the report would replace it: "
-                          "give another file", refused=True)
-    check_output_dir(path.absolute().parent)
-
-
-
 def _exit_with_parent(parent: int) -> None:
     """In each worker: exit as soon as the batch that started it is gone (killed, SIGTERMed by a
     scheduler), instead of writing on for nobody. Its half-written files are temporaries, removed
@@ -421,12 +373,3 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
     if report_path:
         write_report(reports, report_path)
     return reports
-
-
-def write_report(reports: list[SceneReport], path: str | Path) -> Path:
-    """The scene records as JSON, written atomically (a scheduler never reads half a report)."""
-    from .textures import replacing
-    path = Path(path)
-    with replacing(path) as tmp:
-        tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
-    return path

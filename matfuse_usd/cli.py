@@ -168,7 +168,7 @@ def _cmd_batch(args) -> int:
 
 
 def _cmd_batch_report(args) -> int:
-    from .batch import check_report_path
+    from .reports import check_report_path
     from .reports import merge_reports, write_merged
     check_report_path(Path(args.out))
     merged = merge_reports(args.reports)

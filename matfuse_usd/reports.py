@@ -1,4 +1,6 @@
-"""Batch reports merged: the per-shard JSON reports of one farm job as one, for the job's last step.
+"""Batch reports: one record per scene (`SceneReport`), written atomically as JSON, checked before a
+run may replace a file with one, and merged: the per-shard reports of one farm job as one, for the
+job's last step.
 
     matfuse-usd batch-report merge shard-0.json shard-1.json ... --out report.json
 
@@ -12,11 +14,67 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from .batch import SceneReport, is_report, write_report
-from .errors import printable
+from .errors import OutputError, printable
+
+
+@dataclass
+class SceneReport:
+    scene: str
+    status: str  # OK, SKIP, ERR
+    reason: str = ""
+    requests: int = 0
+    materials: int = 0
+    generated: int = 0
+    cached: int = 0
+    errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # composition problems, unknown attributes
+    seconds: float = 0.0
+    outputs: list[str] = field(default_factory=list)
+
+    def line(self) -> str:
+        if self.status == "ERR":
+            return f"ERR  {printable(self.scene)}: {' '.join(self.reason.split())[:300]}"
+        detail = self.reason or f"{self.materials} materials, {self.generated} generated, {self.cached} cached"
+        if self.warnings:  # their text is in the report (--report)
+            detail += f", {len(self.warnings)} warning{'s' * (len(self.warnings) > 1)}"
+        return f"{self.status:<4} {printable(self.scene)} ({detail}, {self.seconds:.1f} s)"
+
+
+def is_report(path: Path) -> bool:
+    """Whether `path` is a regular file holding a batch report (a JSON list of scene records)."""
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            records = json.loads(f.read(1 << 28))
+    except (OSError, ValueError):
+        return False
+    return isinstance(records, list) and all(isinstance(r, dict) and {"scene", "status"} <= r.keys() for r in records)
+
+
+def check_report_path(path: Path) -> None:
+    """Refuse, before any scene, a report that would replace anything but a previous report (a scene,
+    a texture, the output's root layer, a folder) or that cannot be written."""
+    from .usd.output import check_output_dir
+    if path.is_dir():
+        raise OutputError(f"{printable(path)}: the report path is a folder; give a file name such as "
+                          f"{printable(path / 'report.json')}", refused=True)
+    if (path.exists() or path.is_symlink()) and not is_report(path):
+        raise OutputError(f"{printable(path)}: exists and is not a batch report; the report would replace it: "
+                          "give another file", refused=True)
+    check_output_dir(path.absolute().parent)
+
+
+def write_report(reports: list[SceneReport], path: str | Path) -> Path:
+    """The scene records as JSON, written atomically (a scheduler never reads half a report)."""
+    from .textures import replacing
+    path = Path(path)
+    with replacing(path) as tmp:
+        tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")
+    return path
 
 
 @dataclass
