@@ -23,7 +23,6 @@ from .errors import ArgumentError, RequestError
 from .job import JobOptions
 from .usd.reader import read_requests
 from .usd.scene import require_stage
-from .usd.writer import author_materials
 
 
 @dataclass(frozen=True)
@@ -77,9 +76,10 @@ def validate(stage: Usd.Stage) -> list[str]:
 def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
             pipelines: dict | None = None) -> ProcessResult:
     """Raises OutputError when the texture folder's filesystem lacks the room (before generating)."""
-    from .job import plan_job, run_job  # heavy imports (torch) only when processing
+    from .job import iter_job, job_order, plan_job  # heavy imports (torch) only when processing
     from .usd.output import check_space
-    from .usd.writer import needed_bytes
+    from .usd.output_folder import TextureStaging
+    from .usd.writer import author_layer, needed_bytes
 
     require_stage(stage, "process")
     if not isinstance(layer, Sdf.Layer):
@@ -92,13 +92,16 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     texture_dir, prefix = _texture_location(layer, options)
     if plan.requests:
         check_space(_existing_parent(texture_dir), needed_bytes([r.resolution for r in plan.requests], options.delivery))
-    generated, errors = run_job(plan.requests, options, pipelines, progress=options.progress, source=plan.source)
-    result.errors += errors
-    if not generated:
-        return result
-
-    authored, result.textures, result.materials = author_materials(stage, generated, texture_dir, prefix,
-                                                                   options.delivery)
+    with TextureStaging(texture_dir, options.delivery) as staging:  # textures written as each batch is made
+        for item in iter_job(plan.requests, options, pipelines, progress=options.progress, source=plan.source):
+            if isinstance(item, RequestError):
+                result.errors.append(item)
+            else:
+                staging.add(item)
+        if not staging.added:
+            return result
+        placed = staging.place(stage, job_order(plan.requests))
+    authored, result.textures, result.materials = author_layer(stage, placed, prefix, options.delivery)
     with Sdf.ChangeBlock():
         merge_layer(authored, layer)
     if options.thumbnail:

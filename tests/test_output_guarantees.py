@@ -215,10 +215,10 @@ def test_textures_are_written_as_materials_are_added_and_their_maps_dropped(exam
         for material in materials_for(stage, lambda i: shifted(bricks, 0.02 * i)):
             writer.add(material)
             kept, staged = writer.added[-1]
-            assert kept.maps is None and all(f.is_file() and f.parent == writer.staging for f in staged.values())
+            assert kept.maps is None and all(f.is_file() and f.parent == writer.textures.staging for f in staged.values())
         paths = writer.finish()
-    assert not writer.staging.exists() and len(paths.textures) == 4 * len(writer.added)
+    assert not writer.textures.staging.exists() and len(paths.textures) == 4 * len(writer.added)
     assert all(t.parent == out / "textures" and t.is_file() for t in paths.textures)
     with OutputWriter(stage, tmp_path / "abandoned") as writer:
         writer.add(materials_for(stage, lambda i: bricks)[0])
-    assert not writer.staging.exists() and not (tmp_path / "abandoned" / "textures").exists()
+    assert not writer.textures.staging.exists() and not [p for p in (tmp_path / "abandoned").rglob("*") if p.is_file()]

@@ -6,7 +6,7 @@
         paths = output.finish()             # the layers, the one switch; then .mtlx / .glb
 
 Each material's textures are written as it is added, into a staging folder of this process
-(`.staging.<host>-<pid>.tmp`, which other runs' clean-up leaves alone while the process lives), so
+(`textures/.staging.<host>-<pid>.tmp`, which other runs' clean-up leaves alone while the process lives), so
 a scene of thousands of requests holds one batch of maps at a time. `finish` takes the folder's
 lock, moves the textures into `textures/` under their final names, and writes the materials layer
 and then the root layer, the run's one switch (see `output.py`). Leaving the block without
@@ -34,6 +34,58 @@ from .writer import (GeneratedMaterial, MaterialNames, OutputPaths, PlacedMateri
                      author_layer, delivery_record, materials_document, needed_bytes, output_paths)
 
 
+class TextureStaging:
+    """Each added material's textures written at once into a staging folder inside `folder`
+    (`.staging.<host>-<pid>.tmp`), its maps dropped (kept with `keep_maps`); `place` names the
+    materials in order and moves their textures into `folder`. A context manager: leaving it
+    removes the staging folder."""
+
+    def __init__(self, folder: Path, delivery: Delivery, keep_maps: bool = False):
+        self.folder, self.delivery, self.keep_maps = Path(folder), delivery, keep_maps
+        self.staging = temp_path(self.folder / "staging")
+        self.added: list[tuple[GeneratedMaterial, dict[str, Path]]] = []  # (material, staged texture files)
+
+    def __enter__(self) -> "TextureStaging":
+        return self
+
+    def __exit__(self, *_) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+    def add(self, material: GeneratedMaterial) -> None:
+        ext = WRITE_FORMATS[self.delivery.texture_format][0]
+        slot = len(self.added)  # its staged names; the final ones are given in `place`, in order
+        self.staging.mkdir(parents=True, exist_ok=True)
+        files = {name: write_image(self.staging / f"{slot}_{name}.{ext}", pixels, self.delivery.texture_format,
+                                   content_named=True)
+                 for name, pixels in delivered_textures(material.maps, self.delivery, material.request.tileable).items()}
+        self.added.append((material if self.keep_maps else replace(material, maps=None), files))
+
+    def materials(self, order: list | None = None) -> list[GeneratedMaterial]:
+        """The added materials, in `order` (requests) when given."""
+        added = self.added
+        if order is not None:
+            rank = {id(request): i for i, request in enumerate(order)}
+            added = sorted(added, key=lambda item: rank[id(item[0].request)])
+        return [material for material, _ in added]
+
+    def place(self, stage: Usd.Stage, order: list | None = None) -> list[PlacedMaterial]:
+        """Material paths and texture stems given in `order`, and the staged textures moved to them."""
+        staged = {id(material.request): files for material, files in self.added}
+        names, placed = MaterialNames(stage), []
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for material in self.materials(order):
+            path = names.material_path(material.request)
+            stem = names.texture_stem(path)
+            files = {}
+            for name, file in staged[id(material.request)].items():
+                digest_and_ext = file.name.split(".", 1)[1]  # <slot>_<name>.<digest>.<ext>
+                files[name] = self.folder / f"{stem}_{name}.{digest_and_ext}"
+                os.replace(file, files[name])  # content-named: a file already there has these bytes
+            placed.append(PlacedMaterial(material.request, material.provenance, path, stem, files))
+        sync_dir(self.folder)
+        return placed
+
+
 class OutputWriter:
     def __init__(self, stage: Usd.Stage, out_dir: str | os.PathLike, delivery: Delivery = Delivery(),
                  needed: int = 0):
@@ -46,50 +98,42 @@ class OutputWriter:
         self.needed = needed
         if needed:
             check_space(self.out, needed)
-        self.staging = temp_path(self.out / "staging")
-        self.added: list[tuple[GeneratedMaterial, dict[str, Path]]] = []  # (material, staged texture files)
+        self.textures = TextureStaging(self.out / TEXTURE_DIR, delivery,
+                                       keep_maps=delivery.gltf or delivery.gltf_materials_only)
 
     def __enter__(self) -> "OutputWriter":
         return self
 
     def __exit__(self, *_) -> None:
-        shutil.rmtree(self.staging, ignore_errors=True)
+        self.textures.__exit__()
+
+    @property
+    def added(self):
+        return self.textures.added
 
     def add(self, material: GeneratedMaterial) -> None:
         """Write the material's textures now; only a glTF delivery keeps its maps."""
-        ext = WRITE_FORMATS[self.delivery.texture_format][0]
-        slot = len(self.added)  # its staged names; the final ones are given in `finish`, in order
         try:
-            self.staging.mkdir(exist_ok=True)
-            files = {name: write_image(self.staging / f"{slot}_{name}.{ext}", pixels, self.delivery.texture_format,
-                                       content_named=True)
-                     for name, pixels in delivered_textures(material.maps, self.delivery,
-                                                            material.request.tileable).items()}
+            self.textures.add(material)
         except (OSError, TextureError) as err:
             raise self._write_error(err) from None
-        keep_maps = self.delivery.gltf or self.delivery.gltf_materials_only
-        self.added.append((material if keep_maps else replace(material, maps=None), files))
 
     def finish(self, extra_layer_data: dict | None = None, order: list | None = None) -> OutputPaths:
         """The added materials into the output: all or nothing. `order`: the requests in the order
         their materials are authored and named (default: the order they were added)."""
-        added = self.added
-        if order is not None:
-            rank = {id(request): i for i, request in enumerate(order)}
-            added = sorted(added, key=lambda item: rank[id(item[0].request)])
         root_path, materials_name = output_paths(self.source, self.out)
         keep = source_files(self.source)
         with FileLock(str(self.out / LOCK_NAME)):
             collect_garbage(self.out, keep)  # what dead runs left
             try:
-                placed = self._place(added)
+                placed = self.textures.place(self.stage, order)
                 layer, textures, materials = author_layer(self.stage, placed, f"./{TEXTURE_DIR}", self.delivery)
                 materials_path = _export_atomic(layer, materials_name, content_named=True)
                 root = _root_layer([f"./{materials_path.name}", str(self.source)], self.stage,
                                    {"materialsLayer": materials_path.name, "delivery": self.delivery.signature(),
                                     **(extra_layer_data or {})})
                 _export_atomic(root, root_path)  # the switch: from here on the output is this run's
-                extras = _write_extras(root_path, layer, self.delivery, [m for m, _ in added], materials)
+                extras = _write_extras(root_path, layer, self.delivery, self.textures.materials(order), materials)
             except Exception as err:
                 collect_garbage(self.out, keep)  # this run's files: the previous output is left as it was
                 if isinstance(err, (OSError, TextureError)):
@@ -98,23 +142,6 @@ class OutputWriter:
             collect_garbage(self.out, keep)  # the previous run's files
             _remove_undelivered(root_path, self.delivery, keep)
         return OutputPaths(root_path, materials_path, textures, materials, extras)
-
-    def _place(self, added) -> list[PlacedMaterial]:
-        """Names in order (material paths, texture stems), and the staged textures moved to them."""
-        names, placed = MaterialNames(self.stage), []
-        folder = self.out / TEXTURE_DIR
-        folder.mkdir(exist_ok=True)
-        for material, staged in added:
-            path = names.material_path(material.request)
-            stem = names.texture_stem(path)
-            files = {}
-            for name, file in staged.items():
-                digest_and_ext = file.name.split(".", 1)[1]  # <slot>_<name>.<digest>.<ext>
-                files[name] = folder / f"{stem}_{name}.{digest_and_ext}"
-                os.replace(file, files[name])  # content-named: a file already there has these bytes
-            placed.append(PlacedMaterial(material.request, material.provenance, path, stem, files))
-        sync_dir(folder)
-        return placed
 
     def _write_error(self, err: BaseException) -> OutputError:
         return space_error(err, self.out, self.needed) or OutputError(f"{self.out}: {err}")

@@ -28,12 +28,10 @@ from pathlib import Path
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..delivery import Delivery
-from ..delivery.texture_maps import delivered_textures
 from ..errors import RequestError
 from ..maps import MaterialMaps
 from ..request import MaterialRequest
-from ..textures import (WRITE_FORMATS, estimated_bytes, fault_point, file_digest, sync_dir, sync_file, temp_path,
-                        write_image)
+from ..textures import estimated_bytes, fault_point, file_digest, sync_dir, sync_file, temp_path
 from ..version import __version__
 from .output import TEXTURE_DIR
 
@@ -116,26 +114,6 @@ def materials_document(materials_layer: Sdf.Layer):
             networks[record["name"]] = network(files, bool(record["tileable"]), record["normalConvention"])
     materials_layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     return document(dict(sorted(networks.items())))
-
-
-def author_materials(stage: Usd.Stage, generated: list[GeneratedMaterial], texture_dir: Path, texture_prefix: str,
-                     delivery: Delivery = Delivery()) -> tuple[Sdf.Layer, list[Path], dict[str, str]]:
-    """Textures on disk (content-named), and an anonymous layer holding the materials and bindings
-    (`over`s) for `stage`; the layer's customLayerData lists the textures it uses.
-
-    `texture_prefix` is how the layer's asset paths begin (e.g. "./textures" for a layer saved
-    beside the folder)."""
-    names = MaterialNames(stage)
-    placed = []
-    for item in generated:
-        path = names.material_path(item.request)
-        stem = names.texture_stem(path)
-        ext = WRITE_FORMATS[delivery.texture_format][0]
-        files = {name: write_image(texture_dir / f"{stem}_{name}.{ext}", pixels, delivery.texture_format,
-                                   content_named=True)
-                 for name, pixels in delivered_textures(item.maps, delivery, item.request.tileable).items()}
-        placed.append(PlacedMaterial(item.request, item.provenance, path, stem, files))
-    return author_layer(stage, placed, texture_prefix, delivery)
 
 
 @dataclass
