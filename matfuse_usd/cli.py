@@ -74,6 +74,8 @@ def _cmd_generate(args) -> int:
 
 
 def _check_picture_name(out: str, suffixes: tuple[str, ...]) -> None:
+    if Path(out).is_dir():  # refused by check_picture_target, which names it a folder
+        return
     if Path(out).suffix.lower() not in suffixes:
         raise UsageError(f"--out {out}: a picture's name ends in {' or '.join(suffixes)}")
 
