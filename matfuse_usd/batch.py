@@ -216,8 +216,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
 
 def _cached_materials(requests: list, keys: list[str], options: BatchOptions, source: str, counts: dict):
     """Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
-    RequestError; the missing ones are generated into it first, together (as `generate` runs them,
-    so their float values are the same), and counted in counts["generated"]. A cache entry is a
+    RequestError; the missing ones are generated into it first, each alone, and counted in
+    counts["generated"]. A cache entry is a
     folder holding the maps as float32 EXR (exactly the model's output, whatever the delivery's
     format) and record.json (the model and how it ran), renamed into place complete; the entries a
     scene needs stay locked while it reads them."""
@@ -234,7 +234,11 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
                    if options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()}
         key_of = {id(request): key for key, request in missing.items()}
         failed = set(missing)
-        for item in iter_job(list(missing.values()), options, _PIPELINES, source=source):
+        # One request a UNet call: an entry's floats must not depend on which other entries were
+        # missing with it (another process may have made those), or outputs would differ by run.
+        items = (item for request in missing.values() for item in iter_job([request], options, _PIPELINES,
+                                                                            source=source))
+        for item in items:
             if isinstance(item, RequestError):
                 yield item
                 continue
