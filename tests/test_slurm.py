@@ -55,7 +55,7 @@ def slurm(tmp_path_factory):
     cpus = os.cpu_count() or 2
     conf = root / "slurm.conf"
     conf.write_text("\n".join([
-        "ClusterName=matfuse-test", f"SlurmctldHost={host}", f"SlurmctldPort={_free_port()}",
+        "ClusterName=matfuse-test", "AuthInfo=cred_expire=10", f"SlurmctldHost={host}", f"SlurmctldPort={_free_port()}",
         f"SlurmdPort={_free_port()}", "AuthType=auth/none", "CredType=cred/none", "SlurmUser=root",
         "SlurmdUser=root", f"StateSaveLocation={root / 'state'}", f"SlurmdSpoolDir={root / 'spool'}",
         f"SlurmctldPidFile={root / 'slurmctld.pid'}", f"SlurmdPidFile={root / 'slurmd.pid'}",
@@ -153,9 +153,9 @@ def test_a_cancelled_task_requeued_finishes_and_a_bad_scene_fails_its_task(slurm
             and time.monotonic() < deadline:
         time.sleep(0.3)
     assert job_state(env, f"{job}_0")["JobState"] == "CANCELLED"
+    # Slurm holds a requeued task for the credential lifetime (cred_expire, 10 s in this cluster):
+    # started sooner, slurmd refuses it as a revoked job and it FAILS without running.
     subprocess.run(["scontrol", "requeue", f"{job}_0"], env=env, check=True)
-    # Slurm holds a requeued job for a while (Reason=BeginTime); a farm's operator starts it now so.
-    subprocess.run(["scontrol", "update", f"jobid={job}_0", "StartTime=now"], env=env, check=True)
     wait = subprocess.run(["srun", f"--dependency=afterany:{job}", "--output=/dev/null", "true"], env=env, timeout=900)
     assert wait.returncode == 0
     states = {i: job_state(env, f"{job}_{i}") for i in (0, 1)}

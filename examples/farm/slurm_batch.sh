@@ -6,9 +6,10 @@
 #   array=$(sbatch --parsable --array=0-15 examples/farm/slurm_batch.sh)
 #   sbatch --dependency=afterany:$array --export=ALL,SHARDS=16 examples/farm/slurm_merge.sh
 #
-# A task that is cancelled or pre-empted leaves nothing partial: requeue it (scontrol requeue; Slurm
-# then holds it a while, `scontrol update jobid=J_I StartTime=now` starts it at once) and it
-# finishes what is left; scenes already up to date report SKIP. A scene that fails makes its task
+# A task that is cancelled or pre-empted leaves nothing partial: requeue it (scontrol requeue J_I;
+# Slurm holds it for the credential lifetime, AuthInfo cred_expire, 120 s by default, and forcing
+# an earlier StartTime makes slurmd refuse it as revoked) and it finishes what is left; scenes
+# already up to date report SKIP. A scene that fails makes its task
 # exit 1 (Slurm marks it FAILED) after the shard's other scenes are written.
 #SBATCH --job-name=matfuse-batch
 #SBATCH --requeue
