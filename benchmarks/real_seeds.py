@@ -16,7 +16,7 @@ import numpy as np
 from matfuse_usd.palette_sketch import extract_palette, extract_sketch
 from matfuse_usd.lab.evaluate import _at_size, _render, edge_f1, palette_delta_e, real_materials, real_sketch
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.request import MaterialRequest
+from matfuse_usd.request import MaterialRequest, read_inputs
 from matfuse_usd.textures import read_maps, write_image
 
 parser = argparse.ArgumentParser()
@@ -46,7 +46,7 @@ for model in args.models:
                          for seed in range(args.seeds)]
         requests += [MaterialRequest(palette=tuple(map(tuple, palettes[i])), seed=seed, **base)
                      for i in range(len(folders)) for seed in range(args.seeds)]
-        out = pipe(requests, progress=False)
+        out = pipe(requests, [read_inputs(r) for r in requests], progress=False)
     n = len(folders) * args.seeds
     f1 = per_material([edge_f1(sketches[i // args.seeds], extract_sketch(_render(m))) for i, m in enumerate(out[:n])])
     de = per_material([palette_delta_e(palettes[i // args.seeds], m.diffuse) for i, m in enumerate(out[n:])])

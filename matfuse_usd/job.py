@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .version import __version__
 from .errors import ArgumentError, RequestError
-from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest
+from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest, read_inputs
 from .usd.reader import read_requests
 from .usd.scene import composition_warnings, require_stage
 from .usd.writer import GeneratedMaterial
@@ -168,17 +168,26 @@ def _speed(pipe, dtype: str) -> dict:
 
 def _generate_batches(pipe, requests: list[MaterialRequest], progress: bool):
     """Yields (request, maps, seconds, error), one UNet batch at a time; a batch that fails is
-    retried one request at a time. `seconds`: the batch's time over its requests."""
+    retried one request at a time. `seconds`: the batch's time over its requests. Each batch's
+    files are read as it starts: the job holds one batch's pictures at a time."""
     for indices in pipe.batches(requests):
-        batch = [requests[i] for i in indices]
+        batch, inputs = [], []
+        for request in (requests[i] for i in indices):
+            try:
+                inputs.append(read_inputs(request))
+                batch.append(request)
+            except Exception as err:  # an unreadable file fails its request
+                yield request, None, 0.0, err
+        if not batch:
+            continue
         start = time.perf_counter()
         try:
-            maps = pipe(batch, progress=progress)
+            maps = pipe(batch, inputs, progress=progress)
         except Exception:
-            for request in batch:
+            for request, given in zip(batch, inputs):
                 one = time.perf_counter()
                 try:
-                    yield request, pipe(request, progress=progress), time.perf_counter() - one, None
+                    yield request, pipe(request, given, progress=progress), time.perf_counter() - one, None
                 except Exception as err:
                     yield request, None, 0.0, err
             continue

@@ -10,8 +10,11 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .errors import RequestError, printable
-from .maps import MAP_NAMES
+from .maps import MAP_NAMES, MaterialMaps
+from .textures import file_digest, read_colour_image, read_image, read_maps
 
 MAX_PALETTE_COLOURS = 5
 DEFAULT_MAX_RESOLUTION = 4096
@@ -27,7 +30,7 @@ PHOTO_GENERATED = ("normal", "roughness", "specular")  # the maps a photo materi
 # samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.
 DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 12
 
-__all__ = ["MaterialRequest", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_EXTENT", "MAX_SEED",
+__all__ = ["MaterialRequest", "RequestInputs", "read_inputs", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_EXTENT", "MAX_SEED",
            "SAMPLERS"]
 
 
@@ -149,20 +152,44 @@ class MaterialRequest:
             fields.pop(name)
         for name in ("sketch", "image", "photo", "edit_mask"):
             if fields[name]:
-                fields[name] = _file_digest(fields[name])
-        fields["edit_source_maps"] = {k: _file_digest(v) for k, v in sorted(self.edit_source_maps.items())}
+                fields[name] = file_digest(fields[name])
+        fields["edit_source_maps"] = {k: file_digest(v) for k, v in sorted(self.edit_source_maps.items())}
         blob = json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
+
+
+@dataclass(frozen=True)
+class RequestInputs:
+    """The pixels of the files a request names, read once (`read_inputs`); None where it names none.
+
+    sketch, edit_mask: (H, W, C) float32 as the file stores them. image, photo: (H, W, 3)
+    sRGB-encoded float32 in [0, 1]. edit_source: the source material's maps."""
+    sketch: np.ndarray | None = None
+    image: np.ndarray | None = None
+    photo: np.ndarray | None = None
+    edit_mask: np.ndarray | None = None
+    edit_source: MaterialMaps | None = None
+
+    def matches(self, request: MaterialRequest) -> bool:
+        """Whether these hold a picture for exactly the files `request` names."""
+        named = (request.sketch, request.image, request.photo, request.edit_mask, request.is_edit or None)
+        held = (self.sketch, self.image, self.photo, self.edit_mask, self.edit_source)
+        return all((n is None) == (h is None) for n, h in zip(named, held))
+
+
+def read_inputs(request: MaterialRequest) -> RequestInputs:
+    """Every file `request` names, read into the arrays the pipeline takes."""
+    return RequestInputs(
+        sketch=read_image(request.sketch) if request.sketch else None,
+        image=read_colour_image(request.image) if request.image else None,
+        photo=read_colour_image(request.photo) if request.photo else None,
+        edit_mask=read_image(request.edit_mask) if request.edit_mask else None,
+        edit_source=read_maps(request.edit_source_maps) if request.is_edit else None)
 
 
 def _is_sequence(value) -> bool:
     """A list, tuple or array (not text, bytes or a mapping, which have a length too)."""
     return hasattr(value, "__len__") and hasattr(value, "__getitem__") and not isinstance(value, (str, bytes, dict))
-
-
-def _file_digest(path: str) -> str:
-    from .textures import file_digest
-    return file_digest(path)
 
 
 def _is_int(value) -> bool:

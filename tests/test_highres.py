@@ -16,7 +16,7 @@ from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.model.sampling import SCHEDULES, sample
 from matfuse_usd.model.tiling import seam_ratio
-from matfuse_usd.request import MaterialRequest
+from matfuse_usd.request import MaterialRequest, read_inputs
 from matfuse_usd.textures import read_image
 
 from .conftest import REPO
@@ -139,8 +139,9 @@ def test_an_edit_above_the_native_size_keeps_its_maps_exactly(pipe, tmp_path):
                           roughness=rng.uniform(0.4, 0.6, (128, 128, 1)), specular=np.full((128, 128, 3), 0.2))
     files = {k: str(v) for k, v in write_maps(source, tmp_path, "src").items()}
     source = read_maps(files)
-    out = pipe(MaterialRequest(prompt="moss", steps=3, extent=1.0, edit_maps=("diffuse",), edit_source_maps=files),
-               progress=False)
+    edit = MaterialRequest(prompt="moss", steps=3, extent=1.0, resolution=128, edit_maps=("diffuse",),
+                           edit_source_maps=files)
+    out = pipe(edit, read_inputs(edit), progress=False)
     assert out.resolution == (128, 128)
     for name in ("normal", "roughness", "specular"):
         assert np.array_equal(getattr(out, name), getattr(source, name)), name

@@ -9,7 +9,7 @@ from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.photo import fit_photo, seam_half_width
 from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
-from matfuse_usd.request import MaterialRequest, RequestError
+from matfuse_usd.request import MaterialRequest, RequestError, read_inputs
 from matfuse_usd.textures import read_image, read_maps, write_image, write_maps
 
 from .conftest import EXAMPLES, uneven_tiny_config
@@ -27,11 +27,17 @@ def request(**kw):
     return MaterialRequest(**{"resolution": RES, "steps": STEPS, **kw})
 
 
+def generate(pipe, requests):
+    """Maps of a request or list naming files: their pictures read first, as a job does."""
+    inputs = read_inputs(requests) if isinstance(requests, MaterialRequest) else [read_inputs(r) for r in requests]
+    return pipe(requests, inputs, progress=False)
+
+
 def test_every_condition_mix_generates(pipe):
     reqs = [request(), request(prompt="rusty metal"), request(palette=((0.8, 0.2, 0.1), (0.1, 0.1, 0.1))),
             request(sketch=str(EXAMPLES / "requests" / "sketch.png")),  # a 256 px sketch, resized to 64
             request(image=str(EXAMPLES / "requests" / "reference.png"), guidance_scale=1.0)]
-    out = pipe(reqs, progress=False)
+    out = generate(pipe, reqs)
     assert len(out) == len(reqs)
     for maps in out:
         assert isinstance(maps, MaterialMaps) and maps.resolution == (RES, RES)
@@ -86,7 +92,7 @@ def edit_setup(tmp_path):
 
 def test_edit_keeps_other_maps_pixel_identical(pipe, edit_setup):
     source, files, _ = edit_setup
-    out = pipe(request(prompt="moss", edit_maps=("diffuse", "roughness"), edit_source_maps=files), progress=False)
+    out = generate(pipe, request(prompt="moss", edit_maps=("diffuse", "roughness"), edit_source_maps=files))
     for name in ("normal", "specular"):
         assert np.array_equal(getattr(out, name), getattr(source, name)), name
     assert not np.array_equal(out.diffuse, source.diffuse)
@@ -94,7 +100,7 @@ def test_edit_keeps_other_maps_pixel_identical(pipe, edit_setup):
 
 def test_masked_edit_keeps_region_and_blends_without_seam(pipe, edit_setup):
     source, files, mask = edit_setup
-    out = pipe(request(prompt="moss", edit_maps=("diffuse",), edit_mask=mask, edit_source_maps=files), progress=False)
+    out = generate(pipe, request(prompt="moss", edit_maps=("diffuse",), edit_mask=mask, edit_source_maps=files))
     half = RES // 2
     assert np.array_equal(out.diffuse[:half], source.diffuse[:half])  # kept region, exactly
     assert np.array_equal(out.normal, source.normal)
@@ -113,8 +119,7 @@ def test_per_map_latent_widths_generate_and_edit(edit_setup):
     uneven = MatFusePipeline(MatFuseModel(uneven_tiny_config()), device="cpu")
     source, files, mask = edit_setup
     assert uneven(request(prompt="moss"), progress=False).resolution == (RES, RES)
-    out = uneven(request(prompt="moss", edit_maps=("roughness",), edit_mask=mask, edit_source_maps=files),
-                 progress=False)
+    out = generate(uneven, request(prompt="moss", edit_maps=("roughness",), edit_mask=mask, edit_source_maps=files))
     for name in ("diffuse", "normal", "specular"):
         assert np.array_equal(getattr(out, name), getattr(source, name)), name
     assert np.array_equal(out.roughness[:RES // 2], source.roughness[:RES // 2])
@@ -156,12 +161,12 @@ def photo_file(tmp_path):
 
 def test_photo_material_keeps_the_photo_as_diffuse_and_generates_the_rest(pipe, photo_file):
     path, rgb = photo_file
-    out = pipe(request(photo=path, tileable=False), progress=False)
+    out = generate(pipe, request(photo=path, tileable=False))
     assert np.array_equal(out.diffuse, read_image(path)[..., :3])  # the photo itself, alpha dropped
     plain = pipe(request(tileable=False), progress=False)
     for name in ("normal", "roughness", "specular"):
         assert getattr(out, name).std() > 0 and not np.array_equal(getattr(out, name), getattr(plain, name)), name
-    resampled = pipe(request(photo=path, tileable=False, resolution=2 * RES), progress=False)
+    resampled = generate(pipe, request(photo=path, tileable=False, resolution=2 * RES))
     assert resampled.resolution == (2 * RES, 2 * RES)
     # Above the native size the maps are laid out there and detailed; the photo is kept at the final size.
     assert np.array_equal(resampled.diffuse, fit_photo(read_image(path)[..., :3], 2 * RES))
@@ -170,7 +175,7 @@ def test_photo_material_keeps_the_photo_as_diffuse_and_generates_the_rest(pipe, 
 def test_a_tileable_photo_above_the_native_size_tiles_and_keeps_the_photo(pipe, photo_file):
     path, _ = photo_file
     size = 2 * RES
-    out = pipe(request(photo=path, resolution=size), progress=False)
+    out = generate(pipe, request(photo=path, resolution=size))
     photo = fit_photo(read_image(path)[..., :3], size)
     band = seam_half_width(size, FEATHER_PX) + 1
     centre = np.s_[band:size - band, band:size - band]
@@ -181,7 +186,7 @@ def test_a_tileable_photo_above_the_native_size_tiles_and_keeps_the_photo(pipe, 
 
 def test_tileable_photo_is_made_seamless_and_kept_away_from_its_edges(pipe, photo_file):
     path, rgb = photo_file
-    out = pipe(request(photo=path), progress=False)
+    out = generate(pipe, request(photo=path))
     half = seam_half_width(RES, FEATHER_PX)
     assert seam_ratio(rgb) > 3  # the photo itself does not tile ...
     # ... its material does: the wrap step is no larger than the steps of the regenerated band around
@@ -200,12 +205,32 @@ def test_tileable_photo_is_made_seamless_and_kept_away_from_its_edges(pipe, phot
 
 
 def test_an_edit_decodes_each_source_map_once(pipe, edit_setup, monkeypatch):
-    """Sorting, grouping and batching an edit read the source's size from a file header; the maps
-    themselves are decoded once, where they are kept."""
+    """An edit's source maps are decoded once, by read_inputs; sorting, grouping, batching and
+    sampling it read no file (the model takes arrays, never paths)."""
     import matfuse_usd.textures as textures
     _, files, _ = edit_setup
     decoded = []
     real = textures.read_image
     monkeypatch.setattr(textures, "read_image", lambda path: decoded.append(str(path)) or real(path))
-    pipe(request(prompt="moss", edit_maps=("diffuse",), edit_source_maps=files), progress=False)
+    edit = request(prompt="moss", edit_maps=("diffuse",), edit_source_maps=files)
+    inputs = read_inputs(edit)
     assert sorted(decoded) == sorted(map(str, files.values())), decoded
+    for name in ("read_image", "read_colour_image", "read_maps", "image_size"):
+        monkeypatch.setattr(textures, name, lambda *a, **k: pytest.fail("the pipeline read a file"))
+    pipe(edit, inputs, progress=False)
+
+
+def test_a_request_naming_files_needs_its_pictures_and_latents_can_be_given(pipe, edit_setup):
+    _, files, mask = edit_setup
+    edit = request(prompt="moss", edit_maps=("diffuse",), edit_mask=mask, edit_source_maps=files)
+    with pytest.raises(ValueError, match="read_inputs"):
+        pipe(edit, progress=False)
+    with pytest.raises(ValueError, match="source maps' size"):
+        generate(pipe, request(prompt="moss", edit_maps=("diffuse",), edit_source_maps=files, resolution=2 * RES))
+    # A caller's own noise, as diffusers pipelines take `latents`: the seed's noise gives the seed's maps.
+    shape = (pipe.model.config.vq.latent_channels, RES // pipe.resolution_step, RES // pipe.resolution_step)
+    seeded = torch.randn(shape, generator=torch.Generator().manual_seed(3))
+    own = pipe(request(prompt="oak", seed=99), latents=seeded, progress=False)
+    assert np.array_equal(own.diffuse, pipe(request(prompt="oak", seed=3), progress=False).diffuse)
+    with pytest.raises(ValueError, match="latents must be"):
+        pipe(request(), latents=seeded[:, :4], progress=False)

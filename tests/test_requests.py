@@ -286,3 +286,21 @@ def test_a_photos_bytes_are_part_of_its_cache_key(tmp_path):
     before = MaterialRequest(photo=str(path), resolution=16).content_hash()
     write_image(path, np.full((16, 16, 3), 0.5, np.float32))
     assert MaterialRequest(photo=str(path), resolution=16).content_hash() != before
+
+
+@pytest.mark.parametrize("size, refused", [(96, False), (100, True)])
+def test_an_edit_runs_at_its_source_maps_size(tmp_path, size, refused):
+    """The reader gives an edit its source's size (the pipeline batches by it without reading a
+    map); source maps that no model can sample are refused there, naming the texture."""
+    import shutil
+    shutil.copytree(EXAMPLES, tmp_path / "ex", ignore=shutil.ignore_patterns("farm", "*.py"))
+    for name, channels in (("diffuse", 3), ("normal", 3), ("roughness", 1), ("specular", 3)):
+        write_image(tmp_path / "ex" / "materials" / "stone" / f"{name}.png", np.full((size, size, channels), 0.5))
+    scan = read_requests(Usd.Stage.Open(str(tmp_path / "ex" / "scene.usda")))
+    if refused:
+        (err,) = scan.errors
+        assert err.prim == "/World/Pillar" and err.attribute == "matfuse:edit:source"
+        assert "diffuse.png is 100x100" in str(err) and "multiple of 8" in str(err)
+    else:
+        (edit,) = [r for r in scan.requests if r.is_edit]
+        assert edit.resolution == size

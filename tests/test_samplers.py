@@ -11,7 +11,7 @@ from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.model.sampling import (SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample,
                                         volumetric_inpainting)
-from matfuse_usd.request import MaterialRequest
+from matfuse_usd.request import MaterialRequest, read_inputs
 from matfuse_usd.textures import read_maps, write_image
 from matfuse_usd.usd.reader import read_requests
 
@@ -90,17 +90,18 @@ def test_a_batched_edit_is_the_edit_alone(tmp_path):
     files = {}
     for name, channels in (("diffuse", 3), ("normal", 3), ("roughness", 1), ("specular", 3)):
         files[name] = str(write_image(tmp_path / f"{name}.png", rng.random((32, 32, channels), np.float32)))
-    edits = [MaterialRequest(prompt="moss", seed=seed, steps=3, edit_maps=("diffuse",), edit_source_maps=files)
-             for seed in (4, 9)]
-    sources = [read_maps(files)] * 2
-    batched = pipe._inpainting(edits, sources, 32, 4)
-    alone = [pipe._inpainting([r], sources[:1], 32, 4) for r in edits]
+    edits = [MaterialRequest(prompt="moss", seed=seed, steps=3, resolution=32, edit_maps=("diffuse",),
+                             edit_source_maps=files) for seed in (4, 9)]
+    sources, masks = [read_maps(files)] * 2, [{"diffuse": np.ones((32, 32), np.float32)}] * 2
+    batched = pipe._inpainting(edits, sources, masks, 4)
+    alone = [pipe._inpainting([r], sources[:1], masks[:1], 4) for r in edits]
     for step in range(3):
         noise = batched.noise(step)
         for k in range(2):
             assert torch.equal(noise[k], alone[k].noise(step)[0])
-    together = pipe(edits, progress=False)
-    apart = [pipe(r, progress=False) for r in edits]
+    inputs = [read_inputs(r) for r in edits]
+    together = pipe(edits, inputs, progress=False)
+    apart = [pipe(r, given, progress=False) for r, given in zip(edits, inputs)]
     between_seeds = np.abs(apart[0].diffuse - apart[1].diffuse).mean()
     for t, a in zip(together, apart):  # the rest is float rounding (batch-size kernels), small beside a seed change
         assert np.abs(t.diffuse - a.diffuse).mean() < between_seeds / 20

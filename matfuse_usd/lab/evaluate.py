@@ -38,7 +38,7 @@ from .evaluate_prompts import evaluate_prompts
 from .evaluate_reference import fit_luminance_strength, image_prompt_figures, photo_figures
 from ..maps import MAP_NAMES, MaterialMaps
 from ..render.svbrdf import preview_lighting, render
-from ..request import MaterialRequest
+from ..request import MaterialRequest, read_inputs
 
 HELD_OUT_SEED = 1_000_000  # training uses seeds far below this
 GENERATION_SEED = HELD_OUT_SEED + 10_000  # the materials whose palettes and sketches the generation figures request
@@ -178,7 +178,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     samples = held_out_materials(count, size, seed)
 
     def run(requests):
-        return pipe(requests, progress=False)
+        return pipe(requests, [read_inputs(r) for r in requests], progress=False)
 
     base = dict(resolution=size, steps=steps, guidance_scale=guidance, sampler=sampler)
     pal_req = palette_requests(samples, **base)
@@ -279,7 +279,7 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
             requests += [MaterialRequest(palette=tuple(map(tuple, palettes[i])), seed=i, **base),
                          MaterialRequest(sketch=str(Path(tmp) / f"sketch_{i}.png"), seed=i, **base),
                          MaterialRequest(seed=i, **base)]
-        out = pipe(requests, progress=False)
+        out = pipe(requests, [read_inputs(r) for r in requests], progress=False)
     by_palette, by_sketch, unconditional = out[0::3], out[1::3], out[2::3]
     figures = {
         "palette_delta_e": [palette_delta_e(p, g.diffuse) for p, g in zip(palettes, by_palette)],

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..palette_sketch import extract_palette, extract_sketch
 from ..maps import MaterialMaps
-from ..request import MaterialRequest
+from ..request import MaterialRequest, read_inputs
 
 HEIGHT_BLUR = 2.0  # px at 256^2: the luminance-height baseline's blur (sigma)
 STRENGTHS = (0.5, 1, 2, 4, 8, 16, 32)  # the baseline's Sobel strengths tried on procedural materials
@@ -72,8 +72,9 @@ def photo_figures(pipe, materials: list[MaterialMaps], strength: float, seeds: i
         for i, m in enumerate(materials):
             m = _at_size(m, size) if size else m
             path = write_image(Path(tmp) / f"photo_{i}.png", m.diffuse, fmt="png16")
-            made = pipe([MaterialRequest(photo=str(path), resolution=m.resolution[0], tileable=False, seed=s,
-                                         **settings) for s in range(seeds)], progress=False)
+            requests = [MaterialRequest(photo=str(path), resolution=m.resolution[0], tileable=False, seed=s,
+                                        **settings) for s in range(seeds)]
+            made = pipe(requests, [read_inputs(r) for r in requests], progress=False)
             flat = np.broadcast_to(np.float32([0.5, 0.5, 1.0]), m.normal.shape)
             round_trip = _round_trip(pipe.model.vq, m)  # what the VQ alone gives back of the scan: a ceiling
             out.append({
@@ -110,8 +111,9 @@ def photo_route_figures(pipe, materials: list[MaterialMaps], size: int, seeds: i
                 try:
                     for s in range(seeds):
                         start = time.perf_counter()
-                        made = pipe(MaterialRequest(photo=str(path), resolution=size, tileable=False, seed=s,
-                                                    **settings), progress=False)
+                        request = MaterialRequest(photo=str(path), resolution=size, tileable=False, seed=s,
+                                                  **settings)
+                        made = pipe(request, read_inputs(request), progress=False)
                         row.setdefault(f"seconds_{name}", []).append(time.perf_counter() - start)
                         row.setdefault(f"normal_angular_error_{name}", []).append(angular_error(made.normal, big.normal))
                         row.setdefault(f"roughness_rmse_{name}", []).append(rmse(made.roughness, big.roughness))
@@ -136,8 +138,9 @@ def image_prompt_figures(pipe, materials: list[MaterialMaps], sketches: list[np.
             runs = {"full": dict(image=path), "embedding": dict(image=path, image_mode="embedding"),
                     "unconditional": {}}
             for name, extra in runs.items():  # each material its own seeds, so no-image samples differ too
-                made = pipe([MaterialRequest(resolution=size, seed=i * seeds + s, **extra, **settings)
-                             for s in range(seeds)], progress=False)
+                requests = [MaterialRequest(resolution=size, seed=i * seeds + s, **extra, **settings)
+                            for s in range(seeds)]
+                made = pipe(requests, [read_inputs(r) for r in requests], progress=False)
                 figures.setdefault(f"palette_delta_e_{name}", []).extend(palette_delta_e(palette, g.diffuse)
                                                                           for g in made)
                 figures.setdefault(f"sketch_edge_f1_{name}", []).extend(edge_f1(sketch, extract_sketch(_render(g)))

@@ -19,8 +19,7 @@ import torch.nn.functional as F
 
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
-from ..request import MaterialRequest
-from ..textures import image_size, read_colour_image, read_image, read_maps
+from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
 from .backends import resolve_backend, unet_backend
 from .config import PRESETS
@@ -124,30 +123,41 @@ class MatFusePipeline:
     def resolution_step(self) -> int:
         return self.model.config.vq.downsample
 
-    def __call__(self, requests: MaterialRequest | list[MaterialRequest], progress: bool = True,
-                 callback=None):
-        """Maps for one request (or a list: batched through the UNet where they can be). `callback`
-        observes every step of the structure pass: {"x", "i", "t", "denoised"} (latents of the batch
-        being sampled; `self.model.from_latent(denoised)` decodes a live preview)."""
+    def __call__(self, requests: MaterialRequest | list[MaterialRequest],
+                 inputs: RequestInputs | list[RequestInputs] | None = None, *,
+                 latents: torch.Tensor | list[torch.Tensor] | None = None, progress: bool = True, callback=None):
+        """Maps for one request (or a list: batched through the UNet where they can be).
+
+        `inputs`: each request's pictures (`read_inputs(request)`); needed where a request names
+        files, since the pipeline reads none. `latents`: each request's starting noise,
+        (C, h, w) for its structure pass, instead of the noise of its seed (a caller's own
+        generator, as diffusers pipelines allow). `callback` observes every step of the structure
+        pass: {"x", "i", "t", "denoised"} (latents of the batch being sampled;
+        `self.model.from_latent(denoised)` decodes a live preview)."""
+        single = isinstance(requests, MaterialRequest)
+        requests = [requests] if single else list(requests)
+        inputs = _per_request(inputs, RequestInputs, len(requests), "inputs") or [RequestInputs()] * len(requests)
+        latents = _per_request(latents, torch.Tensor, len(requests), "latents") or [None] * len(requests)
+        for r, given in zip(requests, inputs):
+            if not given.matches(r):
+                raise ValueError(f"{r.prim_path or 'request'}: its inputs must hold a picture for exactly the files "
+                                 f"it names: pass read_inputs(request)")
         # One call at a time: tiling switches the model's convolutions to circular padding while it
         # samples, so two threads sharing a pipeline would each see the other's padding.
         with self._lock:
-            return self._call(requests, progress, callback)
-
-    def _call(self, requests, progress, callback=None):
-        single = isinstance(requests, MaterialRequest)
-        requests = [requests] if single else list(requests)
-        results: list[MaterialMaps | None] = [None] * len(requests)
-        for chunk in self.batches(requests):
-            for i, maps in zip(chunk, self._generate([requests[i] for i in chunk], progress, callback)):
-                results[i] = maps
+            results: list[MaterialMaps | None] = [None] * len(requests)
+            for chunk in self.batches(requests):
+                made = self._generate([requests[i] for i in chunk], [inputs[i] for i in chunk],
+                                      [latents[i] for i in chunk], progress, callback)
+                for i, maps in zip(chunk, made):
+                    results[i] = maps
         return results[0] if single else results
 
     def batches(self, requests: list[MaterialRequest]) -> list[list[int]]:
         """How requests go through the UNet: their indices grouped by what one batch shares (sizes,
         steps, tiling, sampler), at most `batch_size` a batch. A caller that runs the batches one
         by one (`self([requests[i] for i in batch])`) gets the maps of one call, a batch at a time."""
-        keys = [self._batch_key(r) for r in requests]  # reads file headers: once per request
+        keys = [self._batch_key(r) for r in requests]
         order = sorted(range(len(requests)), key=keys.__getitem__)
         batches = []
         for _, group in groupby(order, key=keys.__getitem__):
@@ -156,42 +166,43 @@ class MatFusePipeline:
         return batches
 
     def _batch_key(self, r: MaterialRequest):
-        return (self._resolution(r), self.structure_size(r), r.steps, r.tileable, r.sampler)
-
-    def _resolution(self, r: MaterialRequest) -> int:
-        if r.is_edit:  # edits run at the source maps' size so that kept pixels come back unchanged
-            return image_size(r.edit_source_maps["diffuse"])[0]  # the header only: the maps are read once, later
-        return r.resolution
+        return (r.resolution, self.structure_size(r), r.steps, r.tileable, r.sampler)
 
     def structure_size(self, r: MaterialRequest) -> int:
         """Map pixels of the pass that lays the material out: its extent at the model's native texel
         density. Edits sample at their final size, around the kept pixels; photo materials at the
         photo's size up to the native size, their kept photo put back at the final size."""
         if r.is_edit or (r.is_photo and self.photo_full_size):
-            return self._resolution(r)
+            return r.resolution
         if r.is_photo:
-            return min(self._resolution(r), self.model.config.resolution)
+            return min(r.resolution, self.model.config.resolution)
         return structure_size(r.resolution, r.extent, self.model.config.resolution, self.resolution_step)
 
     # --- one batch -----------------------------------------------------------------------
     @torch.no_grad()
-    def _generate(self, batch: list[MaterialRequest], progress: bool, callback=None) -> list[MaterialMaps]:
+    def _generate(self, batch: list[MaterialRequest], inputs: list[RequestInputs], latents: list, progress: bool,
+                  callback=None) -> list[MaterialMaps]:
         model, dev = self.model, self.device
         final_size, size, steps, tileable, sampler = self._batch_key(batch[0])
         if final_size % self.resolution_step:
             raise ValueError(f"{batch[0].prim_path or 'request'}: resolution {final_size} is not a multiple of "
                              f"{self.resolution_step}")
+        for r, given in zip(batch, inputs):
+            if r.is_edit and given.edit_source.resolution != (r.resolution, r.resolution):
+                raise ValueError(f"{r.prim_path or 'request'}: an edit runs at its source maps' size: they are "
+                                 f"{given.edit_source.resolution}, its resolution is {r.resolution}")
         latent = size // self.resolution_step
-        c_lat = model.config.vq.latent_channels
-        noise = [torch.randn((c_lat, latent, latent), generator=torch.Generator().manual_seed(r.seed))
-                 for r in batch]
+        shape = (model.config.vq.latent_channels, latent, latent)
+        noise = [torch.randn(shape, generator=torch.Generator().manual_seed(r.seed)) if given is None
+                 else _checked_latent(given, shape, r) for r, given in zip(batch, latents)]
         x_t = torch.stack(noise).to(dev)
         guidance = torch.tensor([r.guidance_scale for r in batch], device=dev)
 
-        cond, uncond = self._conditioning(batch, size)
-        sources = [_source_maps(r, size) for r in batch]
-        masks = [_regenerated(r, size) for r in batch]  # {map: (size, size) 1 = sampled} of each kept source
-        inpaint = self._inpainting(batch, sources, size, latent) if any(sources) else None
+        cond, uncond = self._conditioning(batch, inputs, size)
+        sources = [_source_maps(r, given, size) for r, given in zip(batch, inputs)]
+        # {map: (size, size) 1 = sampled} of each kept source
+        masks = [_regenerated(r, given, size) for r, given in zip(batch, inputs)]
+        inpaint = self._inpainting(batch, sources, masks, latent) if any(sources) else None
         # Tiling: every padded conv of the UNet and the decoder wraps around while sampling and decoding.
         padding = circular_padding(model.unet, model.vq.decoder) if tileable else contextlib.nullcontext()
         with padding:
@@ -207,11 +218,11 @@ class MatFusePipeline:
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
             decoded = [model.from_latent(x[None].float(), tile=self.vq_tile).clamp(-1, 1) for x in x0]
         out = []
-        for i, (r, packed, source, mask) in enumerate(zip(batch, decoded, sources, masks)):
+        for i, (r, given, packed, source, mask) in enumerate(zip(batch, inputs, decoded, sources, masks)):
             if final_size > size:  # detail at the final size, over the structure just made
                 packed = self._add_detail(r, packed, final_size, cond.select(i), uncond.select(i))
                 if source is not None:  # a photo: its pixels are kept at the final size
-                    source, mask = _source_maps(r, final_size), _regenerated(r, final_size)
+                    source, mask = _source_maps(r, given, final_size), _regenerated(r, given, final_size)
             elif final_size < size:
                 packed = resize_maps(packed, final_size, tileable)
             maps = _normalise_normals(MaterialMaps.from_packed(packed[0].cpu()))
@@ -236,18 +247,19 @@ class MatFusePipeline:
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=self.dtype)
 
-    def _conditioning(self, batch: list[MaterialRequest], size: int):
+    def _conditioning(self, batch: list[MaterialRequest], inputs: list[RequestInputs], size: int):
         model, dev = self.model, self.device
         n = len(batch)
         # A photo material's photo is also its image prompt: the render-like picture the model was taught to read.
-        references = [r.image or r.photo for r in batch]
-        images = torch.stack([_read_rgb(path, size) if path else torch.zeros(3, size, size) for path in references])
+        references = [given.image if given.image is not None else given.photo for given in inputs]
+        images = torch.stack([_rgb_tensor(ref, size) if ref is not None else torch.zeros(3, size, size)
+                              for ref in references])
         colours = model.config.conditions.palette_colours
         sketches, palettes = [], []
-        for r, image in zip(batch, images):  # (3, size, size) each
+        for r, given, image in zip(batch, inputs, images):  # (3, size, size) each
             reference = (r.image or r.photo) and r.image_mode == "full"  # it also lends its palette and structure
-            if r.sketch:
-                sketch = binarize_sketch(read_image(r.sketch), size)
+            if given.sketch is not None:
+                sketch = binarize_sketch(given.sketch, size)
             else:
                 sketch = (extract_sketch(image.permute(1, 2, 0).numpy()) if reference
                           else np.zeros((size, size), np.float32))
@@ -262,7 +274,7 @@ class MatFusePipeline:
         palettes = torch.from_numpy(np.stack(palettes))
         null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
         # An absent condition is the same encoder on its null input, as in training.
-        image_tok = torch.where(torch.tensor([bool(path) for path in references], device=dev)[:, None],
+        image_tok = torch.where(torch.tensor([ref is not None for ref in references], device=dev)[:, None],
                                 model.prompts.encode_image(images.to(dev)), null_image)
         text_tok = model.prompts.encode_text([r.prompt for r in batch], device=dev)
         cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev)),
@@ -279,12 +291,11 @@ class MatFusePipeline:
                                  self.model.prompts.encode_text([""], device=self.device))
         return self._nulls[size]
 
-    def _inpainting(self, batch, sources, size, latent) -> Inpainting:
+    def _inpainting(self, batch, sources, masks, latent) -> Inpainting:
         model, dev = self.model, self.device
         c_lat = model.config.vq.latent_channels
         x0, keep = [], []
-        for r, source in zip(batch, sources):
-            regenerated = _regenerated(r, size)
+        for source, regenerated in zip(sources, masks):
             if source is None:  # a plain request in a batch with edits: regenerate everything
                 x0.append(torch.zeros(c_lat, latent, latent))
                 keep.append(torch.zeros(c_lat, latent, latent))
@@ -304,16 +315,32 @@ class MatFusePipeline:
                           lambda i: torch.stack([torch.randn(x0.shape[1:], generator=g) for g in gens]).to(dev))
 
 
-def _source_maps(r: MaterialRequest, size: int) -> MaterialMaps | None:
+def _per_request(values, kind, count: int, name: str) -> list | None:
+    """`values` as one per request (a single one for a single request); None when not given."""
+    if values is None:
+        return None
+    values = [values] if isinstance(values, kind) else list(values)
+    if len(values) != count:
+        raise ValueError(f"{len(values)} {name} given for {count} requests")
+    return values
+
+
+def _checked_latent(noise: torch.Tensor, shape: tuple, r: MaterialRequest) -> torch.Tensor:
+    if tuple(noise.shape) != shape:
+        raise ValueError(f"{r.prim_path or 'request'}: its latents must be {shape}, not {tuple(noise.shape)}")
+    return noise.float().cpu()
+
+
+def _source_maps(r: MaterialRequest, given: RequestInputs, size: int) -> MaterialMaps | None:
     """The maps an edit or a photo material keeps (in part), at the sampling size; None for others."""
     if r.is_edit:
-        return read_maps(r.edit_source_maps)
+        return given.edit_source
     if r.is_photo:
-        return photo.photo_source(photo.fit_photo(read_colour_image(r.photo), size), r.tileable)
+        return photo.photo_source(photo.fit_photo(given.photo, size), r.tileable)
     return None
 
 
-def _regenerated(r: MaterialRequest, size: int) -> dict[str, np.ndarray]:
+def _regenerated(r: MaterialRequest, given: RequestInputs, size: int) -> dict[str, np.ndarray]:
     """{map: (size, size) float32, 1 where it is sampled} of the maps an edit or photo material
     regenerates; the maps it does not name are kept whole."""
     if r.is_photo:
@@ -321,19 +348,18 @@ def _regenerated(r: MaterialRequest, size: int) -> dict[str, np.ndarray]:
         if r.tileable:  # the rolled photo's seams (model/photo.py)
             masks["diffuse"] = photo.seam_band(size, FEATHER_PX)
         return masks
-    region = _read_mask(r.edit_mask, size) if r.edit_mask else np.ones((size, size), np.float32)
+    region = _mask(given.edit_mask, size) if given.edit_mask is not None else np.ones((size, size), np.float32)
     return {name: region for name in r.regenerated_maps}
 
 
-def _read_rgb(path: str, size: int) -> torch.Tensor:
-    img = read_colour_image(path)
+def _rgb_tensor(img: np.ndarray, size: int) -> torch.Tensor:
+    """(H, W, 3) -> (3, size, size) in [0, 1]."""
     img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA) if img.shape[:2] != (size, size) else img
     return torch.from_numpy(np.clip(img, 0, 1)).permute(2, 0, 1).float()
 
 
-def _read_mask(path: str, size: int) -> np.ndarray:
+def _mask(img: np.ndarray, size: int) -> np.ndarray:
     """White = regenerate; (size, size) float32 in {0, 1}."""
-    img = read_image(path)
     grey = img[..., :3].mean(axis=2) if img.shape[2] >= 3 else img[..., 0]
     if grey.shape != (size, size):
         grey = cv2.resize(grey, (size, size), interpolation=cv2.INTER_NEAREST)

@@ -93,9 +93,9 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
     unknown = [m for m in edit_maps if m not in MAP_NAMES]
     if unknown:
         raise reader.error("edit:maps", f"unknown map {unknown[0]!r} (expected {', '.join(MAP_NAMES)})")
-    edit_source, source_maps = "", {}
+    edit_source, source_maps, source_size = "", {}, None
     if edit_maps:
-        edit_source, source_maps = reader.edit_source(target, max_resolution)
+        edit_source, source_maps, source_size = reader.edit_source(target, max_resolution)
 
     photo = reader.image_file("photo")
     # A photo material is the photo's size unless a resolution is authored (a schema fallback is not).
@@ -109,7 +109,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         image_mode=str(reader.get("image:mode", DEFAULTS["image_mode"])),
         photo=photo,
         seed=reader.number("seed", DEFAULTS["seed"], 0, MAX_SEED),
-        resolution=own_size or reader.number("resolution", DEFAULTS["resolution"], 8, 2**31),  # validate() caps it
+        resolution=source_size or own_size or reader.number("resolution", DEFAULTS["resolution"], 8, 2**31),  # validate() caps it
         extent=float(reader.number("extent", DEFAULTS["extent"], 0.0, MAX_EXTENT)),  # validate() refuses 0
         steps=reader.number("steps", DEFAULTS["steps"], 1, MAX_STEPS),
         guidance_scale=float(reader.number("guidanceScale", DEFAULTS["guidance_scale"], 0.0, MAX_GUIDANCE)),
@@ -259,9 +259,10 @@ class _AttributeReader:
                                       f"author matfuse:resolution to resample it")
         return width
 
-    def edit_source(self, target: str, max_resolution: int = DEFAULT_MAX_RESOLUTION) -> tuple[str, dict[str, str]]:
-        """The source Material's path and {map: file}, each file checked as an image input is (regular
-        file, pixel cap) and its size against the resolution cap: an edit runs at its source's size."""
+    def edit_source(self, target: str, max_resolution: int = DEFAULT_MAX_RESOLUTION) -> tuple[str, dict[str, str], int]:
+        """The source Material's path, {map: file} and size in pixels, each file checked as an image
+        input is (regular file, pixel cap) and its size against the resolution cap: an edit runs at
+        its source's size."""
         rel = self.prim.GetRelationship(f"{NAMESPACE}:edit:source")
         targets = rel.GetForwardedTargets() if rel else []
         if not targets:
@@ -278,6 +279,7 @@ class _AttributeReader:
             files = _material_texture_files(material)
         except RequestError as err:
             raise self.error("edit:source", err.reason) from None
+        size = None
         for map_name, path in files.items():
             where = f"{material.GetPath()} {map_name} texture {Path(path).name}"
             try:
@@ -288,7 +290,11 @@ class _AttributeReader:
             if max(width, height) > max_resolution:
                 raise self.error("edit:source", f"{printable(where)} is {width}x{height}, above the resolution "
                                                 f"cap of {max_resolution} (an edit runs at its source's size)")
-        return str(material.GetPath()), files
+            if width != height or width % 8:
+                raise self.error("edit:source", f"{printable(where)} is {width}x{height}: an edit's source maps "
+                                                f"must be square, a multiple of 8 pixels (an edit runs at their size)")
+            size = size or width
+        return str(material.GetPath()), files, size
 
 
 def _material_texture_files(material: UsdShade.Material) -> dict[str, str]:
