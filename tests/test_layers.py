@@ -1,6 +1,7 @@
 """The package's layers point down (import-linter's contracts in setup.cfg), with nothing done at import."""
 
 import configparser
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,19 @@ def test_importing_the_package_changes_nothing_in_the_process():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert run.stdout.strip() == "same", run.stdout + run.stderr
 
+
+
+def test_the_preview_sets_up_opengl_when_it_first_renders_not_at_import():
+    """A host with its own display imports the preview modules and keeps its OpenGL: OSMesa is
+    chosen when the first renderer is made (PyOpenGL fixes its platform at its first import)."""
+    code = ("import os, sys, torch, trimesh, PIL.Image, OpenImageIO, cv2, pxr.Usd; "  # they set variables of their own
+            "before = dict(os.environ); "
+            "import matfuse_usd.preview.thumbnail as t, matfuse_usd.preview.sheet; "
+            "print(dict(os.environ) == before, 'OpenGL' in sys.modules, 'pyrender' in sys.modules); "
+            "t._renderer(16); print(os.environ.get('PYOPENGL_PLATFORM'), 'OpenGL' in sys.modules)")
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120, env=env)
+    assert run.stdout.split() == ["True", "False", "False", "osmesa", "True"], run.stdout + run.stderr
 
 def test_the_version_is_the_one_setup_cfg_installs():
     from matfuse_usd import __version__

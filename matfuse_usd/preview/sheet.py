@@ -8,20 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import trimesh
+from PIL import Image, ImageDraw
+from pxr import Usd, UsdShade
 
-from . import gl  # noqa: F401
-
-import pyrender  # noqa: E402
-import trimesh  # noqa: E402
-from PIL import Image, ImageDraw  # noqa: E402
-from pxr import Usd, UsdShade  # noqa: E402
-
-from ..errors import SceneError  # noqa: E402
-from ..maps import MAP_NAMES, MaterialMaps  # noqa: E402
-from ..render.svbrdf import preview_lighting, render  # noqa: E402
-from ..textures import find_map_files, read_maps, write_image  # noqa: E402
-from .shading import TextureCache, surface_for  # noqa: E402
-from .thumbnail import _look_at, _material, _renderer  # noqa: E402
+from ..errors import SceneError
+from ..maps import MAP_NAMES, MaterialMaps
+from ..render.svbrdf import preview_lighting, render
+from ..textures import find_map_files, read_maps, write_image
+from .gl import pyrender
+from .shading import TextureCache, surface_for
+from .thumbnail import _look_at, _material, _renderer
 
 CELL = 160
 RENDER_SIZE = 2 * CELL  # maps are downsampled to this before the flat render and the sphere

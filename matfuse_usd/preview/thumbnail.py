@@ -8,20 +8,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pxr import Gf, Usd, UsdGeom
 
-from . import gl  # noqa: F401  (sets PYOPENGL_PLATFORM and the Mesa shader cache before OpenGL loads)
-
-import pyrender  # noqa: E402
-from pxr import Gf, Usd, UsdGeom  # noqa: E402
-
-from ..maps import linear_to_srgb  # noqa: E402
-from ..textures import replacing, write_image  # noqa: E402
-from ..usd.output import thumbnail_name  # noqa: E402
-from .registration import ThumbnailError, register_thumbnail  # noqa: E402
-from .exposure import BRACKET, merge, metered_ev, to_display  # noqa: E402
-from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up  # noqa: E402
-from .lights import SceneLight, usd_lights  # noqa: E402
-from .shading import Surface, Texture  # noqa: E402
+from ..maps import linear_to_srgb
+from ..textures import replacing, write_image
+from ..usd.output import thumbnail_name
+from .exposure import BRACKET, merge, metered_ev, to_display
+from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up
+from .gl import pyrender
+from .lights import SceneLight, usd_lights
+from .registration import ThumbnailError, register_thumbnail
+from .shading import Surface, Texture
 
 log = logging.getLogger(__name__)
 MAX_SIZE = 4096
