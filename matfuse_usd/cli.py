@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .delivery.arguments import delivery_from_arguments
 from .errors import UsageError
-from .parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, build_parser
+from .parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, build_parser, job_options
 
 
 def _cmd_requests(args) -> int:
@@ -89,17 +89,12 @@ def _check_device(device: str) -> None:
 
 def _job_options(args):
     """The generation, runtime and limit flags shared by generate and batch, as JobOptions."""
-    from .job import JobOptions
     from .model.pipeline import cpu_has_bf16, resolve_device
     _check_device(args.device)
     if args.dtype == "bf16" and resolve_device(args.device).type == "cpu" and cpu_has_bf16() is False:
         raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "
                          "slower than fp32); use --dtype fp32")
-    return JobOptions(model=args.model, steps=args.steps, guidance=args.guidance, seed=args.seed, sampler=args.sampler,
-                      resolution=args.resolution, extent=args.extent, device=args.device, dtype=args.dtype,
-                      backend=args.backend, feature_cache=args.feature_cache, clip_dir=args.clip_dir,
-                      max_resolution=args.max_resolution,
-                      max_image_pixels=args.max_image_pixels)
+    return job_options(args)
 
 
 def _cmd_thumbnail(args) -> int:

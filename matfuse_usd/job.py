@@ -10,14 +10,14 @@ USD -> requests -> model -> maps -> USD; this module only wires the stages toget
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .version import __version__
 from .errors import ArgumentError, RequestError
-from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MaterialRequest, read_inputs
+from .options import JobOptions
+from .request import MaterialRequest, read_inputs
+from .version import __version__
 from .usd.reader import read_requests
 from .usd.scene import composition_warnings, require_stage
 from .usd.writer import GeneratedMaterial
@@ -25,38 +25,6 @@ from .usd.writer import GeneratedMaterial
 # MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
 _FILE_ATTRIBUTES = {"sketch": "matfuse:sketch", "image": "matfuse:image", "photo": "matfuse:photo",
                     "edit_mask": "matfuse:edit:mask"}
-
-
-@dataclass(frozen=True, kw_only=True)
-class JobOptions:
-    """How a job generates: the same fields for `generate`, `batch` and the hooks.
-
-    The generation fields win over the prim's attribute when given (None: the prim's value)."""
-    model: str | None = None  # 'default', or a model folder
-    steps: int | None = None
-    guidance: float | None = None
-    seed: int | None = None
-    sampler: str | None = None  # ddim, dpmpp-2m or unipc
-    resolution: int | None = None  # map size in pixels (not for edits)
-    extent: float | None = None  # surface covered, in model tiles (not for edits)
-    device: str = "auto"
-    dtype: str = "fp32"  # fp32, bf16 or fp16
-    backend: str = "auto"  # where the UNet runs: auto, eager or onnx
-    feature_cache: int = 0  # N > 1: the whole UNet every N-th step (faster, slightly different)
-    clip_dir: str | None = None  # OpenAI CLIP ViT-B/16 saved locally: the official model's prompt towers
-    max_resolution: int = DEFAULT_MAX_RESOLUTION  # the cap, after the options are applied too
-    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # the largest sketch, image or mask
-
-    def apply(self, request: MaterialRequest) -> MaterialRequest:
-        changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed,
-                   "sampler": self.sampler, "resolution": self.resolution, "extent": self.extent}
-        if request.is_edit:  # an edit keeps its source maps' size and density
-            changes.update(resolution=None, extent=None)
-        return dataclasses.replace(request, **{k: v for k, v in changes.items() if v is not None})
-
-    def pipeline_key(self, model: str) -> tuple:
-        """What a loaded pipeline is specific to: one pool entry for each."""
-        return model, self.device, self.dtype, self.backend, self.feature_cache, self.clip_dir
 
 
 @dataclass

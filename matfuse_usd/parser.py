@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import math
-import re
-from pathlib import Path
+from dataclasses import fields
 
+from . import checks
 from .delivery.arguments import add_delivery_arguments
-from .request import (DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS,
-                      SAMPLERS)
+from .options import JobOptions
+from .request import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_SEED, MAX_STEPS, SAMPLERS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 DESCRIPTION = ("matfuse-usd: generated PBR materials for USD scenes (MatFuse). Exit 0 ok, 1 some request failed, "
@@ -146,7 +145,7 @@ def _add_model_commands(commands) -> None:
     p.add_argument("--real", metavar="FOLDER",
                    help="also evaluate a folder of real materials (official layout: one folder per material)")
     p.add_argument("--real-only", action="store_true", help="with --real: skip the procedural figures")
-    _add_backend(p)
+    _add_job_options(p, ("backend", "feature_cache"))
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder",
                             description="Convert an official MatFuse Lightning checkpoint into a model folder "
@@ -159,100 +158,49 @@ def _add_model_commands(commands) -> None:
 
 
 def _add_generation(parser, thumbnail_size: int) -> None:
-    """The flags of JobOptions (generate and batch take the same) and of the thumbnail."""
-    parser.add_argument("--model", type=_model,
-                        help="'default' (shipped), a model folder, or a converted official folder (wins over matfuse:model)")
-    parser.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps (wins over matfuse:steps)")
-    parser.add_argument("--sampler", choices=SAMPLERS, help="ddim (the paper's), dpmpp-2m or unipc (wins over "
-                                                            "matfuse:sampler)")
-    parser.add_argument("--guidance", type=_real_in(0, MAX_GUIDANCE),
-                        help="guidance scale (wins over matfuse:guidanceScale)")
-    parser.add_argument("--seed", type=_int_in(0, MAX_SEED), help="seed 0..2^32-1 (wins over matfuse:seed)")
-    _add_size(parser)
-    parser.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
-    parser.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default="fp32",
-                        help="the model's number format (bf16 on CPUs with bf16 instructions, fp16 on GPUs)")
-    _add_backend(parser)
-    parser.add_argument("--clip-dir", metavar="FOLDER", type=_clip_dir,
-                        help="OpenAI CLIP ViT-B/16 saved with transformers' save_pretrained: the official model's "
-                             "text and image encoder (default: $MATFUSE_CLIP_DIR)")
-    parser.add_argument("--max-resolution", type=_int_in(8, None, 8), default=DEFAULT_MAX_RESOLUTION,
-                        help=f"resolution cap, also after --resolution (default {DEFAULT_MAX_RESOLUTION})")
-    parser.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
-                        help="largest sketch, image or mask in pixels (default 8192^2)")
+    """A flag per JobOptions field (generate and batch take the same), and the thumbnail's."""
+    _add_job_options(parser)
     parser.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
     parser.add_argument("--thumbnail-size", type=_int_in(16, 4096), default=thumbnail_size,
                         help=f"thumbnail size in pixels (default {thumbnail_size})")
 
 
-def _add_backend(parser) -> None:
-    parser.add_argument("--backend", choices=("auto", "eager", "onnx"), default="auto",
-                        help="where the UNet runs: onnx (ONNX Runtime, CPU fp32), eager (PyTorch), "
-                             "auto (onnx where it can, default)")
-    parser.add_argument("--feature-cache", type=_int_in(0, 100), default=0, metavar="N",
-                        help="N > 1: run the whole UNet every N-th step only, the shallow layers in between "
-                             "(DeepCache; faster, slightly different; runs the UNet eagerly)")
+def _add_job_options(parser, names: tuple[str, ...] | None = None) -> None:
+    """The flag of each JobOptions field (of those `names`), with its default, help and check."""
+    for f in fields(JobOptions):
+        if names is not None and f.name not in names:
+            continue
+        meta = f.metadata
+        extra = {key: meta[key] for key in ("choices", "metavar") if key in meta}
+        if "parse" in meta:
+            extra["type"] = _checked(meta["parse"])
+        parser.add_argument("--" + f.name.replace("_", "-"), default=f.default, help=meta["help"], **extra)
 
 
-def _add_size(parser) -> None:
-    parser.add_argument("--resolution", type=_int_in(8, None, 8), metavar="PX",
-                        help="map size in pixels, a multiple of 8 (wins over matfuse:resolution; not for edits)")
-    parser.add_argument("--extent", type=_real_in(0, MAX_EXTENT, open_low=True),
-                        help="surface covered, in model tiles across a side: 1 = the 256 px preview's material "
-                             "at any --resolution (wins over matfuse:extent; not for edits)")
+def job_options(args: argparse.Namespace) -> JobOptions:
+    """The JobOptions of parsed generate or batch flags."""
+    return JobOptions(**{f.name: getattr(args, f.name) for f in fields(JobOptions)})
+
+
+def _checked(parse):
+    """An argparse type from a check of checks.py: its ValueError's reason becomes the flag's error."""
+    def run(text: str):
+        try:
+            return parse(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    return run
 
 
 def _int_in(lo: int, hi: int | None = None, multiple: int = 1):
-    """An argparse type: a whole number in lo..hi (and a multiple of `multiple`)."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < lo or (hi is not None and value > hi) or value % multiple:
-            bound = f"{lo}..{hi}" if hi is not None else f">= {lo}"
-            raise argparse.ArgumentTypeError(f"{value} is not {bound}" + (f" and a multiple of {multiple}"
-                                                                           if multiple > 1 else ""))
-        return value
-    return parse
+    return _checked(checks.whole_number(lo, hi, multiple))
 
 
 def _real_in(lo: float, hi: float, open_low: bool = False):
-    """An argparse type: a finite number in lo..hi (above lo when `open_low`)."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value) or not lo <= value <= hi or (open_low and value == lo):
-            span = f"above {lo:g} and at most {hi:g}" if open_low else f"in {lo:g}..{hi:g}"
-            raise argparse.ArgumentTypeError(f"{text} is not a finite number {span}")
-        return value
-    return parse
+    return _checked(checks.real_number(lo, hi, open_low))
 
 
-def _device(text: str) -> str:
-    if re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", text):
-        return text
-    raise argparse.ArgumentTypeError(f"{text!r} is not a device: auto, cpu, cuda, cuda:N or mps")
-
-
-def _model(text: str) -> str:
-    """'default' or a model folder (checked now, before any work); presets are random weights."""
-    if text == "default":
-        return text
-    folder = Path(text).expanduser()
-    if not (folder / "config.json").is_file():
-        raise argparse.ArgumentTypeError(f"{text}: not a model folder ('default', or a folder with config.json "
-                                         "and model.safetensors)")
-    return str(folder)
-
-
-def _clip_dir(text: str) -> str:
-    folder = Path(text).expanduser()
-    if not (folder / "config.json").is_file():
-        raise argparse.ArgumentTypeError(f"{text}: not a saved CLIP folder (no config.json)")
-    return str(folder)
+_device, _model = _checked(checks.device), _checked(checks.model_folder)
 
 
 def _shard(text: str) -> tuple[int, int]:

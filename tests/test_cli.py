@@ -104,3 +104,19 @@ def test_every_command_has_a_description_and_every_flag_a_help_line_without_figu
                 problems.append(f"{name} {action.option_strings}: a measurement in its help: {action.help}")
     walk(build_parser(), "matfuse-usd")
     assert not problems, problems
+
+
+def test_generate_and_batch_have_a_flag_for_every_job_option():
+    """The flags are made from JobOptions' fields: a field added is a flag of both, with its default."""
+    from dataclasses import fields
+
+    from matfuse_usd.options import JobOptions
+    from matfuse_usd.parser import build_parser, job_options
+    parser = build_parser()
+    for command in (["generate", "s.usda", "--out", "o"], ["batch", "lib", "--out", "o"]):
+        assert job_options(parser.parse_args(command)) == JobOptions()
+        given = parser.parse_args([*command, "--steps", "7", "--max-image-pixels", "64", "--sampler", "unipc"])
+        assert job_options(given) == JobOptions(steps=7, max_image_pixels=64, sampler="unipc")
+        flags = {a.dest: a for a in parser._subparsers._group_actions[0].choices[command[0]]._actions}
+        for f in fields(JobOptions):
+            assert f.name in flags and flags[f.name].help == f.metadata["help"], f.name

@@ -1,0 +1,62 @@
+"""Checks of option values given as text, shared by the options' fields and the command line.
+
+Each `whole_number(...)`, `real_number(...)`, ... returns a function from text to the value that
+raises ValueError with a one-line reason (the command line shows it after the flag's name)."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+
+def whole_number(lo: int, hi: int | None = None, multiple: int = 1):
+    """A whole number in lo..hi (and a multiple of `multiple`)."""
+    def parse(text) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise ValueError(f"expected a whole number, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi) or value % multiple:
+            bound = f"{lo}..{hi}" if hi is not None else f">= {lo}"
+            raise ValueError(f"{value} is not {bound}" + (f" and a multiple of {multiple}" if multiple > 1 else ""))
+        return value
+    return parse
+
+
+def real_number(lo: float, hi: float, open_low: bool = False):
+    """A finite number in lo..hi (above lo when `open_low`)."""
+    def parse(text) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or not lo <= value <= hi or (open_low and value == lo):
+            span = f"above {lo:g} and at most {hi:g}" if open_low else f"in {lo:g}..{hi:g}"
+            raise ValueError(f"{text} is not a finite number {span}")
+        return value
+    return parse
+
+
+def device(text: str) -> str:
+    if re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", text):
+        return text
+    raise ValueError(f"{text!r} is not a device: auto, cpu, cuda, cuda:N or mps")
+
+
+def model_folder(text: str) -> str:
+    """'default' or a model folder (checked now, before any work); presets are random weights."""
+    if text == "default":
+        return text
+    folder = Path(text).expanduser()
+    if not (folder / "config.json").is_file():
+        raise ValueError(f"{text}: not a model folder ('default', or a folder with config.json and "
+                         "model.safetensors)")
+    return str(folder)
+
+
+def clip_folder(text: str) -> str:
+    folder = Path(text).expanduser()
+    if not (folder / "config.json").is_file():
+        raise ValueError(f"{text}: not a saved CLIP folder (no config.json)")
+    return str(folder)
