@@ -23,13 +23,18 @@ from typing import NamedTuple
 
 from filelock import FileLock
 
-from .version import __version__
 from .delivery import Delivery
-from .maps import MAP_NAMES
 from .errors import MatfuseError, OutputError, RequestError, printable
+from .job import JobOptions, iter_job, plan_job, provenance, thumbnail_for_output
+from .maps import MAP_NAMES
+from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
-from .job import JobOptions
-from .textures import file_digest
+from .textures import file_digest, is_stale_temp, read_maps, replacing, temp_path, write_maps
+from .usd.output import check_output_dir, check_space, is_output_layer
+from .usd.output_folder import OutputWriter
+from .usd.scene import open_scene
+from .usd.writer import GeneratedMaterial, needed_bytes
+from .version import __version__
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 CACHE_DIR = ".cache"
@@ -96,7 +101,6 @@ def _is_ours(path: Path, out_root: Path | None) -> bool:
                 return False
     except OSError:
         return False
-    from .usd.output import is_output_layer
     return is_output_layer(path, role="any")
 
 
@@ -116,7 +120,7 @@ _WEIGHT_HASHES: dict = {}
 
 
 def weights_hash(model: str) -> str:
-    from .model.pipeline import DEFAULT_MODEL
+    from .model.pipeline import DEFAULT_MODEL  # torch only when a batch runs
     folder = DEFAULT_MODEL if model == "default" else Path(model)
     weights = folder / "model.safetensors"
     key = str(weights)
@@ -142,11 +146,6 @@ def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") 
 
 
 def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
-    from .job import plan_job, thumbnail_for_output
-    from .usd.output import check_space
-    from .usd.scene import open_scene
-    from .usd.output_folder import OutputWriter
-    from .usd.writer import needed_bytes
 
     start = time.perf_counter()
     report = SceneReport(relative, "OK")
@@ -221,9 +220,6 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
     folder holding the maps as float32 EXR (exactly the model's output, whatever the delivery's
     format) and record.json (the model and how it ran), renamed into place complete; the entries a
     scene needs stay locked while it reads them."""
-    from .job import iter_job, provenance
-    from .textures import read_maps
-    from .usd.writer import GeneratedMaterial
 
     cache = Path(options.out_root) / CACHE_DIR
     entries = {key: cache / key[:2] / key for key in keys}
@@ -254,7 +250,6 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
 
 
 def _write_entry(entry: Path, material) -> None:
-    from .textures import is_stale_temp, temp_path, write_maps
     for stale in entry.parent.glob(f".{entry.name}.*.tmp"):  # a killed writer's half entry
         if is_stale_temp(stale):
             shutil.rmtree(stale, ignore_errors=True)
@@ -293,7 +288,6 @@ def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
     if options.delivery.gltf and not root.with_suffix(".glb").is_file():
         return False
     if options.thumbnail:
-        from .preview.registration import thumbnail_is_current
         if not thumbnail_is_current(root):
             return False
     if options.usdz:
@@ -305,7 +299,6 @@ def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
 
 def _remove_temporaries(folder: Path) -> None:
     """Leftovers of a run killed mid-write; another live process's temporaries are left alone."""
-    from .textures import is_stale_temp
     if folder.is_dir():
         for tmp in folder.rglob(".*.tmp*"):
             if tmp.is_file() and is_stale_temp(tmp):
@@ -314,7 +307,6 @@ def _remove_temporaries(folder: Path) -> None:
 
 def _usdz(root_layer: Path) -> Path:
     from pxr import UsdUtils
-    from .textures import replacing
     out = root_layer.with_suffix(".usdz")
     with replacing(out) as tmp:
         if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
@@ -348,7 +340,6 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
               report_path: str | None = None, out=sys.stdout) -> list[SceneReport]:
     """Raises OutputError before any scene is processed when the output root or the report cannot be
     written."""
-    from .usd.output import check_output_dir
     check_output_dir(options.out_root)
     if report_path:
         check_report_path(Path(report_path))

@@ -8,7 +8,10 @@ from pathlib import Path
 from .delivery import Delivery
 from .errors import RequestError
 from .job import JobOptions, iter_job, job_order, plan_job, run_job
+from .model import photo
 from .request import MaterialRequest
+from .textures import image_size, write_image
+from .usd.output import check_output_dir
 from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
 from .usd.writer import OutputPaths, needed_bytes
@@ -27,7 +30,6 @@ def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions =
                    delivery: Delivery = Delivery()) -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
     the run: refused before generating, or a write failed and the previous output stands)."""
-    from .usd.output import check_output_dir
     stage = open_scene(scene)
     out = check_output_dir(out_dir, stage.GetRootLayer().realPath)  # before any work: a bad --out costs nothing
     plan = plan_job(stage, options)
@@ -59,8 +61,6 @@ def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = T
 
     import numpy as np
 
-    from .model import photo
-    from .textures import image_size, write_image
     width, height = image_size(next(iter(files.values())))
     placeholders = {"normal": photo.FLAT_NORMAL, "roughness": (photo.MID_ROUGHNESS,),
                     "specular": (photo.DIELECTRIC_SPECULAR,) * 3, "diffuse": (0.5, 0.5, 0.5)}

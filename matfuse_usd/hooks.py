@@ -19,10 +19,16 @@ from pathlib import Path
 from pxr import Sdf, Usd
 
 from .delivery import Delivery
+from .delivery.mtlx import write_document
 from .errors import ArgumentError, RequestError
-from .job import JobOptions
+from .job import JobOptions, iter_job, job_order, plan_job
+from .preview.registration import register_thumbnail_in
+from .textures import temp_path, write_image
+from .usd.output import check_space, thumbnail_name
+from .usd.output_folder import TextureStaging
 from .usd.reader import read_requests
 from .usd.scene import require_stage
+from .usd.writer import author_layer, materials_document, needed_bytes
 
 
 @dataclass(frozen=True)
@@ -76,10 +82,6 @@ def validate(stage: Usd.Stage) -> list[str]:
 def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
             pipelines: dict | None = None) -> ProcessResult:
     """Raises OutputError when the texture folder's filesystem lacks the room (before generating)."""
-    from .job import iter_job, job_order, plan_job  # heavy imports (torch) only when processing
-    from .usd.output import check_space
-    from .usd.output_folder import TextureStaging
-    from .usd.writer import author_layer, needed_bytes
 
     require_stage(stage, "process")
     if not isinstance(layer, Sdf.Layer):
@@ -108,8 +110,6 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
         result.thumbnail, skipped = thumbnail_into_layer(stage, layer, options.thumbnail_size, texture_dir, prefix)
         result.warnings += [skipped] if skipped else []
     if options.delivery.mtlx and layer.realPath:  # beside the layer, where its texture paths resolve
-        from .delivery.mtlx import write_document
-        from .usd.writer import materials_document
         result.mtlx = write_document(materials_document(authored), Path(layer.realPath).with_suffix(".mtlx"))
     return result
 
@@ -141,10 +141,7 @@ def thumbnail_into_layer(stage: Usd.Stage, layer: Sdf.Layer, size: int = 256, fo
 
     The layer's opinions are saved for a moment beside its file, so that relative texture paths
     resolve as they will there."""
-    from .preview.registration import register_thumbnail_in
-    from .preview.thumbnail import ThumbnailError, render_stage
-    from .textures import temp_path, write_image
-    from .usd.output import thumbnail_name
+    from .preview.thumbnail import ThumbnailError, render_stage  # the renderer only when picturing
 
     if folder is None and not layer.realPath:
         raise ArgumentError("thumbnail_into_layer: an anonymous layer needs `folder`")

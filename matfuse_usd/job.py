@@ -16,11 +16,12 @@ from pathlib import Path
 
 from .errors import ArgumentError, RequestError
 from .options import JobOptions
+from .preview.registration import record_no_thumbnail
 from .request import MaterialRequest, read_inputs
-from .version import __version__
 from .usd.reader import read_requests
 from .usd.scene import composition_warnings, require_stage
 from .usd.writer import GeneratedMaterial
+from .version import __version__
 
 # MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
 _FILE_ATTRIBUTES = {"sketch": "matfuse:sketch", "image": "matfuse:image", "photo": "matfuse:photo",
@@ -115,7 +116,7 @@ def thumbnail_for_output(output, size: int) -> tuple[Path | None, str | None]:
     """The one thumbnail policy of an output folder: the composed output rendered and registered in
     its root layer -> (image, None). A scene with nothing to picture records why in the root layer
     (a rerun knows the output is complete without one) -> (None, the reason)."""
-    from .preview.registration import record_no_thumbnail
+    # The renderer (trimesh, OpenGL) loads only when a picture is made.
     from .preview.thumbnail import ThumbnailError, thumbnail_for_output as render_and_register
     try:
         return render_and_register(output, size=size), None

@@ -215,7 +215,7 @@ def _shard(text: str) -> tuple[int, int]:
 
 
 def _add_train_parser(commands) -> None:
-    from .lab.train.config import LDMTrainConfig, VQTrainConfig, add_arguments
+    from .lab.train.config import LDMTrainConfig, VQTrainConfig, add_arguments  # the lab, kept apart
     p = commands.add_parser("train", help="train the VQ-GAN or the diffusion model (torchrun-ready)",
                             description="Train a model folder: the VQ-GAN first, then the diffusion UNet on its latents. "
                                         "Runs under torchrun on several GPUs; resumes from OUT/state.pt.")

@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .errors import OutputError, printable
+from .textures import replacing
+from .usd.output import check_output_dir
 
 
 @dataclass
@@ -58,7 +60,6 @@ def is_report(path: Path) -> bool:
 def check_report_path(path: Path) -> None:
     """Refuse, before any scene, a report that would replace anything but a previous report (a scene,
     a texture, the output's root layer, a folder) or that cannot be written."""
-    from .usd.output import check_output_dir
     if path.is_dir():
         raise OutputError(f"{printable(path)}: the report path is a folder; give a file name such as "
                           f"{printable(path / 'report.json')}", refused=True)
@@ -70,7 +71,6 @@ def check_report_path(path: Path) -> None:
 
 def write_report(reports: list[SceneReport], path: str | Path) -> Path:
     """The scene records as JSON, written atomically (a scheduler never reads half a report)."""
-    from .textures import replacing
     path = Path(path)
     with replacing(path) as tmp:
         tmp.write_text(json.dumps([asdict(r) for r in reports], indent=2) + "\n")

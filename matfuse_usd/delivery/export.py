@@ -23,8 +23,12 @@ import re
 import shutil
 from pathlib import Path
 
+from ..errors import OutputError, SceneError, printable
 from ..maps import MaterialMaps
 from ..textures import find_map_files, read_maps, temp_path, write_image
+from ..usd.read_back import generated_materials, is_tileable
+from ..usd.scene import open_scene
+from .gltf import write_material_glb
 from .mtlx import document, network, write_document
 from .texture_maps import to_directx
 
@@ -36,14 +40,11 @@ def export_library(source: str | os.PathLike, folder: str | os.PathLike) -> list
     if source.is_dir():
         items.append((source.name, read_maps(find_map_files(source)), True, {"source": str(source.resolve())}))
     else:
-        from ..usd.read_back import generated_materials, is_tileable
-        from ..usd.scene import open_scene
         stage = open_scene(source)  # kept alive while its prims are read
         for found in generated_materials(stage):
             items.append((found.material.GetPrim().GetName(), found.maps, is_tileable(found.material),
                           {**found.provenance, "material": str(found.material.GetPath())}))
     if not items:
-        from ..errors import SceneError
         raise SceneError(f"{source}: no generated materials (Materials with customData['matfuse']) to export")
     folder = Path(folder)
     used: set[str] = set()
@@ -69,15 +70,13 @@ def is_previous_export(path: Path) -> bool:
 def check_export_target(path: Path) -> None:
     """Refuse (before any work) to replace what is not a previous export (a link included: what it
     points to is not ours to replace)."""
-    from ..errors import OutputError, printable
     if (path.exists() or path.is_symlink()) and not is_previous_export(path):
         raise OutputError(f"{printable(path)}: exists and is not a material exported by matfuse-usd; it would "
                           "be replaced: export into another folder", refused=True)
 
 
 def export_material(name: str, maps: MaterialMaps, tileable: bool, provenance: dict, path: Path) -> Path:
-    from ..preview.sheet import material_preview
-    from .gltf import write_material_glb
+    from ..preview.sheet import material_preview  # torch and the renderer only when exporting
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path(path)
     tmp.mkdir()

@@ -20,6 +20,8 @@ import numpy as np
 import pygltflib as gl
 
 from ..maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
+from ..preview.geometry import stage_meshes
+from ..textures import replacing
 
 GENERATOR = "matfuse_usd"  # asset.generator of every .glb this package writes: what it may replace
 _REPEAT, _CLAMP = 10497, 33071
@@ -139,7 +141,6 @@ class _Builder:
         self.gltf.scenes[0].nodes.append(len(self.gltf.nodes) - 1)
 
     def save(self, path: Path) -> Path:
-        from ..textures import replacing
         self.gltf.buffers[0].byteLength = len(self.blob)
         self.gltf.set_binary_blob(bytes(self.blob))
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -181,7 +182,6 @@ def write_scene_glb(stage, generated: dict[str, tuple[MaterialMaps, bool]], path
     `generated`: material path -> (maps, tileable) for the materials this run made."""
     from pxr import UsdGeom
 
-    from ..preview.geometry import stage_meshes
     meshes, _ = stage_meshes(stage)
     metres = np.diag([UsdGeom.GetStageMetersPerUnit(stage)] * 3 + [1.0])
     builder, materials = _Builder(), {}

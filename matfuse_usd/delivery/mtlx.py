@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from ..textures import replacing
 
 SURFACE_NODEDEF = "ND_open_pbr_surface_surfaceshader"
 MARKER = "written by matfuse-usd"  # a comment in every document this package writes: what it may replace
@@ -119,7 +120,6 @@ def well_formed(xml: str) -> str:
 def write_document(doc, path: str | os.PathLike) -> Path:
     """Validated, then written atomically."""
     import MaterialX as mx
-    from ..textures import replacing
     validate(doc)
     path = Path(path)
     with replacing(path) as tmp:

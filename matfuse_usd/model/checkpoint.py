@@ -17,7 +17,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from ..errors import MatfuseError
-from .config import MAPS, MatFuseConfig
+from .config import MAPS, MatFuseConfig, from_official, official
 from .matfuse import MatFuseModel, build_unet
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
@@ -312,7 +312,6 @@ def _check_consumed(state: dict, out: dict) -> None:
 
 def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
     """The official repository's YAML (or the same structure as JSON); None: the `official` preset."""
-    from .config import from_official, official
     if path is None:
         return official()
     try:

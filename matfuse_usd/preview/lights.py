@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
+from ..maps import srgb_to_linear
+from ..textures import TextureError, read_image
 from .geometry import _matrix, z_up_to_y_up
 
 
@@ -97,8 +99,6 @@ def usd_lights(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> list[SceneLight
 
 
 def _dome_texture_mean(dome: UsdLux.DomeLight) -> np.ndarray:
-    from ..maps import srgb_to_linear
-    from ..textures import TextureError, read_image
     asset = dome.GetTextureFileAttr().Get() if dome.GetTextureFileAttr() else None
     path = getattr(asset, "resolvedPath", "")
     if not path:

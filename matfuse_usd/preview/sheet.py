@@ -13,11 +13,13 @@ from PIL import Image, ImageDraw
 from pxr import Usd, UsdShade
 
 from ..errors import SceneError
-from ..maps import MAP_NAMES, MaterialMaps
+from ..maps import MAP_NAMES, MaterialMaps, srgb_to_linear
 from ..render.svbrdf import preview_lighting, render
 from ..textures import find_map_files, read_maps, write_image
+from ..usd.read_back import generated_materials
+from ..usd.scene import open_scene
 from .gl import pyrender
-from .shading import TextureCache, surface_for
+from .shading import Surface, Texture, TextureCache, surface_for
 from .thumbnail import _look_at, _material, _renderer
 
 CELL = 160
@@ -37,8 +39,6 @@ def rows_from(path: str | Path) -> list[SheetRow]:
     path = Path(path)
     if path.is_dir():
         return [SheetRow(path.name, read_maps(find_map_files(path)))]
-    from ..usd.read_back import generated_materials
-    from ..usd.scene import open_scene
     stage = open_scene(path)
     rows = []
     for found in generated_materials(stage):
@@ -58,8 +58,6 @@ def _sphere(maps: MaterialMaps, material: UsdShade.Material | None) -> np.ndarra
     if material is not None:
         surface = surface_for(material, TextureCache())
     else:  # a bare folder: the same conversion the thumbnails use, from the maps themselves
-        from .shading import Surface, Texture
-        from ..maps import srgb_to_linear
         base, metallic, rough = maps.to_metallic_roughness()
         surface = Surface(base_color=Texture(srgb_to_linear(base)), metallic=Texture(metallic),
                           roughness=Texture(rough), normal=Texture(maps.normal * 2 - 1))

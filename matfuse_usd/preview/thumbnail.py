@@ -13,6 +13,7 @@ from pxr import Gf, Usd, UsdGeom
 from ..maps import linear_to_srgb
 from ..textures import replacing, write_image
 from ..usd.output import thumbnail_name
+from ..usd.scene import open_stage_quietly
 from .exposure import BRACKET, merge, metered_ev, to_display
 from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up
 from .gl import pyrender
@@ -328,7 +329,6 @@ def _rotation_y(a):
 # --- files and registration -----------------------------------------------------------------
 def write_thumbnail(scene: str | Path, out: str | Path, size: int = 512, camera: str | None = None,
                     exposure: float | None = None) -> Path:
-    from ..usd.scene import open_stage_quietly
     stage = open_stage_quietly(str(scene))
     return write_image(out, render_stage(stage, size, camera, exposure=exposure).image)
 
@@ -339,7 +339,6 @@ def write_turntable(scene: str | Path, out: str | Path, frames: int, size: int =
     an animated GIF when `out` ends in .gif, else a strip of the views side by side."""
     from PIL import Image
 
-    from ..usd.scene import open_stage_quietly
     if not 1 <= frames <= 360:
         raise ThumbnailError(f"--turntable {frames} is outside 1..360")
     stage = open_stage_quietly(str(scene))

@@ -25,6 +25,7 @@ from filelock import FileLock
 from pxr import Sdf, Usd
 
 from ..delivery import Delivery
+from ..delivery.mtlx import is_our_document, write_document
 from ..delivery.texture_maps import delivered_textures, resized
 from ..errors import OutputError
 from ..textures import WRITE_FORMATS, TextureError, sync_dir, temp_path, write_image
@@ -166,8 +167,7 @@ def _remove_undelivered(root_path: Path, delivery: Delivery, keep: set[Path]) ->
     """An earlier run's <stem>.mtlx or <stem>.glb that this run's delivery does not include: the
     .mtlx names textures the garbage collection has just removed, the .glb shows the old materials.
     Only files this package wrote (their marker) are removed; a user's own file of that name stays."""
-    from ..delivery.gltf import is_our_glb
-    from ..delivery.mtlx import is_our_document
+    from ..delivery.gltf import is_our_glb  # pygltflib only where glTF is delivered
     for suffix, wanted, ours in ((".mtlx", delivery.mtlx, is_our_document), (".glb", delivery.gltf, is_our_glb)):
         stale = root_path.with_suffix(suffix)
         if not wanted and stale.resolve() not in keep and ours(stale):
@@ -179,7 +179,6 @@ def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Deliver
     """OUT/<stem>.mtlx and the glTF files, from the output just written."""
     extras = []
     if delivery.mtlx:
-        from ..delivery.mtlx import write_document
         extras.append(write_document(materials_document(materials_layer), root_path.with_suffix(".mtlx")))
     if not (delivery.gltf or delivery.gltf_materials_only):
         return extras

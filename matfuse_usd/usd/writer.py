@@ -28,6 +28,7 @@ from pathlib import Path
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..delivery import Delivery
+from ..delivery.mtlx import document, network
 from ..errors import RequestError
 from ..maps import MaterialMaps
 from ..request import MaterialRequest
@@ -104,7 +105,6 @@ def delivery_record(layer: Sdf.Layer, material_path: str) -> dict:
 def materials_document(materials_layer: Sdf.Layer):
     """The MaterialX document of every mtlx network in a materials layer, file paths as the layer
     names them (relative to its folder)."""
-    from ..delivery.mtlx import document, network
     networks = {}
 
     def visit(path):
@@ -214,7 +214,6 @@ def _author_mtlx(stage: Usd.Stage, material: UsdShade.Material, files: dict[str,
     """The MaterialX OpenPBR network in the `mtlx` render context, beside the UsdPreviewSurface
     (which stays the universal `outputs:surface`); the `.mtlx` document is rebuilt from the
     Material's delivery record (`delivery_record`)."""
-    from ..delivery.mtlx import network
     nodes = network(files, tileable, normal_convention)
     shaders = {}
     for node in nodes:
