@@ -11,6 +11,7 @@ import errno
 import hashlib
 import os
 import re
+import signal
 import socket
 import stat
 import time
@@ -234,7 +235,8 @@ def sync_dir(folder: str | os.PathLike) -> None:
 
 
 # Fault injection for the tests of the output's guarantees. MATFUSE_FAULT_AT="N:kill" SIGKILLs
-# the process, "N:enospc" raises a full-disk error, at the Nth file an output run writes.
+# the process, "N:enospc" raises a full-disk error, at the Nth file an output run writes; the
+# file is named on stderr first, so a test knows which write its fault hit.
 _FAULTS = {"count": 0}
 
 
@@ -246,10 +248,9 @@ def fault_point(path: str | os.PathLike) -> None:
     at, _, kind = spec.partition(":")
     if _FAULTS["count"] != int(at):
         return
+    os.write(2, f"MATFUSE_FAULT_AT {spec}: {path}\n".encode())
     if kind == "kill":
-        import signal
         os.kill(os.getpid(), signal.SIGKILL)
-    import errno
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
 

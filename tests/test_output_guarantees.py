@@ -103,10 +103,12 @@ def test_kill_at_any_phase_leaves_the_previous_output_and_the_next_run_cleans_up
     assert cli("generate", example_scene, "--out", out, *args).returncode == 0
     before = composed_files(out / "scene.usda")
     complete = tree(out)
-    for phase in (1, 7, 20, 21, 22):  # a texture, a later texture, the last texture, materials layer, root layer
+    for phase, hit in ((1, "textures/"), (7, "textures/"), (24, "textures/"), (25, "scene.materials.usda"),
+                       (26, "out/scene.usda")):  # a texture, a later one, the last one (six materials), the layers
         killed = cli("generate", example_scene, "--out", out, *args, "--seed", "5",
                      env={**os.environ, "MATFUSE_FAULT_AT": f"{phase}:kill"})
         assert killed.returncode == -signal.SIGKILL, killed.stderr[-500:]  # the kill happened
+        assert f"MATFUSE_FAULT_AT {phase}:kill: " in killed.stderr and hit in killed.stderr.splitlines()[-1]
         assert composed_files(out / "scene.usda") == before, f"a kill at write {phase} changed the output"
     assert cli("generate", example_scene, "--out", out, *args).returncode == 0  # the same run as the first
     assert tree(out) == complete  # the killed runs' files and temporaries are gone
