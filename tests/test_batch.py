@@ -124,15 +124,14 @@ def test_shards_cover_every_scene_once(library):
 
 
 def test_killed_batches_end_identical_to_an_uninterrupted_run(tmp_path, tiny_model):
-    """Killed (SIGKILL) at chosen file writes: into the cache, the textures, the layers, the thumbnail,
-    the second scene's cache."""
+    """Killed (SIGKILL) at chosen file writes: into the cache, the textures, the thumbnail, the second
+    scene's cache (kills in the layers, written by the same OutputWriter, are generate's test)."""
     lib = copies_of_example(tmp_path / "lib", 2, first_seed=20)
     args = ["--model", tiny_model, "--steps", "1", "--resolution", "64", "--thumbnail-size", "64"]
     reference = tmp_path / "reference"
     assert batch(lib, "--out", reference, *args).returncode == 0
     # The writes of s0: 6 cache entries of 4 maps, 24 textures, its two layers, its thumbnail; then s1.
-    for phase, hit in ((2, r"\.cache/"), (30, r"s0/textures/"), (49, r"s0\.materials\.usda"), (50, r"s0/s0\.usda"),
-                       (51, r"s0_thumbnail\.png"), (53, r"\.cache/")):
+    for phase, hit in ((2, r"\.cache/"), (30, r"s0/textures/"), (51, r"s0_thumbnail\.png"), (53, r"\.cache/")):
         out = tmp_path / f"killed{phase}"
         killed = batch(lib, "--out", out, *args, env={**os.environ, "MATFUSE_FAULT_AT": f"{phase}:kill"})
         assert killed.returncode == -signal.SIGKILL  # the kill happened, at the write meant

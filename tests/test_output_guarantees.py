@@ -99,7 +99,7 @@ def test_full_tmpfs_refuses_before_generating_and_keeps_the_output(example_scene
 # --- kills ------------------------------------------------------------------------------------
 def test_kill_at_any_phase_leaves_the_previous_output_and_the_next_run_cleans_up(example_scene, tmp_path, tiny_model):
     out = tmp_path / "out"
-    args = ["--model", tiny_model, "--steps", "1", "--quiet", "--thumbnail-size", "32"]
+    args = ["--model", tiny_model, "--steps", "1", "--resolution", "64", "--quiet", "--thumbnail-size", "32"]
     assert cli("generate", example_scene, "--out", out, *args).returncode == 0
     before = composed_files(out / "scene.usda")
     complete = tree(out)
