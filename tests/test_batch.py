@@ -146,7 +146,7 @@ def test_run_killed_before_its_thumbnail_or_usdz_is_not_up_to_date(tmp_path, tin
     # The state a kill leaves between the root layer and the thumbnail: a batch without thumbnails
     # wrote root layers with complete cache keys; a batch asking for thumbnails and usdz must finish them.
     lib = copies_of_example(tmp_path / "lib", 1, first_seed=60)
-    args = ["--model", tiny_model, "--steps", "2"]
+    args = ["--model", tiny_model, "--steps", "2", "--resolution", "64"]
     reference = tmp_path / "reference"
     assert batch(lib, "--out", reference, *args, "--usdz").returncode == 0
     out = tmp_path / "resumed"
@@ -165,12 +165,13 @@ def test_two_processes_share_one_output_root(tmp_path, tiny_model):
     lib = copies_of_example(tmp_path / "lib", 2)
     out = tmp_path / "shared"
     cmd = [sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out), "--model", str(tiny_model),
-           "--steps", "2", "--no-thumbnail"]
+           "--steps", "2", "--resolution", "64", "--no-thumbnail"]
     procs = [subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     results = [p.communicate() for p in procs]
     assert all(p.returncode == 0 for p in procs), results
     reference = tmp_path / "reference"
-    assert batch(lib, "--out", reference, "--model", tiny_model, "--steps", "2", "--no-thumbnail").returncode == 0
+    assert batch(lib, "--out", reference, "--model", tiny_model, "--steps", "2", "--resolution", "64",
+                 "--no-thumbnail").returncode == 0
     assert tree_digest(out) == tree_digest(reference)
 
 
@@ -178,8 +179,8 @@ def test_usdz_delivery(tmp_path, tiny_model):
     from pxr import Sdf, Usd, UsdShade
     lib = tmp_path / "lib"
     shutil.copytree(EXAMPLES, lib, ignore=shutil.ignore_patterns("*.py"))
-    run = batch(lib / "scene.usda", "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--usdz",
-                "--no-thumbnail")
+    run = batch(lib / "scene.usda", "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2",
+                "--resolution", "64", "--usdz", "--no-thumbnail")
     assert run.returncode == 0, run.stderr[-2000:]
     package = tmp_path / "out" / "scene" / "scene.usdz"
     names = Sdf.ZipFile.Open(str(package)).GetFileNames()
@@ -192,7 +193,7 @@ def test_usdz_delivery(tmp_path, tiny_model):
 
 def test_jobs_run_scenes_in_parallel_processes(tmp_path, tiny_model):
     lib = copies_of_example(tmp_path / "lib", 2, first_seed=40)
-    args = ["--model", tiny_model, "--steps", "2", "--no-thumbnail"]
+    args = ["--model", tiny_model, "--steps", "2", "--resolution", "64", "--no-thumbnail"]
     parallel = batch(lib, "--out", tmp_path / "parallel", "--jobs", "2", *args)
     assert parallel.returncode == 0, parallel.stderr[-2000:]
     assert statuses(parallel.stdout) == {"s0.usda": "OK", "s1.usda": "OK"}
@@ -202,7 +203,7 @@ def test_jobs_run_scenes_in_parallel_processes(tmp_path, tiny_model):
 
 def test_a_new_delivery_rewrites_from_the_cache_and_is_then_up_to_date(tmp_path, tiny_model):
     lib = copies_of_example(tmp_path / "lib", 1, first_seed=80)
-    args = ["--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--no-thumbnail"]
+    args = ["--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--resolution", "64", "--no-thumbnail"]
     assert batch(lib, *args).returncode == 0
     delivered = batch(lib, *args, "--mtlx", "--gltf", "--workflow", "metallic")
     assert delivered.returncode == 0 and statuses(delivered.stdout) == {"s0.usda": "OK"}, delivered.stderr[-2000:]
