@@ -146,7 +146,8 @@ def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") 
 
 
 def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
-
+    """One scene of a batch: planned, skipped when up to date, its materials made (from the cache
+    where it has them) and written as they come, then its thumbnail and usdz."""
     start = time.perf_counter()
     report = SceneReport(relative, "OK")
     out_dir = output_dir(options.out_root, scene_out or Path(relative).with_suffix("").as_posix())
@@ -200,15 +201,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
         return _done(report, "ERR", str(err), start)
     report.materials = len(written)
     report.outputs = [str(output.root_layer), str(output.materials_layer)]
-    if options.thumbnail:
-        try:
-            image, skipped = thumbnail_for_output(output, options.thumbnail_size)
-            report.outputs += [str(image)] if image else []
-            report.warnings += [skipped] if skipped else []
-        except Exception as err:
-            report.errors.append(f"thumbnail: {err}")
-    if options.usdz:
-        report.outputs.append(str(_usdz(output.root_layer)))
+    _picture_and_package(output, options, report)
     status = "ERR" if report.errors else "OK"
     return _done(report, status, f"{len(report.errors)} failed: {report.errors[0]}" if report.errors else "", start)
 
@@ -262,6 +255,19 @@ def _write_entry(entry: Path, material) -> None:
         entry.unlink()
     shutil.rmtree(entry, ignore_errors=True)
     os.replace(tmp, entry)
+
+
+def _picture_and_package(output, options: BatchOptions, report: SceneReport) -> None:
+    """The thumbnail and the usdz of a written scene, as the options ask; recorded in `report`."""
+    if options.thumbnail:
+        try:
+            image, skipped = thumbnail_for_output(output, options.thumbnail_size)
+            report.outputs += [str(image)] if image else []
+            report.warnings += [skipped] if skipped else []
+        except Exception as err:
+            report.errors.append(f"thumbnail: {err}")
+    if options.usdz:
+        report.outputs.append(str(_usdz(output.root_layer)))
 
 
 def _done(report: SceneReport, status: str, reason: str, start: float) -> SceneReport:
