@@ -234,3 +234,16 @@ def test_a_request_naming_files_needs_its_pictures_and_latents_can_be_given(pipe
     assert np.array_equal(own.diffuse, pipe(request(prompt="oak", seed=3), progress=False).diffuse)
     with pytest.raises(ValueError, match="latents must be"):
         pipe(request(), latents=seeded[:, :4], progress=False)
+
+
+def test_a_batch_without_images_never_runs_the_image_tower(pipe, monkeypatch):
+    pipe(request(prompt="oak"), progress=False)  # the null tokens of this size, made once
+    calls = []
+    real = pipe.model.prompts.encode_image
+    monkeypatch.setattr(pipe.model.prompts, "encode_image", lambda images: calls.append(len(images)) or real(images))
+    plain = pipe([request(prompt="oak"), request(palette=((0.5, 0.2, 0.1),))], progress=False)
+    assert calls == []
+    with_image = generate(pipe, [request(prompt="oak"), request(image=str(EXAMPLES / "requests" / "reference.png"))])
+    assert calls == [2]
+    # Batched beside an image, the image-less request is what it was without the tower run.
+    np.testing.assert_allclose(with_image[0].diffuse, plain[0].diffuse, atol=1e-4)

@@ -274,8 +274,10 @@ class MatFusePipeline:
         palettes = torch.from_numpy(np.stack(palettes))
         null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
         # An absent condition is the same encoder on its null input, as in training.
-        image_tok = torch.where(torch.tensor([ref is not None for ref in references], device=dev)[:, None],
-                                model.prompts.encode_image(images.to(dev)), null_image)
+        has_image = torch.tensor([ref is not None for ref in references], device=dev)[:, None]
+        # A batch without images never runs the image tower (for CLIP, a ViT-B/16 per request).
+        image_tok = (torch.where(has_image, model.prompts.encode_image(images.to(dev)), null_image)
+                     if has_image.any() else null_image)
         text_tok = model.prompts.encode_text([r.prompt for r in batch], device=dev)
         cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev)),
                             model.sketch_encoder(sketches.to(dev)))
