@@ -215,6 +215,9 @@ def main(argv: list[str] | None = None) -> int:
     Ctrl-C to the host): an interrupt at any point of a command is one line and exit 130."""
     import signal
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    # Each result line as it is made, also into a file or a farm's log (Python buffers them there).
+    if hasattr(sys.stdout, "reconfigure"):
+        sys.stdout.reconfigure(line_buffering=True)
     try:
         args = build_parser().parse_args(argv)
     except KeyboardInterrupt:

@@ -70,7 +70,7 @@ def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = T
             pixels = np.broadcast_to(np.float32(placeholders[name]), (height, width, len(placeholders[name])))
             source[name] = str(write_image(Path(tmp) / f"{name}.png", pixels, fmt="png16"))
         request = MaterialRequest(edit_maps=tuple(missing), edit_source_maps=source, tileable=tileable, model=model,
-                                  seed=seed, **({"steps": steps} if steps else {}))
+                                  seed=seed, resolution=width, **({"steps": steps} if steps else {}))
         generated, errors = run_job([request], JobOptions(device=device), pipelines)
     if errors:
         raise errors[0]

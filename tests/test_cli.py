@@ -83,6 +83,20 @@ def test_import_maps_generates_the_maps_a_folder_lacks(example_scene, tmp_path, 
     assert read_image(textures["normal"]).std() > 0
 
 
+def test_import_maps_completes_a_folder_of_any_size(example_scene, tmp_path, tiny_model):
+    """The missing maps are made at the folder's size (an edit runs at its source's size)."""
+    import numpy as np
+
+    from matfuse_usd.textures import read_image, write_image
+    only = tmp_path / "small"
+    only.mkdir()
+    write_image(only / "diffuse.png", np.random.default_rng(0).random((96, 96, 3), np.float32))
+    out = run("import-maps", only, "--scene", example_scene, "--prim", "/World/Crate", "--out", tmp_path / "out",
+              "--model", tiny_model, "--steps", "1")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert {read_image(p).shape[:2] for p in (tmp_path / "out" / "textures").glob("*.png")} == {(96, 96)}
+
+
 def test_every_command_has_a_description_and_every_flag_a_help_line_without_figures():
     import argparse
     import re
@@ -120,3 +134,20 @@ def test_generate_and_batch_have_a_flag_for_every_job_option():
         flags = {a.dest: a for a in parser._subparsers._group_actions[0].choices[command[0]]._actions}
         for f in fields(JobOptions):
             assert f.name in flags and flags[f.name].help == f.metadata["help"], f.name
+
+
+def test_result_lines_reach_a_file_or_log_as_they_are_made(tmp_path, tiny_model):
+    """stdout into a pipe, as into a farm's log: the materials' lines arrive while the run still
+    renders the thumbnail (Python buffered them until exit)."""
+    import os
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    run = subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "generate", str(EXAMPLES / "scene.usda"),
+                            "--out", str(tmp_path / "out"), "--model", str(tiny_model), "--steps", "2"],
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    try:
+        first = run.stdout.readline()
+        still_running = run.poll() is None
+    finally:
+        rest = run.communicate(timeout=300)[0]
+    assert "/World/Floor -> " in first and still_running, (first, rest)
+    assert run.returncode == 0 and "thumbnail" in rest
