@@ -10,7 +10,10 @@ Builds SCENES one-request scenes (a tiny random model, 1 step, 64^2) in nested f
   4. a second pass of one process over the done library: the per-scene cost of a SKIP.
 Per-scene costs come from each report's own per-scene seconds (medians); the overhead of an OK is
 its seconds less the model's own time for the same request, measured here (median of 20). Peak
-RSS is the largest of the child processes'. Every target prints met or missed.
+RSS is the largest of the child processes'. Lock holds are timed in the shard processes by a
+`sitecustomize` this script puts on their path (filelock's acquire and release, from the first
+acquire to the last release); the package itself is not instrumented. Every target prints met or
+missed.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import random
 import resource
 import shutil
@@ -32,7 +36,20 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-TARGETS = {"skip_ms": 20, "ok_overhead_ms": 200, "discovery_s": 10, "rss_gb": 1.0}
+TARGETS = {"skip_ms": 20, "ok_overhead_ms": 200, "discovery_s": 10, "rss_gb": 1.0, "lock_s": 1.0}
+LOCK_TIMER = '''import os, time, filelock
+_acquire, _release, _since = filelock.BaseFileLock.acquire, filelock.BaseFileLock.release, {}
+def acquire(self, *a, **k):
+    proxy = _acquire(self, *a, **k)
+    _since.setdefault(id(self), time.perf_counter())
+    return proxy
+def release(self, force=False):
+    _release(self, force)
+    if not self.is_locked and id(self) in _since:
+        with open(os.path.join(os.environ["MATFUSE_LOCK_TIMES"], f"{os.getpid()}.txt"), "a") as f:
+            f.write(f"{time.perf_counter() - _since.pop(id(self)):.6f} {self.lock_file}\\n")
+filelock.BaseFileLock.acquire, filelock.BaseFileLock.release = acquire, release
+'''
 SCENE = '''#usda 1.0
 (
     defaultPrim = "World"
@@ -70,10 +87,19 @@ def build(work: Path, count: int) -> tuple[Path, Path]:
     return lib, save_pretrained(MatFuseModel(tiny()), work / "tiny")
 
 
-def batch(lib, out, model, *extra) -> subprocess.Popen:
+def batch(lib, out, model, *extra, locks: Path | None = None) -> subprocess.Popen:
+    """A batch process; with `locks` (a folder holding sitecustomize.py), its lock holds are timed there."""
+    env = dict(os.environ)
+    if locks:
+        env.update(PYTHONPATH=os.pathsep.join([str(locks), env.get("PYTHONPATH", "")]), MATFUSE_LOCK_TIMES=str(locks))
     return subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out),
                              "--model", str(model), "--no-thumbnail", "--backend", "eager", *map(str, extra)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO, env=env)
+
+
+def lock_holds(folder: Path) -> list[tuple[float, str]]:
+    return sorted(((float(held), name) for f in folder.glob("*.txt") for held, name in
+                   (line.split(" ", 1) for line in f.read_text().splitlines())), reverse=True)
 
 
 def digests(out: Path) -> dict[str, str]:
@@ -126,14 +152,17 @@ def main() -> int:
         reference_wall = time.perf_counter() - start
 
         out = work / "out"
-        procs = {i: batch(lib, out, model, "--shard", f"{i}/{args.shards}", "--report", work / f"shard{i}.json")
-                 for i in range(args.shards)}
+        locks = work / "locks"
+        locks.mkdir()
+        (locks / "sitecustomize.py").write_text(LOCK_TIMER)
+        procs = {i: batch(lib, out, model, "--shard", f"{i}/{args.shards}", "--report", work / f"shard{i}.json",
+                          locks=locks) for i in range(args.shards)}
         for victim in rng.sample(range(args.shards), min(args.kills, args.shards)):
             time.sleep(rng.uniform(0.2, 0.8) * reference_wall / args.shards)
             procs[victim].send_signal(signal.SIGKILL)
             procs[victim].wait()
             procs[victim] = batch(lib, out, model, "--shard", f"{victim}/{args.shards}", "--report",
-                                  work / f"shard{victim}.json")
+                                  work / f"shard{victim}.json", locks=locks)
         for p in procs.values():
             p.wait()
         identical = digests(out) == digests(work / "ref")
@@ -159,6 +188,7 @@ def main() -> int:
         ok = statistics.median(seconds(work / "ref.json", "OK"))
         own = model_seconds(model)
         rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # KiB -> GiB
+        holds = lock_holds(locks)
     finally:
         if not args.work:
             shutil.rmtree(work, ignore_errors=True)
@@ -174,8 +204,10 @@ def main() -> int:
     print(f"  peak RSS of a process {rss:7.2f} GiB    <= {TARGETS['rss_gb']} GiB: {verdict(rss <= TARGETS['rss_gb'])}")
     print(f"  after the kills: every scene reported once: {verdict(every_scene_once)}; outputs byte-identical "
           f"to one clean process: {verdict(identical)}; no temporaries: {verdict(no_temporaries)}")
-    print("  longest lock hold: not measured (the shard processes are not instrumented)")
-    met = (discovery <= TARGETS["discovery_s"] and 1000 * skip <= TARGETS["skip_ms"]
+    longest, where = holds[0] if holds else (0.0, "no lock taken")
+    print(f"  longest lock hold     {longest:7.3f} s      <= {TARGETS['lock_s']} s: {verdict(longest <= TARGETS['lock_s'])} "
+          f"({len(holds)} holds; the longest on {Path(where).name}; median {statistics.median(h for h, _ in holds or [(0, '')]):.4f} s)")
+    met = (longest <= TARGETS["lock_s"] and discovery <= TARGETS["discovery_s"] and 1000 * skip <= TARGETS["skip_ms"]
            and overhead <= TARGETS["ok_overhead_ms"] and rss <= TARGETS["rss_gb"] and identical and every_scene_once
            and no_temporaries)
     return 0 if met else 1

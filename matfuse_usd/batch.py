@@ -25,7 +25,7 @@ from filelock import FileLock
 
 from .delivery import Delivery
 from .errors import MatfuseError, OutputError, RequestError, printable
-from .job import JobOptions, iter_job, plan_job, provenance, thumbnail_for_output
+from .job import JobOptions, iter_job, load_pipeline, plan_job, provenance, thumbnail_for_output
 from .maps import MAP_NAMES
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
@@ -209,37 +209,45 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
 def _cached_materials(requests: list, keys: list[str], options: BatchOptions, source: str, counts: dict):
     """Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
     RequestError; the missing ones are generated into it first, each alone, and counted in
-    counts["generated"]. A cache entry is a
-    folder holding the maps as float32 EXR (exactly the model's output, whatever the delivery's
-    format) and record.json (the model and how it ran), renamed into place complete; the entries a
-    scene needs stay locked while it reads them."""
+    counts["generated"]. A cache entry is a folder holding the maps as float32 EXR (exactly the
+    model's output, whatever the delivery's format) and record.json (the model and how it ran),
+    renamed into place complete.
 
+    Each entry's lock is held alone and briefly: while the entry is made (the model already
+    loaded) or read, never while the caller writes. Another process that needs the same entry
+    waits for it rather than making it again; entries are content-keyed and made alone, so which
+    process makes one changes no byte."""
     cache = Path(options.out_root) / CACHE_DIR
     entries = {key: cache / key[:2] / key for key in keys}
-    with contextlib.ExitStack() as locked:
-        for key in sorted(entries):  # one order for every process: no deadlock
-            locked.enter_context(FileLock(str(entries[key]) + ".lock"))
-        missing = {key: request for request, key in zip(requests, keys)
-                   if options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()}
-        key_of = {id(request): key for key, request in missing.items()}
-        failed = set(missing)
-        # One request a UNet call: an entry's floats must not depend on which other entries were
-        # missing with it (another process may have made those), or outputs would differ by run.
-        items = (item for request in missing.values() for item in iter_job([request], options, _PIPELINES,
-                                                                            source=source))
-        for item in items:
-            if isinstance(item, RequestError):
-                yield item
+
+    def is_missing(key):
+        return options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()
+
+    for model in dict.fromkeys(r.model for r, key in zip(requests, keys) if is_missing(key)):
+        with contextlib.suppress(Exception):  # a model that cannot load fails its requests below
+            load_pipeline(model, options, _PIPELINES)
+    failed, made = set(), set()
+    for request, key in zip(requests, keys):
+        if key in made or key in failed or not is_missing(key):
+            continue
+        with FileLock(str(entries[key]) + ".lock"):
+            if not is_missing(key):  # another process made it meanwhile
                 continue
-            _write_entry(entries[key_of[id(item.request)]], item)  # its maps are not kept
-            failed.discard(key_of[id(item.request)])
-            counts["generated"] += 1
-        for request, key in zip(requests, keys):
-            if key not in failed:
+            for item in iter_job([request], options, _PIPELINES, source=source):
+                if isinstance(item, RequestError):
+                    failed.add(key)
+                    yield item
+                else:
+                    _write_entry(entries[key], item)  # its maps are not kept
+                    made.add(key)
+                    counts["generated"] += 1
+    for request, key in zip(requests, keys):
+        if key not in failed:
+            with FileLock(str(entries[key]) + ".lock"):  # a --force run elsewhere may be replacing it
                 record = json.loads((entries[key] / "record.json").read_text())
                 maps = read_maps({n: entries[key] / f"map_{n}.exr" for n in MAP_NAMES})  # float32: exact
-                model = record.pop("model")
-                yield GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key))
+            model = record.pop("model")
+            yield GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key))
 
 
 def _write_entry(entry: Path, material) -> None:

@@ -70,7 +70,7 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
     `source`, its prim and, where known, its attribute; the others go on. `pipelines` is the pool,
     keyed by `options.pipeline_key(model)`: each model is loaded once per device, dtype and backend.
     Raises ArgumentError when the device cannot run here."""
-    from .model.pipeline import MatFusePipeline, device_problem  # torch only when generating
+    from .model.pipeline import device_problem  # torch only when generating
 
     problem = device_problem(options.device) if requests else None
     if problem:  # the whole job's, not one request's or its model's
@@ -78,13 +78,8 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
     pipelines = {} if pipelines is None else pipelines
     for model_name in dict.fromkeys(r.model for r in requests):
         batch = [r for r in requests if r.model == model_name]
-        key = options.pipeline_key(model_name)
         try:
-            if key not in pipelines:
-                pipelines[key] = MatFusePipeline.from_pretrained(model_name, device=options.device, dtype=options.dtype,
-                                                                 backend=options.backend, clip_dir=options.clip_dir,
-                                                                 feature_cache=options.feature_cache)
-            pipe = pipelines[key]
+            pipe = load_pipeline(model_name, options, pipelines)
         except Exception as err:  # a missing or broken model fails its requests, not the others
             for r in batch:
                 yield RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
@@ -95,6 +90,17 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
             else:
                 record = provenance(request, pipe.model_id, **_speed(pipe, options.dtype))
                 yield GeneratedMaterial(request, maps, record, seconds)
+
+
+def load_pipeline(model_name: str, options: JobOptions, pipelines: dict):
+    """The pool's pipeline for `model_name` as `options` run it, loaded (and warmed up) on first use."""
+    from .model.pipeline import MatFusePipeline  # torch only when generating
+    key = options.pipeline_key(model_name)
+    if key not in pipelines:
+        pipelines[key] = MatFusePipeline.from_pretrained(model_name, device=options.device, dtype=options.dtype,
+                                                         backend=options.backend, clip_dir=options.clip_dir,
+                                                         feature_cache=options.feature_cache).warm_up()
+    return pipelines[key]
 
 
 def job_order(requests: list[MaterialRequest]) -> list[MaterialRequest]:

@@ -114,6 +114,14 @@ class MatFusePipeline:
         model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True)  # read at a first edit
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
+    @torch.no_grad()
+    def warm_up(self) -> "MatFusePipeline":
+        """Loads what loads on first use (the text tower: MiniLM, or CLIP), so that the first
+        request's time is its own and a caller holding a lock does not hold it for the load."""
+        with self._lock:
+            self.model.prompts.encode_text([""], device=self.device)
+        return self
+
     @property
     def unet_backend(self) -> str:
         """Where the UNet runs when sampling: feature caching runs it eagerly."""
