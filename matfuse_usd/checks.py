@@ -5,6 +5,7 @@ raises ValueError with a one-line reason (the command line shows it after the fl
 
 from __future__ import annotations
 
+import argparse
 import math
 import re
 from pathlib import Path
@@ -60,3 +61,14 @@ def clip_folder(text: str) -> str:
     if not (folder / "config.json").is_file():
         raise ValueError(f"{text}: not a saved CLIP folder (no config.json)")
     return str(folder)
+
+
+def argparse_type(parse):
+    """An argparse `type` from a check: its ValueError's reason becomes the flag's error (argparse
+    would otherwise say only "invalid value")."""
+    def run(text: str):
+        try:
+            return parse(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    return run

@@ -173,7 +173,7 @@ def _add_job_options(parser, names: tuple[str, ...] | None = None) -> None:
         meta = f.metadata
         extra = {key: meta[key] for key in ("choices", "metavar") if key in meta}
         if "parse" in meta:
-            extra["type"] = _checked(meta["parse"])
+            extra["type"] = checks.argparse_type(meta["parse"])
         parser.add_argument("--" + f.name.replace("_", "-"), default=f.default, help=meta["help"], **extra)
 
 
@@ -182,25 +182,15 @@ def job_options(args: argparse.Namespace) -> JobOptions:
     return JobOptions(**{f.name: getattr(args, f.name) for f in fields(JobOptions)})
 
 
-def _checked(parse):
-    """An argparse type from a check of checks.py: its ValueError's reason becomes the flag's error."""
-    def run(text: str):
-        try:
-            return parse(text)
-        except ValueError as err:
-            raise argparse.ArgumentTypeError(str(err)) from None
-    return run
-
-
 def _int_in(lo: int, hi: int | None = None, multiple: int = 1):
-    return _checked(checks.whole_number(lo, hi, multiple))
+    return checks.argparse_type(checks.whole_number(lo, hi, multiple))
 
 
 def _real_in(lo: float, hi: float, open_low: bool = False):
-    return _checked(checks.real_number(lo, hi, open_low))
+    return checks.argparse_type(checks.real_number(lo, hi, open_low))
 
 
-_device, _model = _checked(checks.device), _checked(checks.model_folder)
+_device, _model = checks.argparse_type(checks.device), checks.argparse_type(checks.model_folder)
 
 
 def _shard(text: str) -> tuple[int, int]:

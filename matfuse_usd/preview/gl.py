@@ -9,13 +9,14 @@ slower).
 
 import importlib
 import os
+import sys
 from pathlib import Path
 
 
 def load_pyrender():
     """The pyrender module, with OSMesa and Mesa's shader cache set up first (where the caller's
     environment has not chosen otherwise)."""
-    if "pyrender" not in importlib.sys.modules:
+    if "pyrender" not in sys.modules:
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
         cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "matfuse_usd" / "mesa"
         try:

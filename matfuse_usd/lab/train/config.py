@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+from ...checks import argparse_type
 from ...errors import UsageError
 
 
@@ -166,23 +167,13 @@ class LDMTrainConfig(TrainConfig):
 
 def add_arguments(parser, config_class: type[TrainConfig]) -> None:
     """One `--name` per field of `config_class`, with its default, help and choices."""
-    import argparse
-
-    def checked(parse):
-        def run(text):
-            try:
-                return parse(text)
-            except ValueError as err:
-                raise argparse.ArgumentTypeError(str(err)) from None
-        return run
-
     for f in fields(config_class):
         meta, flag = f.metadata, "--" + f.name.replace("_", "-")
         if isinstance(f.default, bool):
             parser.add_argument(flag, action="store_true", help=meta["help"])
             continue
         kind = type(f.default) if f.default is not None else str
-        kwargs = {"type": checked(meta.get("parse", kind)), "help": meta["help"]}
+        kwargs = {"type": argparse_type(meta.get("parse", kind)), "help": meta["help"]}
         if meta.get("required"):
             kwargs["required"] = True
         else:
