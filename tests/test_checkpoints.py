@@ -56,9 +56,10 @@ def test_save_and_load_pretrained(tmp_path):
     torch.manual_seed(0)
     model = MatFuseModel(tiny())
     folder = save_pretrained(model, tmp_path / "m")
-    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "model.safetensors"]
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "empty_prompt.safetensors", "model.safetensors"]
     modes = {p.name: p.stat().st_mode & 0o777 for p in folder.iterdir()}
-    assert modes["model.safetensors"] == modes["config.json"]  # both follow the umask (safetensors alone gives 0600)
+    assert modes["model.safetensors"] == modes["config.json"] == modes["empty_prompt.safetensors"]  # the umask's
+    # (safetensors alone gives 0600)
     again = from_pretrained(folder)
     for k, v in model.state_dict().items():
         assert torch.equal(v, again.state_dict()[k]), k

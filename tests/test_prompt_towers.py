@@ -58,3 +58,52 @@ def test_offline_towers_use_the_shipped_minilm():
     assert towers.encode_text(["x"]).shape == (1, 24)
     img = towers.encode_image(torch.rand(2, 3, 96, 96))
     torch.testing.assert_close(img.norm(dim=-1), torch.ones(2))
+
+
+PROMPTLESS = """
+import sys
+import numpy as np
+from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.request import MaterialRequest
+pipe = MatFusePipeline.from_pretrained(sys.argv[1], device="cpu", backend="eager").warm_up(text=False)
+maps = pipe(MaterialRequest(palette=((0.8, 0.2, 0.1), (0.1, 0.1, 0.1)), seed=3, steps=2, resolution=32), progress=False)
+np.save(sys.argv[2], maps.diffuse)
+print("MiniLM loaded" if "sentence_transformers" in sys.modules else "MiniLM not loaded")
+"""
+
+
+def test_a_request_without_a_prompt_never_loads_the_text_tower(tiny_model, tmp_path):
+    """The empty prompt's MiniLM features are saved with the model: the same maps as encoding it."""
+    import shutil
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from matfuse_usd.model.checkpoint import EMPTY_PROMPT_NAME
+    from .conftest import REPO
+
+    assert (tiny_model / EMPTY_PROMPT_NAME).is_file()  # save_pretrained wrote it
+    older = shutil.copytree(tiny_model, tmp_path / "older")  # a folder saved before there was the file
+    (older / EMPTY_PROMPT_NAME).unlink()
+    runs = {}
+    for name, folder in (("saved", tiny_model), ("older", older)):
+        run = subprocess.run([sys.executable, "-c", PROMPTLESS, str(folder), str(tmp_path / f"{name}.npy")],
+                             capture_output=True, text=True, cwd=REPO, timeout=600)
+        assert run.returncode == 0, run.stderr[-2000:]
+        runs[name] = run.stdout.strip()
+    assert runs == {"saved": "MiniLM not loaded", "older": "MiniLM loaded"}
+    np.testing.assert_array_equal(np.load(tmp_path / "saved.npy"), np.load(tmp_path / "older.npy"))
+
+
+def test_empty_prompt_features_of_another_shape_are_a_clear_error(tiny_model, tmp_path):
+    import shutil
+
+    from safetensors.torch import save_file
+
+    from matfuse_usd.model.checkpoint import EMPTY_PROMPT_NAME, CheckpointError, from_pretrained
+
+    folder = shutil.copytree(tiny_model, tmp_path / "model")
+    save_file({"features": torch.zeros(1, 7)}, str(folder / EMPTY_PROMPT_NAME))
+    with pytest.raises(CheckpointError, match=f"{EMPTY_PROMPT_NAME}: not the empty prompt's features"):
+        from_pretrained(folder)

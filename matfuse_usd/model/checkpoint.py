@@ -18,9 +18,11 @@ from safetensors.torch import load_file, save_file
 
 from ..errors import MatfuseError
 from .config import MAPS, MatFuseConfig, from_official, official
+from .conditions import OfflinePromptTowers
 from .matfuse import MatFuseModel, build_unet
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
+EMPTY_PROMPT_NAME = "empty_prompt.safetensors"  # the frozen text tower's features of "" (offline towers)
 # Frozen hub towers inside official checkpoints: CLIP comes from its own local folder instead.
 _FROZEN_PREFIXES = ("cond_stage_model.image_embed.", "cond_stage_model.text_embed.")
 _TRAINING_ONLY_PREFIXES = ("loss.", "model_ema.")
@@ -58,7 +60,9 @@ _SAFETENSORS_DTYPES = {"F64": torch.float64, "F32": torch.float32, "F16": torch.
 
 # --- model folders --------------------------------------------------------------------------
 def save_pretrained(model: MatFuseModel, folder: str | os.PathLike, dtype: torch.dtype | None = None) -> Path:
-    """Writes config.json and model.safetensors atomically (temp names, then rename)."""
+    """Writes config.json and model.safetensors atomically (temp names, then rename), and for the
+    offline prompt towers empty_prompt.safetensors: MiniLM's features of the empty prompt, so that
+    requests without a prompt never load MiniLM."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     def stored(key, value):  # the noise schedule stays float32: DDIM steps depend on it
@@ -69,6 +73,11 @@ def save_pretrained(model: MatFuseModel, folder: str | os.PathLike, dtype: torch
     save_file(state, str(tmp_weights), metadata={"format": "pt", "name": model.config.name})
     model.config.save(tmp_config)
     os.chmod(tmp_weights, 0o666 & ~_umask())  # safetensors creates its file 0600; a shared model must be readable
+    if isinstance(model.prompts, OfflinePromptTowers):
+        tmp_empty = folder / f".{EMPTY_PROMPT_NAME}.tmp"
+        save_file({"features": model.prompts.empty_prompt_features().float().contiguous()}, str(tmp_empty))
+        os.chmod(tmp_empty, 0o666 & ~_umask())
+        os.replace(tmp_empty, folder / EMPTY_PROMPT_NAME)
     os.replace(tmp_weights, folder / WEIGHTS_NAME)
     os.replace(tmp_config, folder / CONFIG_NAME)
     return folder
@@ -101,6 +110,12 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
         raise CheckpointError(f"{folder / CONFIG_NAME}: describes a model that cannot be built "
                               f"({type(err).__name__}: {' '.join(str(err).split())})") from None
     weights = folder / WEIGHTS_NAME
+    if isinstance(model.prompts, OfflinePromptTowers) and (folder / EMPTY_PROMPT_NAME).is_file():
+        empty = _read_safetensors(folder / EMPTY_PROMPT_NAME).get("features")
+        if empty is None or tuple(empty.shape) != (1, config.conditions.text_embed_dim):
+            raise CheckpointError(f"{folder / EMPTY_PROMPT_NAME}: not the empty prompt's features (1, "
+                                  f"{config.conditions.text_embed_dim}) of this model's text tower")
+        model.prompts.empty_prompt = empty.float()
     if not lazy_encoders:
         load_state(model, _read_safetensors(weights), source=str(weights), assign=True)
         return model.eval()

@@ -75,6 +75,9 @@ class OfflinePromptTowers(nn.Module):
         super().__init__()
         self.text_proj = nn.Linear(config.text_embed_dim, context_dim)
         self.image = SmallImageEncoder(config.image_size, config.image_channels, context_dim)
+        # (1, 384) MiniLM's features of the empty prompt, saved with the model (checkpoint.py): a
+        # batch without prompts, and the guidance's unconditional branch, need no MiniLM then.
+        self.empty_prompt: torch.Tensor | None = None
 
     @staticmethod
     def sentence_model():
@@ -91,7 +94,13 @@ class OfflinePromptTowers(nn.Module):
     @torch.no_grad()
     def sentence_embeddings(self, texts: list[str]) -> torch.Tensor:
         """(B, 384) frozen MiniLM features; training caches these."""
+        if self.empty_prompt is not None and not any(texts):
+            return self.empty_prompt.expand(len(texts), -1)
         return torch.as_tensor(self.sentence_model().encode(list(texts), convert_to_numpy=True))
+
+    def empty_prompt_features(self) -> torch.Tensor:
+        """(1, 384) MiniLM's features of the empty prompt, from MiniLM itself (what is saved)."""
+        return torch.as_tensor(self.sentence_model().encode([""], convert_to_numpy=True))
 
     def encode_text(self, texts: list[str], device=None) -> torch.Tensor:
         feats = self.sentence_embeddings(texts).to(device or self.text_proj.weight.device,

@@ -100,6 +100,7 @@ class MatFusePipeline:
         self.photo_full_size = False
         self._lock = threading.RLock()
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
+        self._text_ready = False  # the text tower loaded (warm_up)
         self.model_id = model_id or model.config.name
 
     @classmethod
@@ -115,11 +116,15 @@ class MatFusePipeline:
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @torch.no_grad()
-    def warm_up(self) -> "MatFusePipeline":
-        """Loads what loads on first use (the text tower: MiniLM, or CLIP), so that the first
-        request's time is its own and a caller holding a lock does not hold it for the load."""
-        with self._lock:
-            self.model.prompts.encode_text([""], device=self.device)
+    def warm_up(self, text: bool = True) -> "MatFusePipeline":
+        """Loads what loads on first use: with `text`, the text tower (MiniLM, or CLIP), so that
+        the first prompt's time is its own and a caller holding a lock does not hold it for the
+        load. Without prompts to come, nothing: the empty prompt's features are saved with the
+        model (offline towers; older folders encode it, loading the tower)."""
+        if text and not self._text_ready:
+            with self._lock:
+                self.model.prompts.encode_text(["a material"], device=self.device)
+                self._text_ready = True
         return self
 
     @property
