@@ -1,12 +1,14 @@
 """`batch` at library scale: many tiny scenes, shard processes sharing one output root, kills.
 
-    python benchmarks/library_scale.py [--scenes 10000] [--shards 4] [--kills 2] [--work DIR]
+    python benchmarks/library_scale.py [--scenes 10000] [--shards 4] [--kills 2] [--threads N] [--work DIR]
 
 Builds SCENES one-request scenes (a tiny random model, 1 step, 64^2) in nested folders, then:
   1. discovery of the whole library, timed in this process;
   2. a clean single-process run (the reference);
   3. SHARDS concurrent shard processes on one fresh --out, KILLS of them killed -9 at random
      moments and restarted: every scene must end done, outputs byte-identical to the reference;
+     each shard (and the reference) runs with `--threads` (default: its share of the cores, at least
+     1), as a farm's tasks sharing a node should;
   4. a second pass of one process over the done library: the per-scene cost of a SKIP.
 Per-scene costs come from each report's own per-scene seconds (medians); the overhead of an OK is
 its seconds less the model's own time for the same request, measured here (median of 20). Peak
@@ -134,10 +136,12 @@ def main() -> int:
     parser.add_argument("--scenes", type=int, default=10000)
     parser.add_argument("--shards", type=int, default=4)
     parser.add_argument("--kills", type=int, default=2)
+    parser.add_argument("--threads", type=int, help="of each shard process (default: cores / shards, at least 1)")
     parser.add_argument("--work", help="folder to build in (default: a temporary one, removed)")
     parser.add_argument("--seed", type=int, default=0, help="of the kill moments")
     args = parser.parse_args()
     rng = random.Random(args.seed)
+    threads = args.threads or max(1, (os.cpu_count() or 1) // args.shards)
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="matfuse-scale-"))
     try:
         lib, model = build(work, args.scenes)
@@ -148,20 +152,22 @@ def main() -> int:
         assert len(found) == args.scenes, len(found)
 
         start = time.perf_counter()
-        batch(lib, work / "ref", model, "--report", work / "ref.json").wait()
+        # the same thread count as the shards: float sums, so the maps' last bits, depend on it
+        batch(lib, work / "ref", model, "--threads", threads, "--report", work / "ref.json").wait()
         reference_wall = time.perf_counter() - start
 
         out = work / "out"
         locks = work / "locks"
         locks.mkdir()
         (locks / "sitecustomize.py").write_text(LOCK_TIMER)
-        procs = {i: batch(lib, out, model, "--shard", f"{i}/{args.shards}", "--report", work / f"shard{i}.json",
+        shard = ["--threads", threads, "--shard"]
+        procs = {i: batch(lib, out, model, *shard, f"{i}/{args.shards}", "--report", work / f"shard{i}.json",
                           locks=locks) for i in range(args.shards)}
         for victim in rng.sample(range(args.shards), min(args.kills, args.shards)):
             time.sleep(rng.uniform(0.2, 0.8) * reference_wall / args.shards)
             procs[victim].send_signal(signal.SIGKILL)
             procs[victim].wait()
-            procs[victim] = batch(lib, out, model, "--shard", f"{victim}/{args.shards}", "--report",
+            procs[victim] = batch(lib, out, model, *shard, f"{victim}/{args.shards}", "--report",
                                   work / f"shard{victim}.json", locks=locks)
         for p in procs.values():
             p.wait()
@@ -193,7 +199,8 @@ def main() -> int:
         if not args.work:
             shutil.rmtree(work, ignore_errors=True)
 
-    print(f"{args.scenes} scenes, {args.shards} shards, {args.kills} killed -9 and restarted")
+    print(f"{args.scenes} scenes, {args.shards} shards of {threads} thread(s) each, {args.kills} killed -9 and "
+          f"restarted")
     print(f"  discovery             {discovery:7.2f} s      <= {TARGETS['discovery_s']} s: "
           f"{verdict(discovery <= TARGETS['discovery_s'])}")
     print(f"  SKIP per scene        {1000 * skip:7.1f} ms     <= {TARGETS['skip_ms']} ms: "

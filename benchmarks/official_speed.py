@@ -1,6 +1,6 @@
 """The official-size model's speed and peak memory against the official code's 50-step DDIM.
 
-    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1]
+    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype fp32]
                                         [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
 
 The `official` preset with random weights (speed and memory do not depend on the values), saved as
@@ -8,10 +8,12 @@ a model folder and loaded from it as a converted checkpoint is, and a random CLI
 ViT-B/16 saved in a temporary folder, as the tests build a small one. Each
 (size, backend) runs in its own process so that its peak RSS is its own; one warm-up material of 1
 step (loads CLIP, allocates, and for onnx exports the UNet) precedes the timed ones. Prints the
-median whole-material time (conditioning, sampling, decode), the speed-up over the official code and
-the peak RSS, against issue 17's anchors, measured on this machine with the official code, 1 thread,
-50-step DDIM: 205-218 s and 2.2 GB (its UNet and decoder only) at 256^2; 1,500 s and 4.2 GB at 512^2.
-Targets: >= 5x at 256^2 and >= 8x at 512^2; peak RSS <= 2.2 GB at 256^2 and <= 3 GB at 512^2.
+median whole-material time (conditioning, sampling, decode), wall and CPU, the speed-up over the
+official code and the peak RSS, against the official code's 50-step DDIM material, measured on this
+kind of machine (2-core AMD EPYC), 1 thread, random weights, alternating processes with ours:
+268 s wall and 225 s CPU at 256^2 (issue 42); 1,500 s wall at 512^2 (issue 17; no CPU time was
+taken). Targets (issue 42): >= 8x at 256^2 and at 512^2 (CPU time against CPU time where the anchor
+has one, wall against wall otherwise); peak RSS <= 2.2 GB at 256^2 and <= 3 GB at 512^2.
 """
 
 import argparse
@@ -24,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-OFFICIAL_SECONDS = {256: (205, 218), 512: (1500, 1500)}
-TARGET_SPEEDUP = {256: 5.0, 512: 8.0}
+OFFICIAL = {256: {"wall": 268.0, "cpu": 225.0}, 512: {"wall": 1500.0}}  # seconds per material
+TARGET_SPEEDUP = {256: 8.0, 512: 8.0}
 TARGET_RSS_GB = {256: 2.2, 512: 3.0}
 
 
@@ -65,7 +67,7 @@ def save_random_official(folder: Path) -> None:
 
 
 def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps: int, clip: str,
-          model: str, feature_cache: int) -> dict:
+          model: str, feature_cache: int, dtype: str) -> dict:
     import dataclasses
 
     import torch
@@ -75,19 +77,21 @@ def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps:
 
     torch.set_num_threads(threads)
     pipe = MatFusePipeline.from_pretrained(model, clip_dir=clip, device="cpu", backend=backend,
-                                           feature_cache=feature_cache)
+                                           feature_cache=feature_cache, dtype=dtype)
     loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     request = MaterialRequest(prompt="worn red bricks", palette=((0.6, 0.2, 0.1), (0.5, 0.5, 0.5)),
                               resolution=size, guidance_scale=5.0, seed=0, sampler=sampler, steps=steps)
     start = time.perf_counter()
     pipe(dataclasses.replace(request, steps=1), progress=False)
     warm_up = time.perf_counter() - start
-    times = []
+    times, cpu = [], []
     for _ in range(runs):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         pipe(request, progress=False)
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times), "warm_up": warm_up,
+            "cpu": statistics.median(cpu),
             "loaded_gb": loaded, "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
@@ -100,15 +104,16 @@ def main():
     parser.add_argument("--sampler", default="dpmpp-2m")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--feature-cache", type=int, default=0)
+    parser.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         size, backend, clip, model = args.child
         print(json.dumps(child(int(size), backend, args.runs, args.threads, args.sampler, args.steps, clip, model,
-                               args.feature_cache)))
+                               args.feature_cache, args.dtype)))
         return
-    print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.threads} thread(s), "
-          f"feature cache {args.feature_cache}, median of {args.runs}")
+    print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.dtype}, {args.threads} "
+          f"thread(s), feature cache {args.feature_cache}, median of {args.runs}")
     with tempfile.TemporaryDirectory() as work:
         clip, model = Path(work) / "clip", Path(work) / "official"
         build_clip(clip)
@@ -117,22 +122,26 @@ def main():
             for backend in args.backends:
                 command = [sys.executable, __file__, "--runs", str(args.runs), "--threads", str(args.threads),
                            "--sampler", args.sampler, "--steps", str(args.steps), "--feature-cache",
-                           str(args.feature_cache), "--child", str(size), backend, str(clip), str(model)]
+                           str(args.feature_cache), "--dtype", args.dtype, "--child", str(size), backend, str(clip),
+                           str(model)]
                 out = subprocess.run(command, capture_output=True, text=True)
                 if out.returncode:
                     print(f"{size}^2 {backend}: failed: {out.stderr.strip().splitlines()[-1:]}")
                     continue
                 r = json.loads(out.stdout.strip().splitlines()[-1])
-                lo, hi = OFFICIAL_SECONDS.get(size, (None, None))
-                ratio = f", {lo / r['seconds']:.1f}-{hi / r['seconds']:.1f}x the official code" if lo else ""
+                anchor = OFFICIAL.get(size, {})
+                kind = "cpu" if "cpu" in anchor else "wall"
+                ours = r["cpu"] if kind == "cpu" else r["seconds"]
+                speedup = anchor[kind] / ours if anchor else None
+                ratio = f", {speedup:.1f}x the official code ({kind} time)" if speedup else ""
                 met = ""
-                if size in TARGET_SPEEDUP:
-                    speed_ok = lo / r["seconds"] >= TARGET_SPEEDUP[size]
+                if size in TARGET_SPEEDUP and speedup:
+                    speed_ok = speedup >= TARGET_SPEEDUP[size]
                     rss_ok = r["peak_gb"] <= TARGET_RSS_GB[size]
-                    met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'missed'}; "
-                           f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'missed'}]")
-                print(f"{size:>4}^2 {backend:>5}: median {r['seconds']:.1f} s (min {r['min']:.1f}, max "
-                      f"{r['max']:.1f}){ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
+                    met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'MISSED'}; "
+                           f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'MISSED'}]")
+                print(f"{size:>4}^2 {backend:>5}: median {r['seconds']:.1f} s wall (min {r['min']:.1f}, max "
+                      f"{r['max']:.1f}), {r['cpu']:.1f} s CPU{ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
                       f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
 
 

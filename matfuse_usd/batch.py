@@ -213,34 +213,37 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
     model's output, whatever the delivery's format) and record.json (the model and how it ran),
     renamed into place complete.
 
-    Each entry's lock is held alone and briefly: while the entry is made (the model already
-    loaded) or read, never while the caller writes. Another process that needs the same entry
-    waits for it rather than making it again; entries are content-keyed and made alone, so which
-    process makes one changes no byte."""
+    Locks are held alone and briefly, never while the model runs or the caller writes: an entry
+    is made and written beside its place without one, then renamed into place under its lock
+    unless another process put it there meanwhile (the first one in is kept and both use it), and
+    read under it. Two processes that need the same missing entry at the same moment may both make
+    it; that costs one model run, where waiting on the maker's lock held every other process back."""
     cache = Path(options.out_root) / CACHE_DIR
     entries = {key: cache / key[:2] / key for key in keys}
 
     def is_missing(key):
         return options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()
 
-    for model in dict.fromkeys(r.model for r, key in zip(requests, keys) if is_missing(key)):
+    missing = [r for r, key in zip(requests, keys) if is_missing(key)]
+    for model in dict.fromkeys(r.model for r in missing):
         with contextlib.suppress(Exception):  # a model that cannot load fails its requests below
-            load_pipeline(model, options, _PIPELINES)
+            load_pipeline(model, options, _PIPELINES, text=any(r.prompt for r in missing if r.model == model))
     failed, made = set(), set()
     for request, key in zip(requests, keys):
-        if key in made or key in failed or not is_missing(key):
+        if key in made or key in failed or not is_missing(key):  # made by another process, maybe meanwhile
             continue
-        with FileLock(str(entries[key]) + ".lock"):
-            if not is_missing(key):  # another process made it meanwhile
+        for item in iter_job([request], options, _PIPELINES, source=source):
+            if isinstance(item, RequestError):
+                failed.add(key)
+                yield item
                 continue
-            for item in iter_job([request], options, _PIPELINES, source=source):
-                if isinstance(item, RequestError):
-                    failed.add(key)
-                    yield item
-                else:
-                    _write_entry(entries[key], item)  # its maps are not kept
-                    made.add(key)
-                    counts["generated"] += 1
+            staged = _stage_entry(entries[key], item)  # its maps are not kept
+            with FileLock(str(entries[key]) + ".lock"):
+                if is_missing(key):
+                    _put_entry(staged, entries[key])
+            shutil.rmtree(staged, ignore_errors=True)  # what is left of it when another process was first
+            made.add(key)
+            counts["generated"] += 1
     for request, key in zip(requests, keys):
         if key not in failed:
             with FileLock(str(entries[key]) + ".lock"):  # a --force run elsewhere may be replacing it
@@ -250,7 +253,8 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
             yield GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key))
 
 
-def _write_entry(entry: Path, material) -> None:
+def _stage_entry(entry: Path, material) -> Path:
+    """The entry written complete under a temporary name beside `entry` (this process's) -> its path."""
     for stale in entry.parent.glob(f".{entry.name}.*.tmp"):  # a killed writer's half entry
         if is_stale_temp(stale):
             shutil.rmtree(stale, ignore_errors=True)
@@ -259,10 +263,15 @@ def _write_entry(entry: Path, material) -> None:
     tmp = temp_path(entry)
     write_maps(material.maps, tmp, "map", fmt="exr32")
     (tmp / "record.json").write_text(json.dumps(record, sort_keys=True) + "\n")
+    return tmp
+
+
+def _put_entry(staged: Path, entry: Path) -> None:
+    """`staged` renamed to `entry`, replacing what is there (under the entry's lock)."""
     if entry.is_symlink() or entry.is_file():  # not an entry this cache wrote: only in the way
         entry.unlink()
     shutil.rmtree(entry, ignore_errors=True)
-    os.replace(tmp, entry)
+    os.replace(staged, entry)
 
 
 def _picture_and_package(output, options: BatchOptions, report: SceneReport) -> None:

@@ -55,8 +55,11 @@ def _cmd_generate(args) -> int:
     from .generate import generate_scene
     from .job import thumbnail_for_output
 
+    def made(line: str, done: int, count: int) -> None:  # progress, also in a log file
+        print(f"[{done}/{count}] {line}", file=sys.stderr)
+
     result = generate_scene(args.scene, args.out, _job_options(args), progress=sys.stderr.isatty() and not args.quiet,
-                            delivery=delivery_from_arguments(args))
+                            delivery=delivery_from_arguments(args), on_made=None if args.quiet else made)
     for line in result.lines:
         print(line)
     for warning in result.warnings:

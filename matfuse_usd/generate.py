@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,9 +28,13 @@ class GenerateResult:
 
 def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions = JobOptions(),
                    progress: bool = True, pipelines: dict | None = None,
-                   delivery: Delivery = Delivery()) -> GenerateResult:
+                   delivery: Delivery = Delivery(), on_made: Callable[[str, int, int], None] | None = None
+                   ) -> GenerateResult:
     """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
-    the run: refused before generating, or a write failed and the previous output stands)."""
+    the run: refused before generating, or a write failed and the previous output stands).
+    `on_made(line, done, count)` is called as each request's textures are written, with a line
+    that names its prim and its time, and how many of the `count` requests are done, failed ones
+    included (the CLI prints it as progress)."""
     stage = open_scene(scene)
     out = check_output_dir(out_dir, stage.GetRootLayer().realPath)  # before any work: a bad --out costs nothing
     plan = plan_job(stage, options)
@@ -37,18 +42,21 @@ def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions =
     if not plan.requests:
         return result
     needed = needed_bytes([r.resolution for r in plan.requests], delivery)
-    seconds = {}  # id(request) -> the model's time for it
+    timing = {}  # id(request) -> how long the model took for it
     with OutputWriter(stage, out, delivery, needed) as output:  # each material's textures written as it is made
-        for item in iter_job(plan.requests, options, pipelines, progress=progress, source=plan.source):
+        for done, item in enumerate(iter_job(plan.requests, options, pipelines, progress=progress,
+                                             source=plan.source), 1):
             if isinstance(item, RequestError):
                 result.errors.append(item)
                 continue
             output.add(item)
-            seconds[id(item.request)] = item.seconds
-        if seconds:
-            order = [r for r in job_order(plan.requests) if id(r) in seconds]
+            timing[id(item.request)] = item.timing()
+            if on_made:
+                on_made(f"{item.request.prim_path} ({timing[id(item.request)]})", done, len(plan.requests))
+        if timing:
+            order = [r for r in job_order(plan.requests) if id(r) in timing]
             result.output = output.finish(order=order)
-            result.lines = [f"{r.prim_path} -> {result.output.materials[r.prim_path]} ({seconds[id(r)]:.1f} s)"
+            result.lines = [f"{r.prim_path} -> {result.output.materials[r.prim_path]} ({timing[id(r)]})"
                             for r in order]
     return result
 

@@ -79,28 +79,33 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
     for model_name in dict.fromkeys(r.model for r in requests):
         batch = [r for r in requests if r.model == model_name]
         try:
-            pipe = load_pipeline(model_name, options, pipelines)
+            pipe = load_pipeline(model_name, options, pipelines, text=any(r.prompt for r in batch))
         except Exception as err:  # a missing or broken model fails its requests, not the others
             for r in batch:
                 yield RequestError(_reason(err), file=source, prim=r.prim_path, attribute="matfuse:model")
             continue
-        for request, maps, seconds, error in _generate_batches(pipe, batch, progress):
+        for request, maps, seconds, together, error in _generate_batches(pipe, batch, progress):
             if error is not None:
                 yield _request_error(error, request, source)
             else:
                 record = provenance(request, pipe.model_id, **_speed(pipe, options.dtype))
-                yield GeneratedMaterial(request, maps, record, seconds)
+                yield GeneratedMaterial(request, maps, record, seconds, together)
 
 
-def load_pipeline(model_name: str, options: JobOptions, pipelines: dict):
-    """The pool's pipeline for `model_name` as `options` run it, loaded (and warmed up) on first use."""
+def load_pipeline(model_name: str, options: JobOptions, pipelines: dict, text: bool = True):
+    """The pool's pipeline for `model_name` as `options` run it, loaded on first use, and warmed up
+    (with its text tower when `text`: prompts will follow)."""
+    import torch
+
     from .model.pipeline import MatFusePipeline  # torch only when generating
+    if options.threads:  # process-wide: torch's own and the ONNX Runtime sessions made from here on
+        torch.set_num_threads(options.threads)
     key = options.pipeline_key(model_name)
     if key not in pipelines:
         pipelines[key] = MatFusePipeline.from_pretrained(model_name, device=options.device, dtype=options.dtype,
                                                          backend=options.backend, clip_dir=options.clip_dir,
-                                                         feature_cache=options.feature_cache).warm_up()
-    return pipelines[key]
+                                                         feature_cache=options.feature_cache)
+    return pipelines[key].warm_up(text)
 
 
 def job_order(requests: list[MaterialRequest]) -> list[MaterialRequest]:
@@ -142,9 +147,10 @@ def _speed(pipe, dtype: str) -> dict:
 
 
 def _generate_batches(pipe, requests: list[MaterialRequest], progress: bool):
-    """Yields (request, maps, seconds, error), one UNet batch at a time; a batch that fails is
-    retried one request at a time. `seconds`: the batch's time over its requests. Each batch's
-    files are read as it starts: the job holds one batch's pictures at a time."""
+    """Yields (request, maps, seconds, batch size, error), one UNet batch at a time; a batch that
+    fails is retried one request at a time. `seconds`: the wall time of the call that made the
+    request, with the others of its batch. Each batch's files are read as it starts: the job holds
+    one batch's pictures at a time."""
     for indices in pipe.batches(requests):
         batch, inputs = [], []
         for request in (requests[i] for i in indices):
@@ -152,7 +158,7 @@ def _generate_batches(pipe, requests: list[MaterialRequest], progress: bool):
                 inputs.append(read_inputs(request))
                 batch.append(request)
             except Exception as err:  # an unreadable file fails its request
-                yield request, None, 0.0, err
+                yield request, None, 0.0, 1, err
         if not batch:
             continue
         start = time.perf_counter()
@@ -162,13 +168,13 @@ def _generate_batches(pipe, requests: list[MaterialRequest], progress: bool):
             for request, given in zip(batch, inputs):
                 one = time.perf_counter()
                 try:
-                    yield request, pipe(request, given, progress=progress), time.perf_counter() - one, None
+                    yield request, pipe(request, given, progress=progress), time.perf_counter() - one, 1, None
                 except Exception as err:
-                    yield request, None, 0.0, err
+                    yield request, None, 0.0, 1, err
             continue
-        per_request = (time.perf_counter() - start) / len(batch)
+        seconds = time.perf_counter() - start
         for request, m in zip(batch, maps):
-            yield request, m, per_request, None
+            yield request, m, seconds, len(batch), None
 
 
 def _request_error(err: Exception, request: MaterialRequest, source: str) -> RequestError:

@@ -47,6 +47,9 @@ class JobOptions:
                         choices=("fp32", "bf16", "fp16"))
     backend: str = option("auto", "where the UNet runs: onnx (ONNX Runtime, CPU fp32), eager (PyTorch), auto "
                                   "(onnx where it can, default)", choices=("auto", "eager", "onnx"))
+    threads: int | None = option(None, "CPU threads the model uses (default: torch's, one per core); farm tasks "
+                                       "sharing a node: each its share of the cores",
+                                 parse=checks.whole_number(1, 1024), metavar="N")
     feature_cache: int = option(0, "N > 1: run the whole UNet every N-th step only, the shallow layers in between "
                                    "(DeepCache; faster, slightly different; runs the UNet eagerly)",
                                 parse=checks.whole_number(0, 100), metavar="N")

@@ -69,7 +69,7 @@ def _add_scene_commands(commands) -> None:
     p.add_argument("scene", help="the source scene (never written)")
     p.add_argument("--out", required=True, help="output folder")
     _add_generation(p, thumbnail_size=512)
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true", help="no progress: no bars, no line per request made (stderr)")
     add_delivery_arguments(p)
 
     p = commands.add_parser("batch", help="generate materials for many scenes (folders searched recursively)",

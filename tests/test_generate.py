@@ -1,5 +1,6 @@
 """`matfuse-usd generate` end to end, on a tiny (randomly initialised) model folder."""
 
+import re
 import subprocess
 import sys
 
@@ -19,7 +20,9 @@ def test_generate_example_scene(example_scene, tmp_path, tiny_model):
                    "--thumbnail-size", "64")
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [l for l in out.stdout.splitlines() if " -> " in l]
-    assert len(lines) == 6 and all(l.endswith(" s)") for l in lines)  # one line per request: prim, material, time
+    assert len(lines) == 6 and all(l.endswith(" s)") or l.endswith(", a batch of 4)") or l.endswith(", a batch of 2)")
+                                   for l in lines)  # one line per request: prim, material, its call's time
+    assert "[1/6]" not in out.stderr  # --quiet: no progress
     assert example_scene.read_bytes() == before
     stage = Usd.Stage.Open(str(tmp_path / "out" / "scene.usda"))
     for prim in ("/World/Floor", "/World/Crate", "/World/Panel", "/World/Plinth", "/World/Wall", "/World/Pillar"):
@@ -37,11 +40,22 @@ def test_generate_example_scene(example_scene, tmp_path, tiny_model):
 def test_a_bad_request_does_not_stop_the_others(example_scene, tmp_path, tiny_model):
     text = example_scene.read_text().replace("int matfuse:seed = 1", "int matfuse:seed = 1\n        int matfuse:resolution = 100")
     example_scene.write_text(text)
-    out = generate(example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2", "--quiet",
+    out = generate(example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "2",
                    "--no-thumbnail")
     assert out.returncode == 1
     assert "/World/Crate" in out.stderr and "matfuse:resolution" in out.stderr
     assert len([l for l in out.stdout.splitlines() if " -> " in l]) == 5
+    # progress on stderr (a pipe here, not a terminal): one line per request made, as it is made
+    progress = re.findall(r"^\[(\d)/5\] (/World/\w+) \((\d+\.\d) s(?:, a batch of (\d))?\)$", out.stderr, re.M)
+    assert [int(done) for done, *_ in progress] == [1, 2, 3, 4, 5], out.stderr
+    assert {prim for _, prim, *_ in progress} == {"/World/Floor", "/World/Panel", "/World/Plinth", "/World/Wall",
+                                                  "/World/Pillar"}
+    first = 0
+    while first < len(progress):  # a batch of n: n lines in a row, with the one call's time
+        size = int(progress[first][3] or 1)
+        batch = progress[first:first + size]
+        assert len(batch) == size and {(s, n) for *_, s, n in batch} == {batch[0][2:]}, out.stderr
+        first += size
     assert not (tmp_path / "out" / "scene_thumbnail.png").exists()
 
 

@@ -208,3 +208,22 @@ def test_generate_and_batch_take_a_clip_folder(example_scene, tmp_path):
     for command, out in (("generate", "gen"), ("batch", "batch")):
         run = cli(command, example_scene, "--out", tmp_path / out, "--model", model, "--clip-dir", clip, *FAST)
         assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_threads_is_the_thread_count_the_model_runs_with(tiny_model):
+    """A farm task sharing a node takes its share of the cores (`--threads`, JobOptions.threads)."""
+    import torch
+
+    from matfuse_usd.job import run_job
+    from matfuse_usd.options import JobOptions
+    from matfuse_usd.request import MaterialRequest
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        generated, errors = run_job([MaterialRequest(model=str(tiny_model), steps=1, resolution=32)],
+                                    JobOptions(threads=1, backend="eager"))
+        assert not errors and len(generated) == 1
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -67,7 +67,12 @@ class GeneratedMaterial:
     request: MaterialRequest
     maps: MaterialMaps | None  # None once its textures are written (usd/output_folder.py)
     provenance: dict = field(default_factory=dict)
-    seconds: float = 0.0  # time the model took for it
+    seconds: float = 0.0  # wall time of the model call that made it
+    batch: int = 1  # how many requests that call made together (`seconds` is the whole call's)
+
+    def timing(self) -> str:
+        """How long it took, as the CLI prints it: "1.2 s", or "4.8 s, a batch of 4"."""
+        return f"{self.seconds:.1f} s" + (f", a batch of {self.batch}" if self.batch > 1 else "")
 
 
 @dataclass
