@@ -234,3 +234,55 @@ def test_a_scene_without_meshes_is_done_without_a_thumbnail(tmp_path, tiny_model
     assert not (out / "swatches" / "swatches_thumbnail.png").exists()
     again = batch(lib, "--out", out, "--model", tiny_model, "--steps", "2")
     assert again.returncode == 0 and statuses(again.stdout) == {"swatches.usda": "SKIP"}, again.stdout
+
+
+HOLD_LOCK = """
+import sys
+from filelock import FileLock
+lock = FileLock(sys.argv[1])
+lock.acquire()
+print("held", flush=True)
+sys.stdin.read()  # until the test closes it
+lock.release()
+"""
+
+
+def test_no_cache_lock_is_held_while_the_model_runs(tmp_path, tiny_model):
+    """Another process holding an entry's lock (reading it, say) does not stop this one from making
+    the entry: it is made and staged beside its place, and only put in place once the lock is free."""
+    import time
+
+    from matfuse_usd.batch import CACHE_DIR, cache_key
+    from matfuse_usd.job import JobOptions, plan_job
+    from matfuse_usd.usd.scene import open_scene
+
+    lib = copies_of_example(tmp_path / "lib", 1)
+    out = tmp_path / "out"
+    args = ["--model", tiny_model, "--steps", "1", "--resolution", "32", "--no-thumbnail"]
+    first = plan_job(open_scene(lib / "s0.usda"), JobOptions(model=str(tiny_model), steps=1, resolution=32)).requests[0]
+    key = cache_key(first, first.model)
+    entry = out / CACHE_DIR / key[:2] / key
+    entry.parent.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, f"{entry}.lock"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    run = None
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        run = subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "batch", str(lib), "--out", str(out),
+                                *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 240
+        staged = []
+        while not staged and time.monotonic() < deadline and run.poll() is None:
+            staged = [p for p in entry.parent.glob(f".{key}.*.tmp") if (p / "record.json").is_file()]
+            time.sleep(0.2)
+        assert staged, "the entry was not made while its lock was held elsewhere"
+        assert run.poll() is None and not entry.exists()  # it waits to put it in place
+    except BaseException:
+        if run:
+            run.kill()
+        raise
+    finally:
+        holder.communicate("")
+    stdout, stderr = run.communicate(timeout=600)
+    assert run.returncode == 0, stderr[-2000:]
+    assert (entry / "record.json").is_file() and not list(entry.parent.glob(f".{key}.*.tmp"))
