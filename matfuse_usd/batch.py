@@ -16,6 +16,7 @@ import os
 import shutil
 import sys
 import time
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,14 +77,15 @@ def discover(inputs: list[str], out_root: str | Path | None = None) -> list[Scen
     if not found:
         return []
     common = Path(os.path.commonpath([str(base) for base in found.values()]))
-    relatives = {scene: scene.relative_to(base).as_posix() if base == common and len(set(found.values())) == 1
+    one_base = len(set(found.values())) == 1
+    relatives = {scene: scene.relative_to(base).as_posix() if one_base and base == common
                  else (base.relative_to(common) / scene.relative_to(base)).as_posix()
                  for scene, base in found.items()}
-    stems = [Path(r).with_suffix("").as_posix().lower() for r in relatives.values()]
+    stems = Counter(Path(r).with_suffix("").as_posix().lower() for r in relatives.values())
     scenes = []
     for scene, rel in relatives.items():
         out = Path(rel).with_suffix("")
-        if stems.count(out.as_posix().lower()) > 1:
+        if stems[out.as_posix().lower()] > 1:
             out = out.with_name(f"{out.name}_{Path(rel).suffix[1:]}")
         scenes.append(Scene(scene, rel, out.as_posix()))
     return sorted(scenes, key=lambda s: s.relative)
