@@ -258,7 +258,7 @@ class MatFusePipeline:
     def _autocast(self):
         if self.dtype == torch.float32:
             return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=self.dtype)
+        return torch.autocast(device_type=self.device.type, dtype=self.dtype, cache_enabled=False)
 
     def _conditioning(self, batch: list[MaterialRequest], inputs: list[RequestInputs], size: int):
         model, dev = self.model, self.device
