@@ -150,7 +150,7 @@ def _cmd_eval(args) -> int:
     _check_device(args.device)
     report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
                       device=args.device, sampler=args.sampler, backend=args.backend,
-                      feature_cache=args.feature_cache, real=args.real, real_only=args.real_only)
+                      feature_cache=args.feature_cache, dtype=args.dtype, real=args.real, real_only=args.real_only)
     print(json.dumps(report, indent=2))
     return EXIT_OK
 

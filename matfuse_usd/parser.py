@@ -145,7 +145,7 @@ def _add_model_commands(commands) -> None:
     p.add_argument("--real", metavar="FOLDER",
                    help="also evaluate a folder of real materials (official layout: one folder per material)")
     p.add_argument("--real-only", action="store_true", help="with --real: skip the procedural figures")
-    _add_job_options(p, ("backend", "feature_cache"))
+    _add_job_options(p, ("backend", "feature_cache", "dtype"))
 
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder",
                             description="Convert an official MatFuse Lightning checkpoint into a model folder "

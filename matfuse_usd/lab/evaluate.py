@@ -310,11 +310,13 @@ def _at_size(maps: MaterialMaps, size: int) -> MaterialMaps:
 
 def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
              steps: int = 25, device: str = "auto", sampler: str = "ddim", backend: str = "auto",
-             feature_cache: int = 0, real: str | Path | None = None, real_only: bool = False) -> dict:
+             feature_cache: int = 0, dtype: str = "fp32", real: str | Path | None = None,
+             real_only: bool = False) -> dict:
     """The procedural figures, and with `real` those of a folder of real materials (`real_only`:
     those alone)."""
     from ..model.pipeline import MatFusePipeline
-    pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend, feature_cache=feature_cache)
+    pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend, feature_cache=feature_cache,
+                                           dtype=dtype)
     report = {"model": str(model_folder)}
     if not real_only:
         report["vq"] = evaluate_vq(pipe.model.vq.cpu().float(), vq_count)
@@ -322,7 +324,7 @@ def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 3
         classifier = FamilyClassifier(size=pipe.model.config.resolution)
         report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler,
                                                    size=pipe.model.config.resolution, classifier=classifier)
-        report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache)
+        report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache, dtype=dtype)
         report["prompts"] = evaluate_prompts(pipe, classifier, size=pipe.model.config.resolution, steps=steps,
                                              sampler=sampler)
     if real is not None:
