@@ -94,13 +94,12 @@ class MatFusePipeline:
         self.batch_size = batch_size
         self.vq_tile = vq_tile  # None: decode (and encode) every map whole
         self.detail_strength = detail_strength  # of maps above their structure pass's size (model/highres.py)
-        # Photo materials above the native size: their maps laid out at the native size, then the detail
-        # pass (True: one pass at the full size; at 512^2 it made the real asphalt's roughness 0.33 for
-        # the scan's 0.89: docs/photo_materials.md).
+        # Photo materials above the native size: laid out at the native size, then the detail pass (True:
+        # one pass at full size, which turned the real asphalt glossy at 512^2: docs/photo_materials.md).
         self.photo_full_size = False
         self._lock = threading.RLock()
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
-        self._text_ready = False  # the text tower loaded (warm_up)
+        self._text_ready = False  # warm_up loaded the text tower
         self.model_id = model_id or model.config.name
 
     @classmethod
@@ -117,10 +116,8 @@ class MatFusePipeline:
 
     @torch.no_grad()
     def warm_up(self, text: bool = True) -> "MatFusePipeline":
-        """Loads what loads on first use: with `text`, the text tower (MiniLM, or CLIP), so that
-        the first prompt's time is its own and a caller holding a lock does not hold it for the
-        load. Without prompts to come, nothing: the empty prompt's features are saved with the
-        model (offline towers; older folders encode it, loading the tower)."""
+        """With `text` (prompts will follow), loads the text tower (MiniLM, or CLIP) now, so that the
+        first prompt's time is its own. Prompt-less requests use the model's saved empty prompt."""
         if text and not self._text_ready:
             with self._lock:
                 self.model.prompts.encode_text(["a material"], device=self.device)
@@ -255,10 +252,9 @@ class MatFusePipeline:
                               r.steps, noise.to(self.device), r.tileable, self.detail_strength,
                               self.vq_tile).clamp(-1, 1)
 
-    def _autocast(self):
-        if self.dtype == torch.float32:
-            return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=self.dtype, cache_enabled=False)
+    def _autocast(self):  # no weight cache: 0.5 GB less at the official size, at the same speed
+        return contextlib.nullcontext() if self.dtype == torch.float32 else torch.autocast(
+            device_type=self.device.type, dtype=self.dtype, cache_enabled=False)
 
     def _conditioning(self, batch: list[MaterialRequest], inputs: list[RequestInputs], size: int):
         model, dev = self.model, self.device
