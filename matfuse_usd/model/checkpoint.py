@@ -69,18 +69,23 @@ def save_pretrained(model: MatFuseModel, folder: str | os.PathLike, dtype: torch
         cast = dtype is not None and value.is_floating_point() and key != "alphas_cumprod"
         return (value.to(dtype) if cast else value).detach().contiguous().cpu()
     state = {k: stored(k, v) for k, v in model.state_dict().items()}
-    tmp_weights, tmp_config = folder / f".{WEIGHTS_NAME}.tmp", folder / f".{CONFIG_NAME}.tmp"
-    save_file(state, str(tmp_weights), metadata={"format": "pt", "name": model.config.name})
+    tmp_weights = _temp_safetensors(state, folder / WEIGHTS_NAME, {"format": "pt", "name": model.config.name})
+    tmp_config = folder / f".{CONFIG_NAME}.tmp"
     model.config.save(tmp_config)
-    os.chmod(tmp_weights, 0o666 & ~_umask())  # safetensors creates its file 0600; a shared model must be readable
     if isinstance(model.prompts, OfflinePromptTowers):
-        tmp_empty = folder / f".{EMPTY_PROMPT_NAME}.tmp"
-        save_file({"features": model.prompts.empty_prompt_features().float().contiguous()}, str(tmp_empty))
-        os.chmod(tmp_empty, 0o666 & ~_umask())
-        os.replace(tmp_empty, folder / EMPTY_PROMPT_NAME)
+        empty = {"features": model.prompts.empty_prompt_features().float().contiguous()}
+        os.replace(_temp_safetensors(empty, folder / EMPTY_PROMPT_NAME), folder / EMPTY_PROMPT_NAME)
     os.replace(tmp_weights, folder / WEIGHTS_NAME)
     os.replace(tmp_config, folder / CONFIG_NAME)
     return folder
+
+
+def _temp_safetensors(tensors: dict, path: Path, metadata: dict | None = None) -> Path:
+    """`tensors` written to a temporary name beside `path`, readable as the umask allows -> that name."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file(tensors, str(tmp), metadata=metadata)
+    os.chmod(tmp, 0o666 & ~_umask())  # safetensors creates its file 0600; a shared model must be readable
+    return tmp
 
 
 def _umask() -> int:
