@@ -3,7 +3,8 @@
     python benchmarks/backends.py [--model default|official|FOLDER] [--size 256] [--batch 2] [--runs 7]
                                   [--compile] [--threads N]
 
-Backends: eager (the reference), channels_last (NHWC weights and activations), onnx (ONNX Runtime
+Backends: eager (the reference), bf16 (eager, the UNet's convolutions held in bf16 under autocast,
+as `--dtype bf16` runs it; on CPUs with bf16 instructions), channels_last (NHWC weights and activations), onnx (ONNX Runtime
 on a graph exported for these shapes) and, with --compile, torch.compile (inductor; its compile time
 is printed apart). The UNet runs a guided step's batch (`--batch` 2 = one material, [uncond; cond]);
 the decoder one material. Runs alternate between backends so drift on a shared machine hits all
@@ -21,7 +22,8 @@ from pathlib import Path
 import torch
 
 from matfuse_usd.model.backends import export_onnx
-from matfuse_usd.model.pipeline import MatFusePipeline
+from matfuse_usd.model.matfuse import store_autocast_weights
+from matfuse_usd.model.pipeline import MatFusePipeline, cpu_has_bf16
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--model", default="default")
@@ -60,6 +62,15 @@ with torch.no_grad():
         lambda x, t, c: nhwc.unet(x, t, encoder_hidden_states=c).sample,
         (x.to(memory_format=torch.channels_last), t, context))
     candidates["decoder"]["channels_last"] = (nhwc.vq.decode, (z.to(memory_format=torch.channels_last),))
+
+    if cpu_has_bf16():
+        low = copy.deepcopy(model)
+        store_autocast_weights(low.unet, torch.bfloat16)
+
+        def unet_bf16(x, t, c):
+            with torch.autocast("cpu", dtype=torch.bfloat16, cache_enabled=False):
+                return low.unet(x, t, encoder_hidden_states=c).sample.float()
+        candidates["unet"]["bf16"] = (unet_bf16, (x, t, context))
 
     exports = (("unet", model.unet, lambda unet, *a: unet(a[0], a[1], encoder_hidden_states=a[2]).sample,
                 (x, t, context)),

@@ -18,7 +18,6 @@ has one, wall against wall otherwise); peak RSS <= 2.2 GB at 256^2 and <= 3 GB a
 
 import argparse
 import json
-import resource
 import statistics
 import subprocess
 import sys
@@ -66,6 +65,14 @@ def save_random_official(folder: Path) -> None:
     save_pretrained(MatFuseModel(official()), folder)
 
 
+def peak_rss_gb() -> float:
+    """This process's own peak RSS (VmHWM). Not ru_maxrss: across exec that keeps the RSS the parent
+    had when it forked, and this script's parent has just made and saved the official model."""
+    kib = next(line.split()[1] for line in Path("/proc/self/status").read_text().splitlines()
+               if line.startswith("VmHWM:"))
+    return int(kib) / 2**20
+
+
 def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps: int, clip: str,
           model: str, feature_cache: int, dtype: str) -> dict:
     import dataclasses
@@ -78,7 +85,7 @@ def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps:
     torch.set_num_threads(threads)
     pipe = MatFusePipeline.from_pretrained(model, clip_dir=clip, device="cpu", backend=backend,
                                            feature_cache=feature_cache, dtype=dtype)
-    loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    loaded = peak_rss_gb()
     request = MaterialRequest(prompt="worn red bricks", palette=((0.6, 0.2, 0.1), (0.5, 0.5, 0.5)),
                               resolution=size, guidance_scale=5.0, seed=0, sampler=sampler, steps=steps)
     start = time.perf_counter()
@@ -92,7 +99,7 @@ def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps:
         cpu.append(time.process_time() - start_cpu)
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times), "warm_up": warm_up,
             "cpu": statistics.median(cpu),
-            "loaded_gb": loaded, "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+            "loaded_gb": loaded, "peak_gb": peak_rss_gb()}
 
 
 def main():

@@ -125,3 +125,17 @@ def test_lazy_encoders_are_read_at_the_first_encode_or_save(tmp_path):
     for _ in range(2):  # and again: never the uninitialised weights
         with pytest.raises(CheckpointError, match="changed since the model was loaded"):
             stale.to_latent(maps)
+
+
+def test_a_bf16_load_holds_the_unet_convolutions_in_bf16_and_the_rest_as_saved(tmp_path):
+    torch.manual_seed(3)
+    folder = save_pretrained(MatFuseModel(tiny()), tmp_path / "m")
+    full = from_pretrained(folder).state_dict()
+    for lazy in (False, True):
+        state = from_pretrained(folder, lazy_encoders=lazy, dtype=torch.bfloat16).state_dict()
+        low = {k for k, v in state.items() if v.dtype == torch.bfloat16}
+        assert "unet.conv_in.weight" in low and "unet.conv_in.bias" in low
+        assert "unet.down_blocks.0.attentions.0.transformer_blocks.0.attn2.to_k.weight" in low
+        assert all(k.startswith("unet.") for k in low)  # the VQ, the encoders and the norms as saved
+        assert state["unet.conv_norm_out.weight"].dtype == torch.float32
+        assert all(torch.equal(state[k], full[k].to(state[k].dtype)) for k in full if k in state)

@@ -137,16 +137,21 @@ def test_bad_input_is_a_clear_error(pipe, tmp_path):
         MatFusePipeline(pipe.model, dtype="int8")
 
 
-def test_bf16_runs(pipe):
+def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
     import contextlib
+    import copy
 
     from matfuse_usd.model.pipeline import cpu_has_bf16
+    model = copy.deepcopy(pipe.model)
     slow = cpu_has_bf16() is False  # emulated bf16: allowed from the API, with a warning
     with pytest.warns(RuntimeWarning, match="without bf16") if slow else contextlib.nullcontext():
-        fast = MatFusePipeline(pipe.model, device="cpu", dtype="bf16")
+        fast = MatFusePipeline(model, device="cpu", dtype="bf16")
+    assert model.unet.conv_in.weight.dtype == torch.bfloat16 and model.unet.conv_norm_out.weight.dtype == torch.float32
     maps = fast(request(prompt="slate"), progress=False)
     assert maps.resolution == (RES, RES) and np.isfinite(maps.diffuse).all()
-    MatFusePipeline(pipe.model, device="cpu")  # leave the shared model in fp32
+    model.unet.float()  # fp32 weights cast by autocast on every call, as bf16 ran before: the same maps
+    again = fast(request(prompt="slate"), progress=False)
+    assert all(np.array_equal(getattr(again, name), a) for name, a in maps.items())
 
 
 @pytest.fixture

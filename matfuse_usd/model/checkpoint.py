@@ -19,7 +19,7 @@ from safetensors.torch import load_file, save_file
 from ..errors import MatfuseError
 from .config import MAPS, MatFuseConfig, from_official, official
 from .conditions import OfflinePromptTowers
-from .matfuse import MatFuseModel, build_unet
+from .matfuse import MatFuseModel, build_unet, store_autocast_weights
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
 EMPTY_PROMPT_NAME = "empty_prompt.safetensors"  # the frozen text tower's features of "" (offline towers)
@@ -32,13 +32,17 @@ class CheckpointError(MatfuseError, ValueError):
     """A model folder, checkpoint or config that cannot be read; the message names the file."""
 
 
-def _read_safetensors(path: Path, skip: tuple[str, ...] = (), only: tuple[str, ...] = ()) -> dict:
+def _read_safetensors(path: Path, skip: tuple[str, ...] = (), only: tuple[str, ...] = (),
+                      cast: dict[str, torch.dtype] | None = None) -> dict:
     """The file's tensors; those whose keys start with a `skip` prefix as meta tensors of their shape
-    and dtype (not read); with `only`, just the tensors under those prefixes."""
+    and dtype (not read); with `only`, just the tensors under those prefixes. Tensors are mapped from
+    the file, read as first used, except those in `cast` ({key: dtype}): read one at a time and
+    converted, so that the file's format of them is never all in memory at once."""
+    cast = cast or {}
     try:
-        if not skip and not only:
+        if not skip and not only and not cast:
             return load_file(str(path))
-        with safe_open(str(path), framework="pt") as f:
+        with safe_open(str(path), framework="pt") as f, safe_open(str(path), framework="pt", backend="pread") as g:
             state = {}
             for key in f.keys():
                 if only and not key.startswith(only):
@@ -47,6 +51,8 @@ def _read_safetensors(path: Path, skip: tuple[str, ...] = (), only: tuple[str, .
                     view = f.get_slice(key)
                     dtype = _SAFETENSORS_DTYPES[view.get_dtype()]
                     state[key] = torch.empty(view.get_shape(), dtype=dtype, device="meta")
+                elif key in cast:
+                    state[key] = g.get_tensor(key).to(cast[key])
                 else:
                     state[key] = f.get_tensor(key)
             return state
@@ -97,9 +103,12 @@ def _umask() -> int:
 ENCODER_KEYS = ("vq.encoders.", "vq.quant_convs.", "vq.codebooks.")  # what only encoding (edits) needs
 
 
-def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: bool = False) -> MatFuseModel:
+def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: bool = False,
+                    dtype: torch.dtype | None = None) -> MatFuseModel:
     """`lazy_encoders`: the VQ encoders' weights are read from the file when something is first
-    encoded (an edit), not at load: generation never needs them (97M of the official 565M)."""
+    encoded (an edit), not at load: generation never needs them (97M of the official 565M).
+    `dtype` (bf16, fp16): the UNet's convolution and linear weights are held in it
+    (`store_autocast_weights`), converted as they are read."""
     folder = Path(folder)
     for name in (CONFIG_NAME, WEIGHTS_NAME):
         if not (folder / name).is_file():
@@ -115,6 +124,8 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
         raise CheckpointError(f"{folder / CONFIG_NAME}: describes a model that cannot be built "
                               f"({type(err).__name__}: {' '.join(str(err).split())})") from None
     weights = folder / WEIGHTS_NAME
+    lower = dtype not in (None, torch.float32)
+    cast = {f"unet.{name}": dtype for name in store_autocast_weights(model.unet, dtype)} if lower else {}
     if isinstance(model.prompts, OfflinePromptTowers) and (folder / EMPTY_PROMPT_NAME).is_file():
         empty = _read_safetensors(folder / EMPTY_PROMPT_NAME).get("features")
         if empty is None or tuple(empty.shape) != (1, config.conditions.text_embed_dim):
@@ -122,9 +133,9 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
                                   f"{config.conditions.text_embed_dim}) of this model's text tower")
         model.prompts.empty_prompt = empty.float()
     if not lazy_encoders:
-        load_state(model, _read_safetensors(weights), source=str(weights), assign=True)
+        load_state(model, _read_safetensors(weights, cast=cast), source=str(weights), assign=True)
         return model.eval()
-    load_state(model, _read_safetensors(weights, skip=ENCODER_KEYS), source=str(weights), assign=True)
+    load_state(model, _read_safetensors(weights, skip=ENCODER_KEYS, cast=cast), source=str(weights), assign=True)
     stamp = _stamp(weights)
 
     def read_encoders() -> dict:

@@ -131,6 +131,18 @@ class MatFuseModel(nn.Module):
         return a.sqrt() * x_t - (1 - a).sqrt() * output
 
 
+def store_autocast_weights(module: nn.Module, dtype: torch.dtype) -> set[str]:
+    """Holds the weights and biases of `module`'s Conv2d and Linear layers in `dtype`: autocast casts
+    them to it on every call anyway, so results under autocast are the same, in half the memory of
+    fp32 (the official UNet: 1.58 GB -> 0.79 GB). Works on the meta device. -> their names."""
+    names = set()
+    for name, layer in module.named_modules():
+        if isinstance(layer, (nn.Conv2d, nn.Linear)):
+            layer.to(dtype)
+            names.update(f"{name}.{p}" for p, _ in layer.named_parameters(recurse=False))
+    return names
+
+
 @contextmanager
 def circular_padding(*modules: nn.Module):
     """Within the block, every padded Conv2d of `modules` wraps around: outputs tile seamlessly."""

@@ -25,7 +25,7 @@ from .backends import resolve_backend, unet_backend
 from .config import PRESETS
 from .feature_cache import CachedUNet
 from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
-from .matfuse import MatFuseModel, circular_padding
+from .matfuse import MatFuseModel, circular_padding, store_autocast_weights
 from .sampling import SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample, volumetric_inpainting
 from .windows import WindowedUNet
 
@@ -82,6 +82,7 @@ class MatFusePipeline:
                           RuntimeWarning, stacklevel=2)
         self.dtype = DTYPES[dtype]
         self.model = model.to(self.device).eval()
+        store_autocast_weights(model.unet, self.dtype)  # the UNet's convolutions in the dtype they run in
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
         self.feature_cache = feature_cache  # N > 1: the whole UNet every N-th step (model/feature_cache.py)
@@ -111,7 +112,8 @@ class MatFusePipeline:
         folder = DEFAULT_MODEL if name_or_folder == "default" else Path(name_or_folder)
         if name_or_folder == "default" and not (folder / checkpoint.WEIGHTS_NAME).is_file():
             raise FileNotFoundError(f"no default model is shipped in {folder} yet; pass a model folder")
-        model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True)  # read at a first edit
+        model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True,  # read at a first edit
+                                           dtype=DTYPES.get(kwargs.get("dtype", "fp32")))
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @torch.no_grad()
