@@ -44,9 +44,27 @@ def test_clip_towers_from_a_local_folder(tmp_path):
     towers = ClipPromptTowers(tmp_path / "clip")
     text = towers.encode_text(["red bricks", ""])
     assert text.shape == (2, 16) and not torch.allclose(text[0], text[1])
-    image = towers.encode_image(torch.rand(2, 3, 64, 64))
+    images = torch.rand(2, 3, 64, 64)
+    image = towers.encode_image(images)
     assert image.shape == (2, 16)
     torch.testing.assert_close(image.norm(dim=-1), torch.ones(2))  # L2-normalised, as the official image token
+
+    import gc
+
+    from transformers import CLIPModel, CLIPProcessor
+    from transformers.models.clip.modeling_clip import CLIPVisionEmbeddings
+    gc.collect()
+    assert not any(isinstance(o, CLIPVisionEmbeddings) for o in gc.get_objects())  # held only while it encodes
+    # Each tower on its own gives the whole CLIPModel's features.
+    whole, processor = CLIPModel.from_pretrained(tmp_path / "clip"), CLIPProcessor.from_pretrained(tmp_path / "clip")
+    with torch.no_grad():
+        tokens = processor(text=["red bricks", ""], return_tensors="pt", padding=True)
+        features = whole.get_text_features(**tokens)
+        torch.testing.assert_close(text, getattr(features, "pooler_output", features), rtol=0, atol=0)
+        pixels = processor(images=[i.permute(1, 2, 0).numpy() for i in images], return_tensors="pt", do_rescale=False)
+        features = whole.get_image_features(**pixels)
+        expected = torch.nn.functional.normalize(getattr(features, "pooler_output", features), dim=-1)
+        torch.testing.assert_close(image, expected, rtol=0, atol=0)
 
 
 def test_offline_towers_use_the_shipped_minilm():

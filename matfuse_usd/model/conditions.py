@@ -115,7 +115,10 @@ class ClipPromptTowers(nn.Module):
     """The official towers: OpenAI CLIP ViT-B/16 from a local `transformers` folder.
 
     Image token: projected image features, L2-normalised. Text token: projected text features
-    (what sentence-transformers' clip-ViT-B-16 returns). Nothing is downloaded.
+    (what sentence-transformers' clip-ViT-B-16 returns). Nothing is downloaded. Each tower is
+    loaded on its own: the text tower once, the vision tower (0.35 GB, mapped from the file) for
+    each encode and dropped after, so that a job without images holds it only while the null
+    image's token is made. A load takes about 0.1 s.
     """
 
     ENV = "MATFUSE_CLIP_DIR"
@@ -123,11 +126,9 @@ class ClipPromptTowers(nn.Module):
     def __init__(self, clip_dir: str | os.PathLike | None = None):
         super().__init__()
         self.clip_dir = clip_dir
-        self._model = self._processor = None
+        self._text = self._processor = None
 
-    def _load(self):
-        if self._model is not None:
-            return
+    def _folder(self) -> Path:
         folder = self.clip_dir or os.environ.get(self.ENV)
         if not folder or not (Path(folder) / "config.json").is_file():
             raise FileNotFoundError(
@@ -135,31 +136,44 @@ class ClipPromptTowers(nn.Module):
                 f"openai/clip-vit-base-patch16 with transformers' save_pretrained (config.json, weights, "
                 f"preprocessor and tokenizer files) and pass its path as clip_dir or in ${self.ENV} "
                 f"(given: {folder or 'nothing'})")
-        from transformers import AutoProcessor, CLIPModel
-        self._model = CLIPModel.from_pretrained(str(folder), local_files_only=True).eval()
-        self._processor = AutoProcessor.from_pretrained(str(folder), local_files_only=True)
+        return Path(folder)
+
+    def _load(self, tower: str) -> nn.Module:
+        """"text" or "vision": that tower of the folder's CLIPModel, with its projection."""
+        from transformers import AutoProcessor, CLIPConfig, CLIPTextModelWithProjection, CLIPVisionModelWithProjection
+        from transformers.utils import logging
+
+        folder = self._folder()
+        cls = CLIPTextModelWithProjection if tower == "text" else CLIPVisionModelWithProjection
+        whole = CLIPConfig.from_pretrained(str(folder), local_files_only=True)
+        config = whole.text_config if tower == "text" else whole.vision_config
+        config.projection_dim = whole.projection_dim  # CLIPModel's projections, not the sub-config's default
+        verbosity, bars = logging.get_verbosity(), logging.is_progress_bar_enabled()
+        logging.set_verbosity_error()  # the other tower's weights are reported as unexpected
+        logging.disable_progress_bar()
+        try:
+            model, info = cls.from_pretrained(str(folder), config=config, local_files_only=True,
+                                              output_loading_info=True)
+            if self._processor is None:
+                self._processor = AutoProcessor.from_pretrained(str(folder), local_files_only=True)
+        finally:
+            logging.set_verbosity(verbosity)
+            if bars:
+                logging.enable_progress_bar()
+        if info["missing_keys"]:  # transformers would start them from random values
+            raise ValueError(f"{folder}: not a whole CLIP model: its {tower} tower lacks "
+                             f"{len(info['missing_keys'])} weights ({', '.join(info['missing_keys'][:3])}, ...)")
+        return model.eval()
 
     @torch.no_grad()
     def encode_text(self, texts: list[str], device=None) -> torch.Tensor:
-        self._load()
+        self._text = self._text or self._load("text")
         tokens = self._processor(text=list(texts), return_tensors="pt", padding=True, truncation=True)
-        return _features(self._model.get_text_features(**tokens)).to(device or "cpu")
+        return self._text(**tokens).text_embeds.to(device or "cpu")
 
     @torch.no_grad()
     def encode_image(self, images: torch.Tensor) -> torch.Tensor:
-        self._load()
+        vision = self._load("vision")
         pixels = self._processor(images=[img.permute(1, 2, 0).float().cpu().numpy() for img in images],
                                  return_tensors="pt", do_rescale=False)["pixel_values"]
-        feats = _features(self._model.get_image_features(pixel_values=pixels))
-        return F.normalize(feats, dim=-1).to(images.device)
-
-
-def _features(out) -> torch.Tensor:
-    """transformers returns a tensor, or (in newer releases) an output object holding it."""
-    if isinstance(out, torch.Tensor):
-        return out
-    for name in ("text_embeds", "image_embeds", "pooler_output"):
-        value = getattr(out, name, None)
-        if value is not None:
-            return value
-    raise TypeError(f"unexpected CLIP output {type(out).__name__}")
+        return F.normalize(vision(pixel_values=pixels).image_embeds, dim=-1).to(images.device)
