@@ -23,7 +23,8 @@ import torch
 
 from matfuse_usd.model.backends import export_onnx
 from matfuse_usd.model.matfuse import store_autocast_weights
-from matfuse_usd.model.pipeline import MatFusePipeline, cpu_has_bf16
+from matfuse_usd.model.devices import cpu_has_bf16
+from matfuse_usd.model.pipeline import MatFusePipeline
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--model", default="default")

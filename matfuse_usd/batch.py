@@ -28,6 +28,7 @@ from .delivery import Delivery
 from .errors import MatfuseError, OutputError, RequestError, printable
 from .job import JobOptions, iter_job, load_pipeline, plan_job, provenance, thumbnail_for_output
 from .maps import MAP_NAMES
+from .model.devices import resolve_dtype
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
 from .textures import file_digest, is_stale_temp, read_maps, replacing, temp_path, write_maps
@@ -166,7 +167,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
             return _done(report, "ERR", f"{len(plan.errors)} invalid request(s): {report.errors[0]}", start)
         return _done(report, "SKIP", "no requests", start)
     try:
-        keys = [cache_key(r, r.model, options.feature_cache, options.dtype) for r in plan.requests]
+        dtype = resolve_dtype(options.dtype, options.device, options.backend)
+        keys = [cache_key(r, r.model, options.feature_cache, dtype) for r in plan.requests]
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
     except OSError as err:  # a request's file gone since it was read

@@ -84,7 +84,7 @@ def _check_picture_name(out: str, suffixes: tuple[str, ...]) -> None:
 
 
 def _check_device(device: str) -> None:
-    from .model.pipeline import device_problem
+    from .model.devices import device_problem
     problem = device_problem(device)
     if problem:
         raise UsageError(f"--device {device}: {problem}")
@@ -92,7 +92,7 @@ def _check_device(device: str) -> None:
 
 def _job_options(args):
     """The generation, runtime and limit flags shared by generate and batch, as JobOptions."""
-    from .model.pipeline import cpu_has_bf16, resolve_device
+    from .model.devices import cpu_has_bf16, resolve_device
     _check_device(args.device)
     if args.dtype == "bf16" and resolve_device(args.device).type == "cpu" and cpu_has_bf16() is False:
         raise UsageError("--dtype bf16: this CPU has no bf16 instructions (emulated bf16 is several times "

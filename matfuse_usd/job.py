@@ -70,7 +70,7 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
     `source`, its prim and, where known, its attribute; the others go on. `pipelines` is the pool,
     keyed by `options.pipeline_key(model)`: each model is loaded once per device, dtype and backend.
     Raises ArgumentError when the device cannot run here."""
-    from .model.pipeline import device_problem  # torch only when generating
+    from .model.devices import device_problem  # torch only when generating
 
     problem = device_problem(options.device) if requests else None
     if problem:  # the whole job's, not one request's or its model's
@@ -88,7 +88,7 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
             if error is not None:
                 yield _request_error(error, request, source)
             else:
-                record = provenance(request, pipe.model_id, **_speed(pipe, options.dtype))
+                record = provenance(request, pipe.model_id, **_speed(pipe))
                 yield GeneratedMaterial(request, maps, record, seconds, together)
 
 
@@ -136,11 +136,11 @@ def thumbnail_for_output(output, size: int) -> tuple[Path | None, str | None]:
         return None, f"thumbnail skipped: {err}"
 
 
-def _speed(pipe, dtype: str) -> dict:
+def _speed(pipe) -> dict:
     """What provenance records of how the UNet ran."""
     speed = {"backend": pipe.unet_backend}
-    if dtype != "fp32":
-        speed["dtype"] = dtype
+    if pipe.precision != "fp32":
+        speed["dtype"] = pipe.precision
     if pipe.feature_cache > 1:
         speed["featureCache"] = pipe.feature_cache
     return speed

@@ -40,7 +40,7 @@ def test_bad_generate_values_are_usage_errors(tmp_path, args, words):
 
 
 def test_bf16_on_a_cpu_without_it_is_refused(tmp_path):
-    from matfuse_usd.model.pipeline import cpu_has_bf16
+    from matfuse_usd.model.devices import cpu_has_bf16
     if cpu_has_bf16() is not False:
         pytest.skip("this CPU has bf16 instructions (or cannot tell)")
     one_line(cli("generate", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--dtype", "bf16", "--device", "cpu"),

@@ -72,11 +72,15 @@ def test_batch_takes_the_seed_dtype_and_resolution_cap(example_scene, tmp_path, 
     capped = cli("batch", example_scene, "--out", tmp_path / "capped", *model, "--max-resolution", "16")
     assert capped.returncode == 1 and "ERR" in capped.stdout and "matfuse:resolution" in capped.stdout, capped.stdout
     assert not (tmp_path / "capped" / "scene").exists()
-    from matfuse_usd.model.pipeline import cpu_has_bf16
-    if cpu_has_bf16():
-        bf16 = cli("batch", example_scene, "--out", tmp_path / "bf16", *model, "--dtype", "bf16")
-        assert bf16.returncode == 0, bf16.stdout + bf16.stderr
-        assert all(m["dtype"] == "bf16" for m in materials(tmp_path / "bf16" / "scene" / "scene.usda").values())
+    from matfuse_usd.model.devices import cpu_has_bf16
+    auto = "bf16" if cpu_has_bf16() else None  # --dtype auto, the default
+    assert all(m.get("dtype") == auto for m in recorded.values())
+    fp32 = cli("batch", example_scene, "--out", tmp_path / "fp32", *model, "--seed", "5", "--dtype", "fp32")
+    assert fp32.returncode == 0, fp32.stdout + fp32.stderr
+    exact = materials(tmp_path / "fp32" / "scene" / "scene.usda")
+    assert exact.keys() == recorded.keys() and all("dtype" not in m for m in exact.values())
+    same_keys = [exact[p]["cacheKey"] == m["cacheKey"] for p, m in recorded.items()]
+    assert all(same_keys) if auto is None else not any(same_keys)  # bf16's maps are not fp32's
 
 
 def layer_for(tmp_path, name="target.usda"):

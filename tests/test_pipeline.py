@@ -141,7 +141,7 @@ def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
     import contextlib
     import copy
 
-    from matfuse_usd.model.pipeline import cpu_has_bf16
+    from matfuse_usd.model.devices import cpu_has_bf16
     model = copy.deepcopy(pipe.model)
     slow = cpu_has_bf16() is False  # emulated bf16: allowed from the API, with a warning
     with pytest.warns(RuntimeWarning, match="without bf16") if slow else contextlib.nullcontext():
@@ -152,6 +152,21 @@ def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
     model.unet.float()  # fp32 weights cast by autocast on every call, as bf16 ran before: the same maps
     again = fast(request(prompt="slate"), progress=False)
     assert all(np.array_equal(getattr(again, name), a) for name, a in maps.items())
+
+
+def test_dtype_auto_is_bf16_on_a_cpu_with_bf16_instructions_and_fp32_elsewhere(pipe):
+    import copy
+
+    from matfuse_usd.model.devices import cpu_has_bf16, resolve_dtype
+    cpu = "bf16" if cpu_has_bf16() else "fp32"
+    assert resolve_dtype("auto", "cpu") == resolve_dtype("auto", "cpu", "eager") == cpu
+    assert resolve_dtype("auto", "cpu", "onnx") == "fp32"  # ONNX Runtime runs fp32 only
+    assert resolve_dtype("auto", "cuda") == resolve_dtype("auto", "mps") == "fp32"
+    assert resolve_dtype("fp32", "cpu") == "fp32" and resolve_dtype("bf16", "cpu", "eager") == "bf16"
+    with pytest.raises(ValueError, match="dtype must be one of auto, fp32, bf16, fp16, not 'int8'"):
+        resolve_dtype("int8")
+    auto = MatFusePipeline(copy.deepcopy(pipe.model), device="cpu", dtype="auto")
+    assert auto.precision == cpu and (auto.backend == "eager" or cpu == "fp32")
 
 
 @pytest.fixture

@@ -324,7 +324,7 @@ def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 3
         classifier = FamilyClassifier(size=pipe.model.config.resolution)
         report["generation"] = evaluate_generation(pipe, count=count, steps=steps, sampler=sampler,
                                                    size=pipe.model.config.resolution, classifier=classifier)
-        report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache, dtype=dtype)
+        report["generation"].update(backend=pipe.unet_backend, feature_cache=pipe.feature_cache, dtype=pipe.precision)
         report["prompts"] = evaluate_prompts(pipe, classifier, size=pipe.model.config.resolution, steps=steps,
                                              sampler=sampler)
     if real is not None:

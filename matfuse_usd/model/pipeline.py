@@ -23,64 +23,29 @@ from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
 from .backends import resolve_backend, unet_backend
 from .config import PRESETS
+from .devices import cpu_has_bf16, resolve_device, resolve_dtype
 from .feature_cache import CachedUNet
 from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
 from .matfuse import MatFuseModel, circular_padding, store_autocast_weights
 from .sampling import SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample, volumetric_inpainting
 from .windows import WindowedUNet
 
-DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+TORCH_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
 FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
 VQ_TILE = 1024  # map pixels; larger maps are encoded and decoded in tiles (model/tiled_vq.py)
-
-
-def resolve_device(device: str = "auto") -> torch.device:
-    if device == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda")
-        if getattr(torch.backends, "mps", None) and torch.backends.mps.is_available():
-            return torch.device("mps")
-        return torch.device("cpu")
-    return torch.device(device)
-
-
-def device_problem(device: str) -> str | None:
-    """Why `device` cannot run here (None when it can): a CUDA or MPS device this machine or this
-    torch build lacks."""
-    kind, _, index = device.partition(":")
-    if kind == "cuda":
-        if not torch.cuda.is_available():
-            build = "a CPU-only torch build" if torch.version.cuda is None else "no CUDA device visible"
-            return f"{build} here (use cpu or auto)"
-        if index and int(index) >= torch.cuda.device_count():
-            return f"this machine has {torch.cuda.device_count()} CUDA device(s)"
-    if kind == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-        return "MPS is not available here (use cpu or auto)"
-    return None
-
-
-def cpu_has_bf16() -> bool | None:
-    """Whether this CPU has bf16 instructions (AVX512-BF16 or AMX); None where it cannot be told.
-    Without them torch emulates bf16: a 256² official-size material took over 15 min, not 3."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return None
-    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16"))
 
 
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = "", vq_tile: int | None = VQ_TILE, backend: str = "auto",
                  feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH):
-        if dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
+        self.precision = resolve_dtype(dtype, device, backend)  # "fp32", "bf16" or "fp16"
         self.device = resolve_device(device)
-        if dtype == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
+        if self.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
             warnings.warn("bf16 on a CPU without bf16 instructions is emulated and far slower than fp32",
                           RuntimeWarning, stacklevel=2)
-        self.dtype = DTYPES[dtype]
+        self.dtype = TORCH_DTYPES[self.precision]
         self.model = model.to(self.device).eval()
         store_autocast_weights(model.unet, self.dtype)  # the UNet's convolutions in the dtype they run in
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
@@ -112,8 +77,10 @@ class MatFusePipeline:
         folder = DEFAULT_MODEL if name_or_folder == "default" else Path(name_or_folder)
         if name_or_folder == "default" and not (folder / checkpoint.WEIGHTS_NAME).is_file():
             raise FileNotFoundError(f"no default model is shipped in {folder} yet; pass a model folder")
+        kwargs["dtype"] = resolve_dtype(kwargs.get("dtype", "fp32"), kwargs.get("device", "auto"),
+                                        kwargs.get("backend", "auto"))
         model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True,  # read at a first edit
-                                           dtype=DTYPES.get(kwargs.get("dtype", "fp32")))
+                                           dtype=TORCH_DTYPES[kwargs["dtype"]])
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @torch.no_grad()
