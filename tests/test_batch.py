@@ -254,13 +254,14 @@ def test_no_cache_lock_is_held_while_the_model_runs(tmp_path, tiny_model):
 
     from matfuse_usd.batch import CACHE_DIR, cache_key
     from matfuse_usd.job import JobOptions, plan_job
+    from matfuse_usd.model.devices import resolve_dtype
     from matfuse_usd.usd.scene import open_scene
 
     lib = copies_of_example(tmp_path / "lib", 1)
     out = tmp_path / "out"
     args = ["--model", tiny_model, "--steps", "1", "--resolution", "32", "--no-thumbnail"]
     first = plan_job(open_scene(lib / "s0.usda"), JobOptions(model=str(tiny_model), steps=1, resolution=32)).requests[0]
-    key = cache_key(first, first.model)
+    key = cache_key(first, first.model, dtype=resolve_dtype("auto"))  # the batch's default
     entry = out / CACHE_DIR / key[:2] / key
     entry.parent.mkdir(parents=True)
     holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, f"{entry}.lock"], stdin=subprocess.PIPE,

@@ -38,8 +38,8 @@ def test_batch_exr_maps_equal_generates_float_maps(example_scene, tmp_path, tiny
     """The batch cache keeps the model's maps exactly: EXR delivered from it (a later run with
     another delivery) holds the float values `generate` writes, not 8-bit steps. (Batch makes each
     entry alone and `generate` batches requests: they differ by float rounding, at most a step of
-    the half floats EXR stores.)"""
-    model = ["--model", tiny_model, *FAST]
+    the half floats EXR stores, in fp32: bf16 rounds each batch its own way, by up to 0.02 here.)"""
+    model = ["--model", tiny_model, *FAST, "--dtype", "fp32"]
     run = cli("generate", example_scene, "--out", tmp_path / "gen", *model, "--texture-format", "exr", "--quiet")
     assert run.returncode == 0, run.stderr
     first = cli("batch", example_scene, "--out", tmp_path / "batch", *model)  # png8: fills the cache
