@@ -27,6 +27,8 @@ issue 18's targets, met or missed:
   out on a grid (bricks, planks, tiles) have a mortar line or gap on the wrap edge by design, which
   the ratio cannot tell from a seam.
 The figures of the time and memory table come from the first family.
+`--encode-maps` starts the detail pass from the structure's maps resized and encoded again at every
+size, `--from-latent` from its latent upsampled at every size (the pipeline: the latent up to 2x);
 `--raw` reports the detail pass without `keep_structure` (how far the pass alone drifts);
 `--native-density` tells a density-conditioned model density 1 in the detail pass (what the
 condition itself adds, with the same weights).
@@ -129,6 +131,8 @@ def child(args) -> None:
         highres.detail_density = lambda size, structure: 1.0
     pipe = MatFusePipeline.from_pretrained(args.model, device="cpu", detail_strength=args.strength,
                                            vq_tile=args.vq_tile)
+    if args.encode_maps or args.from_latent:  # else the pipeline's own choice by scale
+        pipe.latent_detail_scale = 0 if args.encode_maps else float("inf")
     request = MaterialRequest(prompt=family_prompt(args.family), seed=args.seed, resolution=args.size)
     start = time.perf_counter()
     final = pipe(request, progress=False)
@@ -172,7 +176,8 @@ def child(args) -> None:
 def run_child(args, size: int, seed: int, quality: bool) -> dict:
     command = [sys.executable, __file__, "--child", "--size", str(size), "--seed", str(seed), "--model", args.model,
                "--family", args.family, "--strength", str(args.strength), "--vq-tile", str(args.vq_tile),
-               *(["--native-density"] if args.native_density else [])]
+               *(["--native-density"] if args.native_density else []), *(["--encode-maps"] if args.encode_maps else []),
+               *(["--from-latent"] if args.from_latent else [])]
     command += ["--quality"] if quality else []
     command += ["--raw"] if args.raw else []
     done = subprocess.run(command, capture_output=True, text=True)
@@ -196,6 +201,10 @@ def main() -> None:
     p.add_argument("--vq-tile", type=int, default=1024)
     p.add_argument("--model", default="default")
     p.add_argument("--raw", action="store_true", help="without keep_structure")
+    p.add_argument("--encode-maps", action="store_true",
+                   help="the detail pass from the structure's maps resized and encoded, at every size")
+    p.add_argument("--from-latent", action="store_true",
+                   help="the detail pass from the structure's latent upsampled, at every size")
     p.add_argument("--native-density", action="store_true",
                    help="a density-conditioned model told density 1 in the detail pass (what the condition adds)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)

@@ -100,6 +100,18 @@ def test_detail_pass_unet_sees_windows_and_vq_sees_tiles(pipe, monkeypatch):
     assert max(conv_sizes) < 256 and max(conv_sizes) <= 64 + 2 * 16
 
 
+def test_up_to_twice_the_native_size_the_detail_pass_starts_from_the_latent_and_never_encodes(tiny_model):
+    """At 2x the structure pass's latent is upsampled for the detail pass: the VQ encoders (read from
+    the file at a first encode) are never read. Above 2x the maps are encoded again."""
+    pipe = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager")
+    final = pipe(MaterialRequest(prompt="slate", resolution=128, steps=4, seed=5), progress=False)
+    assert final.resolution == (128, 128) and pipe.model.vq._read_encoders is not None
+    for name, image in final.items():  # the random tiny model's detail moves it (1.6-4.1 where it does not tile)
+        assert seam_ratio(image) < 1.2, name
+    pipe(MaterialRequest(prompt="slate", resolution=192, steps=4, seed=5), progress=False)
+    assert pipe.model.vq._read_encoders is None
+
+
 def test_extent_at_the_size_itself_is_one_pass(pipe, monkeypatch):
     calls = []
     monkeypatch.setattr("matfuse_usd.model.pipeline.add_detail", lambda *a, **k: calls.append(a))

@@ -2,12 +2,13 @@
 
 The material's layout comes from a pass at the model's native texel density (`structure_size`: the
 request's extent in native tiles), so a 256^2 preview and its 2048^2 final are the same material. Its
-maps are then resized to the requested size (`resize_maps`), encoded again, and detail is added by
-a short diffusion from part-way (SDEdit: Meng et al. 2022) over overlapping windows of the native
-size (MultiDiffusion, model/windows.py), which wrap around for tileable maps. The UNet never sees
-more than one window, the VQ runs in tiles (model/tiled_vq.py): memory follows the map, not the
-square of it. A UNet with a density condition (model/config.py) is told the texel density the
-windows are drawn at (the final size over the structure's).
+latent is then upsampled to the requested size (up to 2x; beyond, its maps are resized and encoded
+again, which kept more detail at 4x and costs 1.5x the time), and detail is added by a short
+diffusion from part-way (SDEdit: Meng et al. 2022) over overlapping windows of the native size
+(MultiDiffusion, model/windows.py), which wrap around for tileable maps. The UNet never sees more
+than one window, the VQ runs in tiles (model/tiled_vq.py): memory follows the map, not the square
+of it. A UNet with a density condition (model/config.py) is told the texel density the windows are
+drawn at (the final size over the structure's).
 """
 
 from __future__ import annotations
@@ -50,26 +51,36 @@ def resize_maps(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
         return packed
     if size < h:
         return F.interpolate(packed, size=(size, size), mode="area")
+    return upsample(packed, size, wrap).clamp(-1, 1)
+
+
+def upsample(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
+    """(B, C, h, h) -> (B, C, size, size) bicubic, size > h; with `wrap` across the edges."""
+    h = packed.shape[-1]
     scale = Fraction(size, h)
     # A pad of whole input pixels that is also whole output pixels: bicubic reaches 2 input pixels.
     pad = scale.denominator * math.ceil(2 / scale.denominator)
     padded = F.pad(packed, (pad,) * 4, mode="circular" if wrap else "replicate")
     crop = int(pad * scale)
     up = F.interpolate(padded, size=(size + 2 * crop,) * 2, mode="bicubic", align_corners=False)
-    return up[..., crop:crop + size, crop:crop + size].clamp(-1, 1)
+    return up[..., crop:crop + size, crop:crop + size]
 
 
 @torch.no_grad()
 def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: int, cond: Conditioning,
                uncond: Conditioning, guidance: float, sampler: str, steps: int, noise: torch.Tensor,
                tileable: bool, strength: float = DETAIL_STRENGTH, tile: int | None = 512,
-               norm_sample: int = NORM_SAMPLE) -> torch.Tensor:
+               norm_sample: int = NORM_SAMPLE, latent: torch.Tensor | None = None) -> torch.Tensor:
     """The detail pass of one material: coarse packed maps (1, 12, h, h) in [-1, 1] -> (1, 12, size,
     size). `cond` and `uncond` are the structure pass's, sketch features at its latent size; `noise`
-    (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's)."""
-    wrap = circular_padding(model.vq) if tileable else contextlib.nullcontext()
-    with wrap:
-        init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile, norm_sample=norm_sample)
+    (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's). `latent`: the
+    structure pass's (1, 12, h/8, h/8), upsampled to start from; None: the coarse maps resized and
+    encoded."""
+    if latent is not None:  # no VQ encode at the final size
+        init = upsample(latent, size // model.config.vq.downsample, tileable)
+    else:
+        with circular_padding(model.vq) if tileable else contextlib.nullcontext():
+            init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile, norm_sample=norm_sample)
     latent = init.shape[-1]
 
     def at_size(c: Conditioning) -> Conditioning:  # the sketch features of each window's part

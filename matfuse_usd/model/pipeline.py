@@ -63,6 +63,10 @@ class MatFusePipeline:
         # Photo materials above the native size: laid out at the native size, then the detail pass (True:
         # one pass at full size, which turned the real asphalt glossy at 512^2: docs/photo_materials.md).
         self.photo_full_size = False
+        # Up to this scale the detail pass starts from the structure's latent upsampled, not from its
+        # maps resized and encoded again: 512^2 from 256^2 gave the same figures 1.5x faster; at 1024^2
+        # the shipped model's leather kept 8% less detail that way (docs/model.md). 0: always encode.
+        self.latent_detail_scale = 2
         self._lock = threading.RLock()
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self._text_ready = False  # warm_up loaded the text tower
@@ -199,7 +203,9 @@ class MatFusePipeline:
         out = []
         for i, (r, given, packed, source, mask) in enumerate(zip(batch, inputs, decoded, sources, masks)):
             if final_size > size:  # detail at the final size, over the structure just made
-                packed = self._add_detail(r, packed, final_size, cond.select(i), uncond.select(i))
+                packed = self._add_detail(r, packed, final_size, cond.select(i), uncond.select(i),
+                                          x0[i:i + 1].float() if final_size <= self.latent_detail_scale * size
+                                          else None)
                 if source is not None:  # a photo: its pixels are kept at the final size
                     source, mask = _source_maps(r, given, final_size), _regenerated(r, given, final_size)
             elif final_size < size:
@@ -211,7 +217,7 @@ class MatFusePipeline:
         return out
 
     def _add_detail(self, r: MaterialRequest, coarse: torch.Tensor, size: int, cond: Conditioning,
-                    uncond: Conditioning) -> torch.Tensor:
+                    uncond: Conditioning, structure: torch.Tensor | None = None) -> torch.Tensor:
         latent = size // self.resolution_step
         # The request's third noise stream (the first is the structure's, the second an edit's).
         noise = torch.randn((1, self.model.config.vq.latent_channels, latent, latent),
@@ -219,7 +225,7 @@ class MatFusePipeline:
         with self._autocast():
             return add_detail(self.model, self._unet, coarse, size, cond, uncond, r.guidance_scale, r.sampler,
                               r.steps, noise.to(self.device), r.tileable, self.detail_strength,
-                              self.vq_tile).clamp(-1, 1)
+                              self.vq_tile, latent=structure).clamp(-1, 1)
 
     def _autocast(self):  # no weight cache: 0.5 GB less at the official size, at the same speed
         return contextlib.nullcontext() if self.dtype == torch.float32 else torch.autocast(
