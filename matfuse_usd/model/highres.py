@@ -70,14 +70,14 @@ def upsample(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
 def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: int, cond: Conditioning,
                uncond: Conditioning, guidance: float, sampler: str, steps: int, noise: torch.Tensor,
                tileable: bool, strength: float = DETAIL_STRENGTH, tile: int | None = 512,
-               norm_sample: int = NORM_SAMPLE, latent: torch.Tensor | None = None) -> torch.Tensor:
+               norm_sample: int = NORM_SAMPLE, structure: torch.Tensor | None = None) -> torch.Tensor:
     """The detail pass of one material: coarse packed maps (1, 12, h, h) in [-1, 1] -> (1, 12, size,
     size). `cond` and `uncond` are the structure pass's, sketch features at its latent size; `noise`
-    (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's). `latent`: the
-    structure pass's (1, 12, h/8, h/8), upsampled to start from; None: the coarse maps resized and
+    (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's). `structure`:
+    the structure pass's latent (1, 12, h/8, h/8), upsampled to start from; None: the coarse maps resized and
     encoded."""
-    if latent is not None:  # no VQ encode at the final size
-        init = upsample(latent, size // model.config.vq.downsample, tileable)
+    if structure is not None:  # no VQ encode at the final size
+        init = upsample(structure, size // model.config.vq.downsample, tileable)
     else:
         with circular_padding(model.vq) if tileable else contextlib.nullcontext():
             init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile, norm_sample=norm_sample)

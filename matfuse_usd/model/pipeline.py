@@ -225,7 +225,7 @@ class MatFusePipeline:
         with self._autocast():
             return add_detail(self.model, self._unet, coarse, size, cond, uncond, r.guidance_scale, r.sampler,
                               r.steps, noise.to(self.device), r.tileable, self.detail_strength,
-                              self.vq_tile, latent=structure).clamp(-1, 1)
+                              self.vq_tile, structure=structure).clamp(-1, 1)
 
     def _autocast(self):  # no weight cache: 0.5 GB less at the official size, at the same speed
         return contextlib.nullcontext() if self.dtype == torch.float32 else torch.autocast(
