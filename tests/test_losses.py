@@ -40,8 +40,12 @@ def test_training_target_is_what_diffusers_ddim_reads(prediction):
     config = PRESETS["tiny"]()
     model = MatFuseModel(dataclasses.replace(config, schedule=dataclasses.replace(config.schedule,
                                                                                   prediction_type=prediction)))
+    from diffusers import DDIMScheduler
+
     scheduler = model.scheduler()
     scheduler.set_timesteps(10)
+    reference = DDIMScheduler(num_train_timesteps=1000, prediction_type=prediction)
+    reference.alphas_cumprod = model.alphas_cumprod.clone()  # diffusers' velocity on the model's schedule
     gen = torch.Generator().manual_seed(0)
     x0, noise = torch.randn(2, 12, 8, 8, generator=gen), torch.randn(2, 12, 8, 8, generator=gen)
     for t in (1, 501, 901):
@@ -50,7 +54,7 @@ def test_training_target_is_what_diffusers_ddim_reads(prediction):
         x_t = a.sqrt() * x0 + (1 - a).sqrt() * noise
         target = model.training_target(x0, noise, ts)
         if prediction == "v_prediction":
-            assert torch.allclose(target, scheduler.get_velocity(x0, noise, ts), atol=1e-5)
+            assert torch.allclose(target, reference.get_velocity(x0, noise, ts), atol=1e-5)
         else:
             assert torch.equal(target, noise)
         assert torch.allclose(model.predicted_x0(x_t, ts, target), x0, atol=1e-3)

@@ -86,7 +86,7 @@ from matfuse_usd.request import MaterialRequest
 pipe = MatFusePipeline.from_pretrained(sys.argv[1], device="cpu", backend="eager").warm_up(text=False)
 maps = pipe(MaterialRequest(palette=((0.8, 0.2, 0.1), (0.1, 0.1, 0.1)), seed=3, steps=2, resolution=32), progress=False)
 np.save(sys.argv[2], maps.diffuse)
-print("MiniLM loaded" if "sentence_transformers" in sys.modules else "MiniLM not loaded")
+print("MiniLM loaded" if "matfuse_usd.model.minilm" in sys.modules else "MiniLM not loaded")
 """
 
 

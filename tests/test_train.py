@@ -142,7 +142,7 @@ def test_ldm_v_prediction_trains_and_samples(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     pipe = MatFusePipeline.from_pretrained(str(model_dir), device="cpu")
     assert pipe.model.config.schedule.prediction_type == "v_prediction"
-    assert pipe.model.scheduler().config.prediction_type == "v_prediction"
+    assert pipe.model.scheduler().prediction_type == "v_prediction"
     maps = pipe(MaterialRequest(prompt="red bricks", seed=1, resolution=64, steps=3), progress=False)
     assert maps.diffuse.shape == (64, 64, 3) and np.isfinite(maps.diffuse).all()
     # The run's latents belong to its VQ: going on with another VQ is refused, not silently mixed.

@@ -6,7 +6,8 @@
 request exports with circular padding). An export takes 2-4 s, more than it saves on a few
 materials, so exported graphs are kept in a cache folder ($MATFUSE_CACHE_DIR, else
 $XDG_CACHE_HOME/matfuse_usd or ~/.cache/matfuse_usd; the newest CACHE_ENTRIES are kept) under a
-key of the UNet's weights, the shapes and the library versions: a machine pays for each once.
+key of the UNet's weights, the shapes, the torch version and the UNet's code: a machine pays for
+each once.
 benchmarks/backends.py measures every backend against eager (channels_last and torch.compile too,
 which did not win by the 1.2x a backend must).
 """
@@ -14,6 +15,7 @@ which did not win by the 1.2x a backend must).
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import inspect
 import json
 import os
@@ -24,11 +26,11 @@ import warnings
 from pathlib import Path
 from typing import Callable
 
-import diffusers
 import torch
 from torch import nn
 
 from ..textures import file_digest, is_stale_temp, temp_path
+from . import layers, unet
 from .matfuse import MatFuseModel
 
 BACKENDS = ("auto", "eager", "onnx")
@@ -151,8 +153,8 @@ class OnnxUNet:
                 digest.update(name.encode())
                 digest.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy())
             self._weights = digest.hexdigest()
-        blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__,
-                           "diffusers": diffusers.__version__, "denoise": inspect.getsource(MatFuseModel.denoise)})
+        code = "".join(inspect.getsource(m) for m in (MatFuseModel.denoise, unet, layers))  # what the graph traces
+        blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__, "code": code})
         return self.cache / hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
@@ -210,10 +212,7 @@ def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet
         raise ValueError("the onnx backend runs fp32 on the CPU only; use backend 'eager' for "
                          f"{device.type} / {str(dtype).removeprefix('torch.')}")
     if backend == "auto":
-        try:
-            import onnxruntime  # noqa: F401
-        except ImportError:
-            runs_onnx = False
+        runs_onnx = runs_onnx and importlib.util.find_spec("onnxruntime") is not None  # not imported: 0.3 s
         small = unet is None or sum(p.numel() for p in unet.parameters()) <= AUTO_ONNX_MAX_PARAMETERS
         return "onnx" if runs_onnx and small else "eager"
     return backend

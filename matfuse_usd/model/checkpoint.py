@@ -12,14 +12,13 @@ import pickle
 from pathlib import Path
 
 import torch
-from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, convert_ldm_vae_checkpoint
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from ..errors import MatfuseError
-from .config import MAPS, MatFuseConfig, from_official, official
+from .config import MAPS, MatFuseConfig, UNetConfig, from_official, official
 from .conditions import OfflinePromptTowers
-from .matfuse import MatFuseModel, build_unet, store_autocast_weights
+from .matfuse import MatFuseModel, store_autocast_weights
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
 EMPTY_PROMPT_NAME = "empty_prompt.safetensors"  # the frozen text tower's features of "" (offline towers)
@@ -260,8 +259,27 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
 
 
 # --- official Lightning checkpoint -> our model ---------------------------------------------
+def diffusers_unet_config(config: UNetConfig):
+    """diffusers' UNet2DConditionModel config of unet.py's layout, for its LDM converter (importing
+    an official checkpoint is the one place that needs diffusers)."""
+    from diffusers import UNet2DConditionModel
+
+    attn = config.attention_levels
+    with torch.device("meta"):  # only its config is needed: allocate nothing
+        return UNet2DConditionModel(
+            in_channels=config.in_channels, out_channels=config.out_channels,
+            down_block_types=tuple("CrossAttnDownBlock2D" if a else "DownBlock2D" for a in attn),
+            up_block_types=tuple("CrossAttnUpBlock2D" if a else "UpBlock2D" for a in reversed(attn)),
+            block_out_channels=tuple(config.block_out_channels), layers_per_block=config.num_res_blocks,
+            attention_head_dim=tuple(config.heads), cross_attention_dim=config.context_dim,
+            transformer_layers_per_block=config.transformer_depth, flip_sin_to_cos=True, freq_shift=0,
+            class_embed_type="timestep" if config.density_condition else None).config
+
+
 def convert_official(state: dict, config: MatFuseConfig, use_ema: bool = True) -> dict:
     """Official `LatentDiffusion` state dict -> this package's `MatFuseModel` state dict."""
+    from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, convert_ldm_vae_checkpoint
+
     state = dict(state)
     if use_ema:
         state = _with_ema_unet(state)
@@ -290,10 +308,8 @@ def convert_official(state: dict, config: MatFuseConfig, use_ema: bool = True) -
     for kind in ("weight", "bias"):
         out[f"vq.post_quant_conv.{kind}"] = state[f"first_stage_model.post_quant_conv.{kind}"]
 
-    # UNet: diffusers' own LDM converter, with the config our builder gives.
-    with torch.device("meta"):  # only its config is needed: allocate nothing
-        unet_config = build_unet(config.unet).config
-    for k, v in convert_ldm_unet_checkpoint(state, unet_config).items():
+    # UNet: diffusers' own LDM converter, to the layout unet.py keeps.
+    for k, v in convert_ldm_unet_checkpoint(state, diffusers_unet_config(config.unet)).items():
         out[f"unet.{k}"] = v
 
     for k, v in state.items():

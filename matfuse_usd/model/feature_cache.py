@@ -33,12 +33,11 @@ class CachedUNet:
         return self.full(x, t, context, labels) if full else self.shallow(x, t, context, labels)
 
     def full(self, x, t, context, labels=None) -> torch.Tensor:
-        unet = self.model.unet
         kept = {}
-        handle = unet.up_blocks[-1].register_forward_pre_hook(
-            lambda module, args, kwargs: kept.update(deep=kwargs["hidden_states"]), with_kwargs=True)
+        handle = self.model.unet.up_blocks[-1].register_forward_pre_hook(
+            lambda module, args: kept.update(deep=args[0]))
         try:
-            out = unet(x, t, encoder_hidden_states=context, class_labels=labels).sample
+            out = self.model.unet(x, t, context, labels).sample
         finally:
             handle.remove()
         self.deep = kept["deep"]
@@ -46,17 +45,11 @@ class CachedUNet:
 
     def shallow(self, x, t, context, labels=None) -> torch.Tensor:
         unet = self.model.unet
-        emb = unet.time_embedding(unet.get_time_embed(sample=x, timestep=t), None)
-        if labels is not None:  # the density condition, added to the timestep's embedding as in forward
-            emb = emb + unet.get_class_embed(sample=x, class_labels=labels)
+        emb = unet.embedding(x, t, labels)
         h = unet.conv_in(x)
         first, last = unet.down_blocks[0], unet.up_blocks[-1]
-        _, skips = first(hidden_states=h, temb=emb, **_cross(first, context))
+        _, skips = first(h, emb, context)
         # The last up block takes conv_in's output and the first block's resnet outputs, in order.
         skips = ((h,) + tuple(skips))[:len(last.resnets)]
-        out = last(hidden_states=self.deep, temb=emb, res_hidden_states_tuple=skips, **_cross(last, context))
+        out = last(self.deep, emb, skips, context)
         return unet.conv_out(unet.conv_act(unet.conv_norm_out(out)))
-
-
-def _cross(block, context) -> dict:
-    return {"encoder_hidden_states": context} if getattr(block, "has_cross_attention", False) else {}

@@ -5,28 +5,19 @@ from __future__ import annotations
 from contextlib import contextmanager
 
 import torch
-from diffusers import DDIMScheduler, UNet2DConditionModel
 from torch import nn
 
 from .conditions import ClipPromptTowers, OfflinePromptTowers, PaletteEncoder, SketchEncoder
 from .config import MatFuseConfig, UNetConfig
+from .solvers import DDIM
 from .tiled_vq import tiled_decode, tiled_pre_quant
+from .unet import UNet
 from .vq import MultiEncoderVQ
 
 
-def build_unet(config: UNetConfig) -> UNet2DConditionModel:
-    """The LDM openaimodel UNet as diffusers' UNet2DConditionModel (the same class as the official port)."""
-    attn = config.attention_levels
-    unet = UNet2DConditionModel(
-        in_channels=config.in_channels, out_channels=config.out_channels,
-        down_block_types=tuple("CrossAttnDownBlock2D" if a else "DownBlock2D" for a in attn),
-        up_block_types=tuple("CrossAttnUpBlock2D" if a else "UpBlock2D" for a in reversed(attn)),
-        mid_block_type="UNetMidBlock2DCrossAttn",
-        block_out_channels=tuple(config.block_out_channels), layers_per_block=config.num_res_blocks,
-        attention_head_dim=tuple(config.heads), cross_attention_dim=config.context_dim,
-        transformer_layers_per_block=config.transformer_depth, use_linear_projection=False,
-        flip_sin_to_cos=True, freq_shift=0,  # LDM's [cos, sin] timestep embedding
-        class_embed_type="timestep" if config.density_condition else None)
+def build_unet(config: UNetConfig) -> UNet:
+    """The LDM openaimodel UNet (unet.py: laid out as the official port to diffusers)."""
+    unet = UNet(config)
     if config.density_condition:  # a new condition starts silent: a fine-tuned UNet begins as its init
         nn.init.zeros_(unet.class_embedding.linear_2.weight)
         nn.init.zeros_(unet.class_embedding.linear_2.bias)
@@ -43,7 +34,7 @@ def density_label(density, batch: int) -> torch.Tensor:
 def official_betas(schedule) -> torch.Tensor:
     """LDM's "linear" schedule (diffusers: scaled_linear), computed in float64 as the official code."""
     return torch.linspace(schedule.linear_start ** 0.5, schedule.linear_end ** 0.5, schedule.timesteps,
-                          dtype=torch.float64) ** 2
+                          dtype=torch.float64, device="cpu") ** 2  # on meta, linspace imports torch._dynamo (2 s)
 
 
 PREDICTION_TYPES = ("epsilon", "v_prediction")
@@ -70,17 +61,10 @@ class MatFuseModel(nn.Module):
         alphas = torch.cumprod(1.0 - official_betas(config.schedule), dim=0)
         self.register_buffer("alphas_cumprod", alphas.float())  # float64 cumprod stored float32, as official
 
-    def scheduler(self) -> DDIMScheduler:
-        """DDIM with the official sampler's spacing (1, 21, ..., 981 for 50 steps) and last alpha."""
-        s = self.config.schedule
-        scheduler = DDIMScheduler(num_train_timesteps=s.timesteps, beta_start=s.linear_start,
-                                  beta_end=s.linear_end, beta_schedule="scaled_linear", clip_sample=False,
-                                  set_alpha_to_one=False, steps_offset=1, timestep_spacing="leading",
-                                  prediction_type=s.prediction_type)
-        # Bit-exact steps: use the checkpoint's own float32 alphas rather than diffusers' float32 cumprod.
-        scheduler.alphas_cumprod = self.alphas_cumprod.detach().cpu().float().clone()
-        scheduler.final_alpha_cumprod = scheduler.alphas_cumprod[0]
-        return scheduler
+    def scheduler(self) -> DDIM:
+        """DDIM with the official sampler's spacing (1, 21, ..., 981 for 50 steps) and last alpha, on
+        the checkpoint's own float32 alphas (bit-exact steps)."""
+        return DDIM(self.alphas_cumprod, self.config.schedule.prediction_type)
 
     def to_latent(self, maps: torch.Tensor, tile: int | None = None, norm_sample: int = 1) -> torch.Tensor:
         """maps (B, 12, H, W) -> the diffusion latent: the quantized VQ latent times scale_factor (LDM's

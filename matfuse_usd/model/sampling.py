@@ -4,9 +4,10 @@
     schedule = SCHEDULES["dpmpp-2m"](model, steps=12)            # the sampler, on the model's schedule
     x0 = sample(denoise, x_T, schedule, callback=show)           # show({"x", "i", "t", "denoised"})
 
-One schedule builder per sampler, the paper named in its docstring; diffusers' schedulers do the
-arithmetic, on the model's own noise schedule (the checkpoint's alphas) and prediction type (noise
-or velocity). `callback` only observes (a live preview: `denoised` is the step's x0 estimate).
+One schedule builder per sampler, the paper named in its docstring; solvers.py (DDIM, DPM++ 2M)
+and diffusers' UniPCMultistepScheduler do the arithmetic, on the model's own noise schedule (the
+checkpoint's alphas) and prediction type (noise or velocity). `callback` only observes (a live
+preview: `denoised` is the step's x0 estimate).
 With `strength` < 1 a schedule starts part-way (SDEdit: Meng et al. 2022, "SDEdit: Guided Image
 Synthesis and Editing with Stochastic Differential Equations"): `schedule.start(init, noise)` is
 the start, and only the last `strength` of the steps run.
@@ -23,11 +24,11 @@ from dataclasses import dataclass
 from typing import Callable
 
 import torch
-from diffusers import DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from tqdm.auto import tqdm
 
 from ..request import SAMPLERS as SAMPLER_NAMES
 from .matfuse import MatFuseModel
+from .solvers import DPMSolverPP2M
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (x (B, C, h, w), t) -> UNet output
 Callback = Callable[[dict], None]  # {"x", "i", "t", "denoised"}: observes a step, returns nothing
@@ -119,15 +120,16 @@ def dpmpp_2m_schedule(model: MatFuseModel, steps: int, strength: float = 1.0, ka
     """DPM-Solver++(2M), the second-order multistep solver of the diffusion ODE in data prediction
     (Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling"); `karras`: the noise levels
     of Karras et al. 2022. First order on the last step, as the paper recommends for few steps."""
-    scheduler = DPMSolverMultistepScheduler(**_betas(model), algorithm_type="dpmsolver++", solver_order=2,
-                                            use_karras_sigmas=karras, lower_order_final=True,
-                                            final_sigmas_type="zero", timestep_spacing="trailing")
+    scheduler = DPMSolverPP2M(model.alphas_cumprod, model.config.schedule.prediction_type, karras)
     return _schedule("DPM++ 2M", model, scheduler, steps, strength)
 
 
 def unipc_schedule(model: MatFuseModel, steps: int, strength: float = 1.0) -> Schedule:
     """UniPC, a unified predictor-corrector of order 2 in data prediction (Zhao et al. 2023,
-    "UniPC: A Unified Predictor-Corrector Framework for Fast Sampling of Diffusion Models")."""
+    "UniPC: A Unified Predictor-Corrector Framework for Fast Sampling of Diffusion Models"). Runs on
+    diffusers' scheduler: choosing it costs the command diffusers' import, about 4 s."""
+    from diffusers import UniPCMultistepScheduler
+
     scheduler = UniPCMultistepScheduler(**_betas(model), solver_order=2, predict_x0=True, solver_type="bh2",
                                         lower_order_final=True, final_sigmas_type="zero",
                                         timestep_spacing="trailing")
@@ -139,7 +141,7 @@ assert tuple(SCHEDULES) == SAMPLER_NAMES, "request.SAMPLERS must name every samp
 
 
 def _betas(model: MatFuseModel) -> dict:
-    """The model's noise schedule for a diffusers scheduler: betas recovered from the checkpoint's
+    """The model's noise schedule for diffusers' UniPC: betas recovered from the checkpoint's
     alphas_cumprod, so every sampler walks the schedule the model was trained on."""
     a = model.alphas_cumprod.detach().cpu().double()
     betas = 1 - a / torch.cat([a.new_ones(1), a[:-1]])

@@ -31,10 +31,9 @@ from fractions import Fraction
 
 import torch
 import torch.nn.functional as F
-from diffusers.models.resnet import ResnetBlock2D
-from diffusers.models.upsampling import Upsample2D
 from torch import nn
 
+from .layers import ResnetBlock2D, Upsample2D
 from .vq import MultiEncoderVQ
 
 

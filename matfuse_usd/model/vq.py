@@ -1,6 +1,6 @@
 """MatFuse's multi-encoder VQ compression model (Vecchio et al., CVPR 2024, Sec. 3.1).
 
-Each SVBRDF map has its own encoder (diffusers' LDM `Encoder`), 1x1 `quant_conv` and
+Each SVBRDF map has its own encoder (the LDM `Encoder` of autoencoder.py), 1x1 `quant_conv` and
 codebook; the four quantized latents are concatenated and decoded together by one shared
 decoder that outputs all 12 channels. The diffusion model works on the quantized latent.
 """
@@ -11,11 +11,11 @@ from typing import Callable
 
 import torch
 import torch.nn.functional as F
-from diffusers.models.autoencoders.vae import Decoder, Encoder
-from diffusers.models.downsampling import Downsample2D
 from torch import nn
 
+from .autoencoder import Decoder, Encoder
 from .config import MAPS, VQConfig
+from .layers import Downsample2D
 
 
 class Codebook(nn.Module):
@@ -28,7 +28,11 @@ class Codebook(nn.Module):
     def __init__(self, n_embed: int, dim: int, beta: float = 0.25, legacy: bool = True):
         super().__init__()
         self.beta, self.legacy = beta, legacy
-        self.embedding = nn.Embedding(n_embed, dim)
+        # Not Embedding's own init: on the meta device its normal_ imports torch._dynamo (2 s). A real
+        # tensor still draws it, so that a seed gives the models it always gave.
+        self.embedding = nn.Embedding(n_embed, dim, _weight=torch.empty(n_embed, dim))
+        if not self.embedding.weight.is_meta:
+            nn.init.normal_(self.embedding.weight)
         nn.init.uniform_(self.embedding.weight, -1.0 / n_embed, 1.0 / n_embed)
 
     def indices(self, z: torch.Tensor, chunk: int = 16384) -> torch.Tensor:
@@ -67,18 +71,14 @@ class MultiEncoderVQ(nn.Module):
         self.config = config
         blocks = config.block_out_channels
         self.encoders = nn.ModuleList(
-            Encoder(in_channels=config.in_channels, out_channels=config.z_channels,
-                    down_block_types=("DownEncoderBlock2D",) * len(blocks), block_out_channels=blocks,
-                    layers_per_block=config.num_res_blocks, double_z=False, norm_num_groups=config.norm_groups,
-                    mid_block_add_attention=config.mid_attention)
+            Encoder(config.in_channels, config.z_channels, blocks, config.num_res_blocks, config.norm_groups,
+                    config.mid_attention)
             for _ in range(MAPS))
         self.quant_convs = nn.ModuleList(nn.Conv2d(config.z_channels, d, 1) for d in config.embed_dims)
         self.codebooks = nn.ModuleList(Codebook(config.n_embed, d) for d in config.embed_dims)
         self.post_quant_conv = nn.Conv2d(config.latent_channels, config.z_channels, 1)
-        self.decoder = Decoder(in_channels=config.z_channels, out_channels=config.out_ch,
-                               up_block_types=("UpDecoderBlock2D",) * len(blocks), block_out_channels=blocks,
-                               layers_per_block=config.num_res_blocks, norm_num_groups=config.norm_groups,
-                               mid_block_add_attention=config.mid_attention)
+        self.decoder = Decoder(config.z_channels, config.out_ch, blocks, config.num_res_blocks, config.norm_groups,
+                               config.mid_attention)
         if config.padding == "replicate":
             replicate_borders(self)
         elif config.padding != "zeros":
@@ -89,7 +89,11 @@ class MultiEncoderVQ(nn.Module):
         state is saved: their memory is allocated but never touched (so not resident) till then.
         `read()` returns their tensors keyed as in this module's state_dict."""
         for part in (self.encoders, self.quant_convs, self.codebooks):
-            part.to_empty(device="cpu")
+            for module in part.modules():  # not to_empty: its empty_like of meta tensors imports torch.fx (0.6 s)
+                for name, p in module.named_parameters(recurse=False):
+                    setattr(module, name, nn.Parameter(torch.empty(p.shape, dtype=p.dtype), p.requires_grad))
+                for name, b in module.named_buffers(recurse=False):
+                    setattr(module, name, torch.empty(b.shape, dtype=b.dtype))
         self._read_encoders = read
         self.register_state_dict_pre_hook(lambda module, *_: module._load_deferred())
 
