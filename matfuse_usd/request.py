@@ -116,6 +116,8 @@ class MaterialRequest:
             fail("matfuse:photo", "a photo material cannot also edit another material (matfuse:edit:maps)")
         if self.sampler not in SAMPLERS:
             fail("matfuse:sampler", f"unknown sampler {self.sampler!r} (expected {', '.join(SAMPLERS)})")
+        if self.sampler == "ddim" and self.steps >= MAX_STEPS:  # its spacing's +1 needs one timestep spare
+            fail("matfuse:steps", f"{self.steps}: DDIM runs at most {MAX_STEPS - 1} steps")
         if not _is_sequence(self.edit_maps):
             fail("matfuse:edit:maps", f"expected a list of map names, got {type(self.edit_maps).__name__}")
         unknown = [m for m in self.edit_maps if m not in MAP_NAMES]

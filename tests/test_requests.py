@@ -304,3 +304,12 @@ def test_an_edit_runs_at_its_source_maps_size(tmp_path, size, refused):
     else:
         (edit,) = [r for r in scan.requests if r.is_edit]
         assert edit.resolution == size
+
+
+def test_ddim_at_every_timestep_is_refused_with_the_attribute():
+    """DDIM's timesteps are 1 + multiples of the stride: 1,000 steps would step past the schedule."""
+    with pytest.raises(RequestError, match="DDIM runs at most 999 steps") as err:
+        MaterialRequest(prompt="slate", sampler="ddim", steps=1000, prim_path="/World/Floor")
+    assert "matfuse:steps" in str(err.value) and "/World/Floor" in str(err.value)
+    MaterialRequest(prompt="slate", sampler="dpmpp-2m", steps=1000)
+    MaterialRequest(prompt="slate", sampler="ddim", steps=999)
