@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from skimage.color import deltaE_cie76, rgb2lab
 
 PALETTE_SIZE = 5
 
@@ -20,6 +19,8 @@ def extract_palette(image: np.ndarray, colours: int = PALETTE_SIZE, threshold: f
     Colours are first counted on a `levels`-per-channel grid; a colour within `threshold`
     (CIE76 delta E) of a more frequent cluster joins it, moving the cluster's mean.
     """
+    from skimage.color import deltaE_cie76, rgb2lab  # with scipy, 0.5 s of a command that needs no palette
+
     rgb = np.clip(np.asarray(image, dtype=np.float32)[..., :3], 0, 1).reshape(-1, 3)
     binned = np.minimum((rgb * levels).astype(np.int32), levels - 1)
     keys, inverse, counts = np.unique(binned[:, 0] * levels * levels + binned[:, 1] * levels + binned[:, 2],
