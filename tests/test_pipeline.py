@@ -154,11 +154,20 @@ def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
     assert all(np.array_equal(getattr(again, name), a) for name, a in maps.items())
 
 
-def test_dtype_auto_is_bf16_on_a_cpu_with_bf16_instructions_and_fp32_elsewhere(pipe):
+def test_dtype_auto_is_bf16_where_a_probe_kept_for_the_machine_finds_it_fast(pipe, tmp_path, monkeypatch):
     import copy
+    import json
 
-    from matfuse_usd.model.devices import cpu_has_bf16, resolve_dtype
-    cpu = "bf16" if cpu_has_bf16() else "fp32"
+    from matfuse_usd.model import devices
+    from matfuse_usd.model.devices import resolve_dtype
+    monkeypatch.setenv("MATFUSE_CACHE_DIR", str(tmp_path))
+    probe = devices.probe_bf16()  # measured on this machine, whichever it is
+    assert probe["fp32_ms"] > 0 and probe["bf16_ms"] > 0
+    assert probe["bf16"] == (probe["fp32_ms"] >= devices.BF16_MIN_SPEEDUP * probe["bf16_ms"])
+    has_bf16 = devices.cpu_has_bf16() is not False
+    if not has_bf16:
+        assert not probe["bf16"]  # emulated bf16 never wins
+    cpu = "bf16" if has_bf16 and probe["bf16"] else "fp32"
     assert resolve_dtype("auto", "cpu") == resolve_dtype("auto", "cpu", "eager") == cpu
     assert resolve_dtype("auto", "cpu", "onnx") == "fp32"  # ONNX Runtime runs fp32 only
     assert resolve_dtype("auto", "cuda") == resolve_dtype("auto", "mps") == "fp32"
@@ -167,6 +176,18 @@ def test_dtype_auto_is_bf16_on_a_cpu_with_bf16_instructions_and_fp32_elsewhere(p
         resolve_dtype("int8")
     auto = MatFusePipeline(copy.deepcopy(pipe.model), device="cpu", dtype="auto")
     assert auto.precision == cpu and (auto.backend == "eager" or cpu == "fp32")
+
+    # From then on the kept record decides, not a new measurement.
+    path = tmp_path / devices.PROBE_NAME
+    kept = json.loads(path.read_text())
+    (key,) = kept
+    kept[key] = {"fp32_ms": 1.0, "bf16_ms": 1.0, "bf16": not probe["bf16"]}  # what no measurement gave
+    path.write_text(json.dumps(kept))
+    assert devices.probe_bf16() == kept[key]
+    assert resolve_dtype("auto", "cpu") == ("bf16" if has_bf16 and kept[key]["bf16"] else "fp32")
+    path.write_text("{not json")  # a damaged record is measured again, and kept whole
+    again = devices.probe_bf16()
+    assert again["fp32_ms"] != 1.0 and json.loads(path.read_text()) == {key: again}
 
 
 @pytest.fixture

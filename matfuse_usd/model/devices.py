@@ -6,9 +6,15 @@ whether it will generate anything (a batch's cache keys name the dtype).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import time
 from pathlib import Path
 
 DTYPES = ("auto", "fp32", "bf16", "fp16")
+PROBE_NAME = "dtype_probe.json"  # in the cache folder: {machine key: probe record}
+BF16_MIN_SPEEDUP = 1.2  # what bf16 must win by, as a backend must (backends.py)
 
 
 def resolve_device(device: str = "auto"):
@@ -44,23 +50,92 @@ def device_problem(device: str) -> str | None:
 def cpu_has_bf16() -> bool | None:
     """Whether this CPU has bf16 instructions (AVX512-BF16 or AMX); None where it cannot be told.
     Without them torch emulates bf16: a 256² official-size material took over 15 min, not 3."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return None
-    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16"))
+    flags = _cpuinfo()
+    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16")) if flags else None
+
+
+def probe_bf16() -> dict:
+    """{"fp32_ms", "bf16_ms", "bf16"}: the UNet's two kinds of work, a 3x3 convolution and the
+    feed-forward's matrix product at the official model's first width (320 channels, a 256²
+    material's 32x32 latent), timed in fp32 and in bf16 at torch's thread count, best of three
+    alternating rounds; "bf16" when it is BF16_MIN_SPEEDUP faster. Measured once per CPU, torch
+    version and thread count, kept in the cache folder: a first command pays for it once."""
+    import torch
+
+    from .backends import _private, cache_dir
+
+    cpu = next((line for line in _cpuinfo().splitlines() if line.startswith("model name")), "")
+    key = hashlib.sha256(f"{cpu}|{_cpuinfo_flags()}|{torch.__version__}|{torch.get_num_threads()}".encode())
+    key, path = key.hexdigest()[:16], cache_dir() / PROBE_NAME
+    private = _private(path.parent)  # a planted record would only slow a job: still, own ones only
+    kept = _read_json(path) if private else {}
+    if isinstance(kept.get(key), dict) and {"fp32_ms", "bf16_ms", "bf16"} <= kept[key].keys():
+        return kept[key]
+    times = {"fp32": [], "bf16": []}
+    with torch.inference_mode():
+        for _ in range(3):
+            for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+                gen = torch.Generator().manual_seed(0)
+                x = torch.randn(1, 320, 32, 32, generator=gen).to(dtype)
+                w = torch.randn(320, 320, 3, 3, generator=gen).to(dtype) * 0.02
+                tokens, ff = x.flatten(2).transpose(1, 2), torch.randn(320, 1280, generator=gen).to(dtype)
+                start = time.perf_counter()
+                torch.nn.functional.conv2d(x, w, padding=1)
+                tokens @ ff
+                times[name].append(time.perf_counter() - start)
+            if times["bf16"][-1] > 5 * times["fp32"][-1]:  # emulated (45x slower on an AVX2 EPYC): settled
+                break
+    record = {"fp32_ms": round(min(times["fp32"]) * 1e3, 2), "bf16_ms": round(min(times["bf16"]) * 1e3, 2)}
+    record["bf16"] = record["fp32_ms"] >= BF16_MIN_SPEEDUP * record["bf16_ms"]
+    if private:
+        _write_json(path, {**kept, key: record})
+    return record
 
 
 def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto") -> str:
-    """"auto" is bf16 on a CPU with bf16 instructions, unless the UNet must run on ONNX Runtime
-    (fp32 only), and fp32 elsewhere (GPUs included, until fp16 is measured on one). Measured on a
-    2-core EPYC with avx512_bf16 (docs/model.md): bf16 ran the shipped model's UNet as fast as ONNX
-    Runtime at 256² and 1.1x it at 512², the official size 2.9x fp32 eager and 1.8x ONNX Runtime,
-    in less memory than either; the shipped model's eval figures stayed within noise of fp32."""
+    """"auto" is bf16 on a CPU whose bf16 instructions a probe finds fast (probe_bf16), unless the
+    UNet must run on ONNX Runtime (fp32 only), and fp32 elsewhere: GPUs included, until fp16 is
+    measured on one, and CPUs without bf16 instructions unprobed (torch emulates bf16 there, several
+    times slower). Measured on a 2-core EPYC with avx512_bf16 (docs/model.md): bf16 ran the shipped
+    model's UNet as fast as ONNX Runtime at 256² and 1.1x it at 512², the official size 2.9x fp32
+    eager and 1.8x ONNX Runtime, in less memory than either; the shipped model's eval figures stayed
+    within noise of fp32."""
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
     if dtype != "auto":
         return dtype
-    if backend == "onnx" or device not in ("auto", "cpu") or not cpu_has_bf16():
+    if backend == "onnx" or device not in ("auto", "cpu") or cpu_has_bf16() is False:
         return "fp32"
-    return "bf16" if resolve_device(device).type == "cpu" else "fp32"
+    if resolve_device(device).type != "cpu":
+        return "fp32"
+    return "bf16" if probe_bf16()["bf16"] else "fp32"
+
+
+def _cpuinfo() -> str:
+    try:
+        return Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+
+
+def _cpuinfo_flags() -> str:
+    return next((line for line in _cpuinfo().splitlines() if line.startswith("flags")), "")
+
+
+def _read_json(path: Path) -> dict:
+    """The file's object; {} where it is missing, unreadable or not an object."""
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
+def _write_json(path: Path, value: dict) -> None:
+    """In place at once (several jobs may probe together: the last one's file stands, all whole)."""
+    partial = path.with_name(f".{path.name}.{os.getpid()}")
+    try:
+        partial.write_text(json.dumps(value, indent=1, sort_keys=True))
+        os.replace(partial, path)
+    except OSError:
+        partial.unlink(missing_ok=True)
