@@ -4,8 +4,9 @@
                                   [--compile] [--threads N]
 
 Backends: eager (the reference), bf16 (eager, the UNet's convolutions held in bf16 under autocast,
-as `--dtype bf16` runs it; on CPUs with bf16 instructions), channels_last (NHWC weights and activations), onnx (ONNX Runtime
-on a graph exported for these shapes) and, with --compile, torch.compile (inductor; its compile time
+as `--dtype bf16` runs it; on CPUs with bf16 instructions), int8 (eager, the transformer blocks'
+linear layers in int8, as `--dtype int8` runs it), channels_last (NHWC weights and activations),
+onnx (ONNX Runtime on a graph exported for these shapes) and, with --compile, torch.compile (inductor; its compile time
 is printed apart). The UNet runs a guided step's batch (`--batch` 2 = one material, [uncond; cond]);
 the decoder one material. Runs alternate between backends so drift on a shared machine hits all
 alike; prints medians, min-max, the largest difference from eager, and the speed-up.
@@ -22,6 +23,7 @@ from pathlib import Path
 import torch
 
 from matfuse_usd.model.backends import export_onnx
+from matfuse_usd.model.int8 import int8_available, quantize_linears
 from matfuse_usd.model.matfuse import store_autocast_weights
 from matfuse_usd.model.devices import cpu_has_bf16
 from matfuse_usd.model.pipeline import MatFusePipeline
@@ -72,6 +74,11 @@ with torch.no_grad():
             with torch.autocast("cpu", dtype=torch.bfloat16, cache_enabled=False):
                 return low.unet(x, t, encoder_hidden_states=c).sample.float()
         candidates["unet"]["bf16"] = (unet_bf16, (x, t, context))
+
+    if int8_available():
+        int8 = copy.deepcopy(model)
+        quantize_linears(int8.unet)
+        candidates["unet"]["int8"] = (lambda x, t, c: int8.unet(x, t, encoder_hidden_states=c).sample, (x, t, context))
 
     exports = (("unet", model.unet, lambda unet, *a: unet(a[0], a[1], encoder_hidden_states=a[2]).sample,
                 (x, t, context)),

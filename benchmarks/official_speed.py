@@ -1,6 +1,6 @@
 """The official-size model's speed and peak memory against the official code's 50-step DDIM.
 
-    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype fp32]
+    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype fp32|bf16|int8]
                                         [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
 
 The `official` preset with random weights (speed and memory do not depend on the values), saved as
@@ -111,7 +111,7 @@ def main():
     parser.add_argument("--sampler", default="dpmpp-2m")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--feature-cache", type=int, default=0)
-    parser.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
+    parser.add_argument("--dtype", default="fp32", choices=("fp32", "bf16", "int8"))
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:

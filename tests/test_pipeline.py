@@ -134,7 +134,7 @@ def test_bad_input_is_a_clear_error(pipe, tmp_path):
     with pytest.raises(ValueError, match=r"\(12, H, W\)"):
         MaterialMaps.from_packed(np.zeros((3, 8, 8)))
     with pytest.raises(ValueError, match="dtype"):
-        MatFusePipeline(pipe.model, dtype="int8")
+        MatFusePipeline(pipe.model, dtype="int4")
 
 
 def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
@@ -152,6 +152,39 @@ def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
     model.unet.float()  # fp32 weights cast by autocast on every call, as bf16 ran before: the same maps
     again = fast(request(prompt="slate"), progress=False)
     assert all(np.array_equal(getattr(again, name), a) for name, a in maps.items())
+
+
+def test_int8_holds_the_transformer_linears_in_int8_and_generates_near_fp32(pipe):
+    import copy
+
+    from matfuse_usd.model.int8 import Int8Linear
+    from matfuse_usd.model.layers import BasicTransformerBlock
+    model = copy.deepcopy(pipe.model)
+    int8 = MatFusePipeline(model, device="cpu", dtype="int8")
+    blocks = [b for b in model.unet.modules() if isinstance(b, BasicTransformerBlock)]
+    assert blocks and all(not isinstance(m, torch.nn.Linear) for b in blocks for m in b.modules())
+    assert sum(isinstance(m, Int8Linear) for m in model.unet.modules()) == 10 * len(blocks)  # 2x q k v out, ff 2
+    assert isinstance(model.unet.time_embedding.linear_1, torch.nn.Linear)  # the timestep stays fp32
+    assert int8.backend == "eager" and int8.precision == "int8"
+    fp32 = generate(pipe, request(prompt="slate", seed=4))
+    maps = generate(int8, request(prompt="slate", seed=4))
+    diff = np.abs(maps.diffuse - fp32.diffuse)
+    assert 0 < diff.mean() < 0.02, diff.mean()
+    with pytest.raises(ValueError, match="the onnx backend runs fp32 on the CPU only; use backend 'eager' for cpu / int8"):
+        MatFusePipeline(copy.deepcopy(pipe.model), device="cpu", dtype="int8", backend="onnx")
+
+
+def test_an_int8_linear_quantizes_each_sample_over_its_own_range():
+    from matfuse_usd.model.int8 import Int8Linear
+    torch.manual_seed(0)
+    linear = torch.nn.Linear(64, 96)
+    x = torch.randn(3, 50, 64) * torch.tensor([1.0, 30.0, 0.01]).view(3, 1, 1)  # ranges far apart
+    with torch.no_grad():
+        ours, exact = Int8Linear(linear)(x), linear(x)
+        for i in range(3):  # alone or beside a sample 3,000 times wider: the same numbers
+            assert torch.equal(Int8Linear(linear)(x[i:i + 1]), ours[i:i + 1])
+            error = (ours[i] - exact[i]).norm() / exact[i].norm()
+            assert error < 0.03, (i, error)
 
 
 def test_dtype_auto_is_bf16_where_a_probe_kept_for_the_machine_finds_it_fast(pipe, tmp_path, monkeypatch):
@@ -172,8 +205,8 @@ def test_dtype_auto_is_bf16_where_a_probe_kept_for_the_machine_finds_it_fast(pip
     assert resolve_dtype("auto", "cpu", "onnx") == "fp32"  # ONNX Runtime runs fp32 only
     assert resolve_dtype("auto", "cuda") == resolve_dtype("auto", "mps") == "fp32"
     assert resolve_dtype("fp32", "cpu") == "fp32" and resolve_dtype("bf16", "cpu", "eager") == "bf16"
-    with pytest.raises(ValueError, match="dtype must be one of auto, fp32, bf16, fp16, not 'int8'"):
-        resolve_dtype("int8")
+    with pytest.raises(ValueError, match="dtype must be one of auto, fp32, bf16, fp16, int8, not 'int4'"):
+        resolve_dtype("int4")
     auto = MatFusePipeline(copy.deepcopy(pipe.model), device="cpu", dtype="auto")
     assert auto.precision == cpu and (auto.backend == "eager" or cpu == "fp32")
 

@@ -31,6 +31,7 @@ from torch import nn
 
 from ..textures import file_digest, is_stale_temp, temp_path
 from . import layers, unet
+from .int8 import Int8Linear
 from .matfuse import MatFuseModel
 
 BACKENDS = ("auto", "eager", "onnx")
@@ -207,10 +208,11 @@ def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet
     to hold twice (<= AUTO_ONNX_MAX_PARAMETERS), eager elsewhere."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
-    runs_onnx = device.type == "cpu" and dtype == torch.float32
+    int8 = unet is not None and any(isinstance(m, Int8Linear) for m in unet.modules())
+    runs_onnx = device.type == "cpu" and dtype == torch.float32 and not int8
     if backend == "onnx" and not runs_onnx:
         raise ValueError("the onnx backend runs fp32 on the CPU only; use backend 'eager' for "
-                         f"{device.type} / {str(dtype).removeprefix('torch.')}")
+                         f"{device.type} / {'int8' if int8 else str(dtype).removeprefix('torch.')}")
     if backend == "auto":
         runs_onnx = runs_onnx and importlib.util.find_spec("onnxruntime") is not None  # not imported: 0.3 s
         small = unet is None or sum(p.numel() for p in unet.parameters()) <= AUTO_ONNX_MAX_PARAMETERS

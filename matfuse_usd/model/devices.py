@@ -12,7 +12,7 @@ import os
 import time
 from pathlib import Path
 
-DTYPES = ("auto", "fp32", "bf16", "fp16")
+DTYPES = ("auto", "fp32", "bf16", "fp16", "int8")  # int8: the UNet's linear layers (model/int8.py)
 PROBE_NAME = "dtype_probe.json"  # in the cache folder: {machine key: probe record}
 BF16_MIN_SPEEDUP = 1.2  # what bf16 must win by, as a backend must (backends.py)
 

@@ -26,11 +26,13 @@ from .config import PRESETS
 from .devices import cpu_has_bf16, resolve_device, resolve_dtype
 from .feature_cache import CachedUNet
 from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
+from .int8 import int8_available, quantize_linears
 from .matfuse import MatFuseModel, circular_padding, store_autocast_weights
 from .sampling import SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample, volumetric_inpainting
 from .windows import WindowedUNet
 
-TORCH_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+TORCH_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16,
+                "int8": torch.float32}  # int8: the UNet's linear layers in int8 (model/int8.py), the rest fp32
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
 FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
 VQ_TILE = 1024  # map pixels; larger maps are encoded and decoded in tiles (model/tiled_vq.py)
@@ -40,7 +42,7 @@ class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = "", vq_tile: int | None = VQ_TILE, backend: str = "auto",
                  feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH):
-        self.precision = resolve_dtype(dtype, device, backend)  # "fp32", "bf16" or "fp16"
+        self.precision = resolve_dtype(dtype, device, backend)  # "fp32", "bf16", "fp16" or "int8"
         self.device = resolve_device(device)
         if self.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
             warnings.warn("bf16 on a CPU without bf16 instructions is emulated and far slower than fp32",
@@ -48,6 +50,10 @@ class MatFusePipeline:
         self.dtype = TORCH_DTYPES[self.precision]
         self.model = model.to(self.device).eval()
         store_autocast_weights(model.unet, self.dtype)  # the UNet's convolutions in the dtype they run in
+        if self.precision == "int8":
+            if self.device.type != "cpu" or not int8_available():
+                raise ValueError(f"int8 runs on torch's int8 CPU kernels, not on {self.device.type} here; use fp32")
+            quantize_linears(model.unet)
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
         self.feature_cache = feature_cache  # N > 1: the whole UNet every N-th step (model/feature_cache.py)
