@@ -139,3 +139,19 @@ def test_a_bf16_load_holds_the_unet_convolutions_in_bf16_and_the_rest_as_saved(t
         assert all(k.startswith("unet.") for k in low)  # the VQ, the encoders and the norms as saved
         assert state["unet.conv_norm_out.weight"].dtype == torch.float32
         assert all(torch.equal(state[k], full[k].to(state[k].dtype)) for k in full if k in state)
+
+
+def test_an_int8_load_quantizes_the_transformer_linears_as_the_pipeline_does(tmp_path):
+    from matfuse_usd.model.int8 import Int8Linear, quantize_linears
+    torch.manual_seed(4)
+    folder = save_pretrained(MatFuseModel(tiny()), tmp_path / "m")
+    reference = from_pretrained(folder)
+    quantize_linears(reference.unet)
+    x, t, context = torch.randn(2, 16, 8, 8), torch.tensor([10, 900]), torch.randn(2, 3, 64)
+    with torch.no_grad():
+        expected = reference.unet(x, t, context).sample
+        for lazy in (False, True):
+            model = from_pretrained(folder, lazy_encoders=lazy, int8=True)
+            layers = [m for m in model.unet.modules() if isinstance(m, Int8Linear)]
+            assert len(layers) == sum(isinstance(m, Int8Linear) for m in reference.unet.modules()) > 0
+            assert torch.equal(model.unet(x, t, context).sample, expected)

@@ -18,6 +18,7 @@ from safetensors.torch import load_file, save_file
 from ..errors import MatfuseError
 from .config import MAPS, MatFuseConfig, UNetConfig, from_official, official
 from .conditions import OfflinePromptTowers
+from .int8 import quantize_linears, transformer_linears
 from .matfuse import MatFuseModel, store_autocast_weights
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
@@ -103,11 +104,12 @@ ENCODER_KEYS = ("vq.encoders.", "vq.quant_convs.", "vq.codebooks.")  # what only
 
 
 def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: bool = False,
-                    dtype: torch.dtype | None = None) -> MatFuseModel:
+                    dtype: torch.dtype | None = None, int8: bool = False) -> MatFuseModel:
     """`lazy_encoders`: the VQ encoders' weights are read from the file when something is first
     encoded (an edit), not at load: generation never needs them (97M of the official 565M).
     `dtype` (bf16, fp16): the UNet's convolution and linear weights are held in it
-    (`store_autocast_weights`), converted as they are read."""
+    (`store_autocast_weights`), converted as they are read. `int8`: the UNet's transformer linear
+    layers in int8 (int8.py), each fp32 weight read alone and freed once quantized."""
     folder = Path(folder)
     for name in (CONFIG_NAME, WEIGHTS_NAME):
         if not (folder / name).is_file():
@@ -125,16 +127,21 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
     weights = folder / WEIGHTS_NAME
     lower = dtype not in (None, torch.float32)
     cast = {f"unet.{name}": dtype for name in store_autocast_weights(model.unet, dtype)} if lower else {}
+    if int8:  # copies, not views of the file's mapping, so that quantizing gives their memory back
+        cast.update({f"unet.{name}.{p}": torch.float32 for name, linear in transformer_linears(model.unet).items()
+                     for p, _ in linear.named_parameters()})
     if isinstance(model.prompts, OfflinePromptTowers) and (folder / EMPTY_PROMPT_NAME).is_file():
         empty = _read_safetensors(folder / EMPTY_PROMPT_NAME).get("features")
         if empty is None or tuple(empty.shape) != (1, config.conditions.text_embed_dim):
             raise CheckpointError(f"{folder / EMPTY_PROMPT_NAME}: not the empty prompt's features (1, "
                                   f"{config.conditions.text_embed_dim}) of this model's text tower")
         model.prompts.empty_prompt = empty.float()
+    skip = ENCODER_KEYS if lazy_encoders else ()
+    load_state(model, _read_safetensors(weights, skip=skip, cast=cast), source=str(weights), assign=True)
+    if int8:
+        quantize_linears(model.unet)
     if not lazy_encoders:
-        load_state(model, _read_safetensors(weights, cast=cast), source=str(weights), assign=True)
         return model.eval()
-    load_state(model, _read_safetensors(weights, skip=ENCODER_KEYS, cast=cast), source=str(weights), assign=True)
     stamp = _stamp(weights)
 
     def read_encoders() -> dict:

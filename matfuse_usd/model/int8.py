@@ -43,17 +43,21 @@ class Int8Linear(nn.Module):
         return f"in_features={self.in_features}, out_features={self.out_features}, int8"
 
 
+def transformer_linears(module: nn.Module) -> dict[str, nn.Linear]:
+    """{name: layer} of the nn.Linear layers in `module`'s transformer blocks, named as in its state dict."""
+    blocks = {name: m for name, m in module.named_modules() if isinstance(m, BasicTransformerBlock)}
+    return {f"{name}.{sub}": m for name, block in blocks.items() for sub, m in block.named_modules()
+            if type(m) is nn.Linear}
+
+
 def quantize_linears(module: nn.Module) -> int:
     """Replaces every nn.Linear of `module`'s transformer blocks by an Int8Linear, one at a time
-    (each fp32 weight is freed as its layer is replaced). -> how many were replaced."""
-    count = 0
-    blocks = [m for m in module.modules() if isinstance(m, BasicTransformerBlock)]
-    for parent in [m for block in blocks for m in block.modules()]:
-        for name, child in list(parent.named_children()):
-            if type(child) is nn.Linear:
-                setattr(parent, name, Int8Linear(child))
-                count += 1
-    return count
+    (each fp32 weight is freed as its layer is replaced, unless held elsewhere). -> how many."""
+    linears = transformer_linears(module)
+    for name, linear in linears.items():
+        parent, _, attr = name.rpartition(".")
+        setattr(module.get_submodule(parent), attr, Int8Linear(linear))
+    return len(linears)
 
 
 def int8_available() -> bool:

@@ -90,7 +90,7 @@ class MatFusePipeline:
         kwargs["dtype"] = resolve_dtype(kwargs.get("dtype", "fp32"), kwargs.get("device", "auto"),
                                         kwargs.get("backend", "auto"))
         model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True,  # read at a first edit
-                                           dtype=TORCH_DTYPES[kwargs["dtype"]])
+                                           dtype=TORCH_DTYPES[kwargs["dtype"]], int8=kwargs["dtype"] == "int8")
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @torch.no_grad()
