@@ -1,12 +1,12 @@
 """The official-size model's speed and peak memory against the official code's 50-step DDIM.
 
-    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype fp32|bf16|int8]
+    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype fp32 bf16 int8]
                                         [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
 
 The `official` preset with random weights (speed and memory do not depend on the values), saved as
 a model folder and loaded from it as a converted checkpoint is, and a random CLIP the size of
 ViT-B/16 saved in a temporary folder, as the tests build a small one. Each
-(size, backend) runs in its own process so that its peak RSS is its own; one warm-up material of 1
+(size, dtype, backend) runs in its own process so that its peak RSS is its own; one warm-up material of 1
 step (loads CLIP, allocates, and for onnx exports the UNet) precedes the timed ones. Prints the
 median whole-material time (conditioning, sampling, decode), wall and CPU, the speed-up over the
 official code and the peak RSS, against the official code's 50-step DDIM material, measured on this
@@ -17,6 +17,7 @@ has one, wall against wall otherwise); peak RSS <= 2.2 GB at 256^2 and <= 3 GB a
 """
 
 import argparse
+import itertools
 import json
 import statistics
 import subprocess
@@ -111,45 +112,44 @@ def main():
     parser.add_argument("--sampler", default="dpmpp-2m")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--feature-cache", type=int, default=0)
-    parser.add_argument("--dtype", default="fp32", choices=("fp32", "bf16", "int8"))
+    parser.add_argument("--dtype", nargs="+", default=["fp32"], choices=("fp32", "bf16", "int8"))
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         size, backend, clip, model = args.child
         print(json.dumps(child(int(size), backend, args.runs, args.threads, args.sampler, args.steps, clip, model,
-                               args.feature_cache, args.dtype)))
+                               args.feature_cache, args.dtype[0])))
         return
-    print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.dtype}, {args.threads} "
+    print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.threads} "
           f"thread(s), feature cache {args.feature_cache}, median of {args.runs}")
     with tempfile.TemporaryDirectory() as work:
         clip, model = Path(work) / "clip", Path(work) / "official"
         build_clip(clip)
         save_random_official(model)
-        for size in args.sizes:
-            for backend in args.backends:
-                command = [sys.executable, __file__, "--runs", str(args.runs), "--threads", str(args.threads),
-                           "--sampler", args.sampler, "--steps", str(args.steps), "--feature-cache",
-                           str(args.feature_cache), "--dtype", args.dtype, "--child", str(size), backend, str(clip),
-                           str(model)]
-                out = subprocess.run(command, capture_output=True, text=True)
-                if out.returncode:
-                    print(f"{size}^2 {backend}: failed: {out.stderr.strip().splitlines()[-1:]}")
-                    continue
-                r = json.loads(out.stdout.strip().splitlines()[-1])
-                anchor = OFFICIAL.get(size, {})
-                kind = "cpu" if "cpu" in anchor else "wall"
-                ours = r["cpu"] if kind == "cpu" else r["seconds"]
-                speedup = anchor[kind] / ours if anchor else None
-                ratio = f", {speedup:.1f}x the official code ({kind} time)" if speedup else ""
-                met = ""
-                if size in TARGET_SPEEDUP and speedup:
-                    speed_ok = speedup >= TARGET_SPEEDUP[size]
-                    rss_ok = r["peak_gb"] <= TARGET_RSS_GB[size]
-                    met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'MISSED'}; "
-                           f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'MISSED'}]")
-                print(f"{size:>4}^2 {backend:>5}: median {r['seconds']:.1f} s wall (min {r['min']:.1f}, max "
-                      f"{r['max']:.1f}), {r['cpu']:.1f} s CPU{ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
-                      f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
+        for size, dtype, backend in itertools.product(args.sizes, args.dtype, args.backends):
+            command = [sys.executable, __file__, "--runs", str(args.runs), "--threads", str(args.threads),
+                       "--sampler", args.sampler, "--steps", str(args.steps), "--feature-cache",
+                       str(args.feature_cache), "--dtype", dtype, "--child", str(size), backend, str(clip),
+                       str(model)]
+            out = subprocess.run(command, capture_output=True, text=True)
+            if out.returncode:
+                print(f"{size}^2 {dtype} {backend}: failed: {out.stderr.strip().splitlines()[-1:]}")
+                continue
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            anchor = OFFICIAL.get(size, {})
+            kind = "cpu" if "cpu" in anchor else "wall"
+            ours = r["cpu"] if kind == "cpu" else r["seconds"]
+            speedup = anchor[kind] / ours if anchor else None
+            ratio = f", {speedup:.1f}x the official code ({kind} time)" if speedup else ""
+            met = ""
+            if size in TARGET_SPEEDUP and speedup:
+                speed_ok = speedup >= TARGET_SPEEDUP[size]
+                rss_ok = r["peak_gb"] <= TARGET_RSS_GB[size]
+                met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'MISSED'}; "
+                       f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'MISSED'}]")
+            print(f"{size:>4}^2 {dtype} {backend:>5}: median {r['seconds']:.1f} s wall (min {r['min']:.1f}, max "
+                  f"{r['max']:.1f}), {r['cpu']:.1f} s CPU{ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
+                  f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
 
 
 if __name__ == "__main__":
