@@ -61,5 +61,7 @@ def quantize_linears(module: nn.Module) -> int:
 
 
 def int8_available() -> bool:
-    """Whether this torch build has the int8 kernels (fbgemm or oneDNN on x86, qnnpack on ARM)."""
-    return bool(torch.backends.quantized.supported_engines) and hasattr(torch.ops.quantized, "linear_dynamic")
+    """Whether this torch build has the int8 kernels (fbgemm or oneDNN on x86, qnnpack on ARM) and
+    the quantized tensors they take (deprecated in torch 2.13, whose notice says they will go)."""
+    engines = [e for e in torch.backends.quantized.supported_engines if e != "none"]
+    return bool(engines) and hasattr(torch, "quantize_per_channel") and hasattr(torch.ops.quantized, "linear_dynamic")
