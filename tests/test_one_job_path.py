@@ -72,8 +72,8 @@ def test_batch_takes_the_seed_dtype_and_resolution_cap(example_scene, tmp_path, 
     capped = cli("batch", example_scene, "--out", tmp_path / "capped", *model, "--max-resolution", "16")
     assert capped.returncode == 1 and "ERR" in capped.stdout and "matfuse:resolution" in capped.stdout, capped.stdout
     assert not (tmp_path / "capped" / "scene").exists()
-    from matfuse_usd.model.devices import cpu_has_bf16
-    auto = "bf16" if cpu_has_bf16() else None  # --dtype auto, the default
+    from matfuse_usd.model.devices import resolve_dtype
+    auto = None if resolve_dtype("auto") == "fp32" else "bf16"  # --dtype auto, the default: as probed here
     assert all(m.get("dtype") == auto for m in recorded.values())
     fp32 = cli("batch", example_scene, "--out", tmp_path / "fp32", *model, "--seed", "5", "--dtype", "fp32")
     assert fp32.returncode == 0, fp32.stdout + fp32.stderr
