@@ -1,12 +1,13 @@
 """int8 linear layers, for CPUs without fast bf16 (`dtype="int8"`).
 
 Each nn.Linear of the UNet's transformer blocks (attention and feed-forward: nearly all the UNet's
-linear work; the timestep embeddings stay fp32) becomes an Int8Linear: its weight quantized once, symmetric int8 per
-output channel; its input quantized on the fly over each sample's own range, then multiplied by
-fbgemm's int8 kernels with int32 sums (torch.ops.quantized.linear_dynamic; 7-bit activations on
-x86, as fbgemm needs without VNNI), the result fp32. Per sample, so that a request's maps never
-depend on what else shares its batch. Convolutions, norms and attention's own products stay fp32.
-The official UNet's linear weights shrink from 0.66 GB to 0.17 GB.
+linear work; the timestep embeddings stay fp32) becomes an Int8Linear: its weight quantized once,
+symmetric int8 per output channel; its input quantized on the fly over each sample's own range,
+then multiplied by fbgemm's int8 kernels with int32 sums (torch.ops.quantized.linear_dynamic;
+7-bit activations on x86, as fbgemm needs without VNNI), the result fp32. Per sample, so that a
+request's quantization never depends on what else shares its batch. Convolutions, norms and
+attention's own products stay fp32. The official UNet's linear weights shrink from 0.66 GB to
+0.17 GB; at 256² on a 2-core AVX2 EPYC its material ran 1.3x faster than fp32 (docs/model.md).
 """
 
 from __future__ import annotations
