@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 
@@ -62,6 +61,7 @@ def probe_bf16() -> dict:
     version and thread count, kept in the cache folder: a first command pays for it once."""
     import torch
 
+    from ..textures import replacing
     from .backends import _private, cache_dir
 
     cpu = next((line for line in _cpuinfo().splitlines() if line.startswith("model name")), "")
@@ -87,8 +87,12 @@ def probe_bf16() -> dict:
                 break
     record = {"fp32_ms": round(min(times["fp32"]) * 1e3, 2), "bf16_ms": round(min(times["bf16"]) * 1e3, 2)}
     record["bf16"] = record["fp32_ms"] >= BF16_MIN_SPEEDUP * record["bf16_ms"]
-    if private:
-        _write_json(path, {**kept, key: record})
+    if private:  # several jobs may probe together: the last one's file stands, each whole
+        try:
+            with replacing(path) as tmp:
+                tmp.write_text(json.dumps({**kept, key: record}, indent=1, sort_keys=True))
+        except OSError:
+            pass
     return record
 
 
@@ -129,13 +133,3 @@ def _read_json(path: Path) -> dict:
     except (OSError, ValueError):
         return {}
     return value if isinstance(value, dict) else {}
-
-
-def _write_json(path: Path, value: dict) -> None:
-    """In place at once (several jobs may probe together: the last one's file stands, all whole)."""
-    partial = path.with_name(f".{path.name}.{os.getpid()}")
-    try:
-        partial.write_text(json.dumps(value, indent=1, sort_keys=True))
-        os.replace(partial, path)
-    except OSError:
-        partial.unlink(missing_ok=True)

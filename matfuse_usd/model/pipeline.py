@@ -47,12 +47,12 @@ class MatFusePipeline:
         if self.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
             warnings.warn("bf16 on a CPU without bf16 instructions is emulated and far slower than fp32",
                           RuntimeWarning, stacklevel=2)
+        if self.precision == "int8" and (self.device.type != "cpu" or not int8_available()):
+            raise ValueError(f"int8 runs on torch's int8 CPU kernels, not on {self.device.type} here; use fp32")
         self.dtype = TORCH_DTYPES[self.precision]
         self.model = model.to(self.device).eval()
         store_autocast_weights(model.unet, self.dtype)  # the UNet's convolutions in the dtype they run in
         if self.precision == "int8":
-            if self.device.type != "cpu" or not int8_available():
-                raise ValueError(f"int8 runs on torch's int8 CPU kernels, not on {self.device.type} here; use fp32")
             quantize_linears(model.unet)
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
