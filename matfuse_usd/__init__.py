@@ -1,5 +1,7 @@
 """matfuse_usd: MatFuse-generated PBR materials for USD pipelines."""
 
+import importlib
+
 from .version import __version__
 
 try:
@@ -9,7 +11,18 @@ except ImportError:  # no usd-core: the model and training code still work witho
 else:
     _schema.register()  # before any stage is opened: USD ignores schema plug-ins registered later
 
-from .maps import MAP_NAMES, MaterialMaps  # noqa: E402
-from .request import MaterialRequest  # noqa: E402
+# Read on first use (PEP 562), so that a command that needs neither (`matfuse-usd --help`) does
+# not pay for numpy and OpenImageIO.
+_LAZY = {"MAP_NAMES": "maps", "MaterialMaps": "maps", "MaterialRequest": "request"}
 
 __all__ = ["MAP_NAMES", "MaterialMaps", "MaterialRequest", "__version__"]
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})

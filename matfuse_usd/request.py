@@ -13,22 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RequestError, printable
+from .limits import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, IMAGE_MODES, MAX_EXTENT, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
+                     PHOTO_GENERATED, SAMPLERS)
 from .maps import MAP_NAMES, MaterialMaps
 from .textures import file_digest, read_colour_image, read_image, read_maps
 
-MAX_PALETTE_COLOURS = 5
-DEFAULT_MAX_RESOLUTION = 4096
-DEFAULT_MAX_IMAGE_PIXELS = 8192 * 8192  # the largest sketch, image or mask a request may name
-MAX_EXTENT = 64.0  # model tiles across the map's side
-MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2**32 + 7 give the same noise
-MAX_GUIDANCE = 100.0
-MAX_STEPS = 1000
-SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one schedule for each
-IMAGE_MODES = ("full", "embedding")  # what an image prompt conditions on: see MaterialRequest.image_mode
-PHOTO_GENERATED = ("normal", "roughness", "specular")  # the maps a photo material generates around its photo
-# DPM-Solver++ 2M at 12 steps held the shipped model's evaluation against the paper's DDIM-50 on 24
-# samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.
-DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 12
 
 __all__ = ["MaterialRequest", "RequestInputs", "read_inputs", "RequestError", "MAX_PALETTE_COLOURS", "DEFAULT_MAX_RESOLUTION", "MAX_EXTENT", "MAX_SEED",
            "SAMPLERS"]

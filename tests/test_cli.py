@@ -18,6 +18,19 @@ def test_help_on_every_command():
         assert out.returncode == 0 and "usage: matfuse-usd" in out.stdout
 
 
+def test_help_builds_its_parser_without_numpy_torch_or_openimageio():
+    # `--help` is a user's first command; the package registers its schema but reads nothing else.
+    code = ("import runpy, sys\nsys.argv = ['matfuse-usd', 'generate', '--help']\n"
+            "try:\n    runpy.run_module('matfuse_usd.cli', run_name='__main__')\nexcept SystemExit as e:\n"
+            "    assert not e.code, e.code\n"
+            "print(sorted(m for m in ('numpy', 'torch', 'OpenImageIO') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-2000:]
+    import matfuse_usd
+    assert matfuse_usd.MaterialRequest.__module__ == "matfuse_usd.request" and "MaterialMaps" in dir(matfuse_usd)
+
+
 def test_usage_error_exits_2():
     assert run("import-maps", "x").returncode == 2
     assert run("no-such-command").returncode == 2

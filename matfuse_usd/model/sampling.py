@@ -26,7 +26,7 @@ from typing import Callable
 import torch
 from tqdm.auto import tqdm
 
-from ..request import SAMPLERS as SAMPLER_NAMES
+from ..limits import SAMPLERS as SAMPLER_NAMES
 from .matfuse import MatFuseModel
 from .solvers import DPMSolverPP2M
 
@@ -137,7 +137,7 @@ def unipc_schedule(model: MatFuseModel, steps: int, strength: float = 1.0) -> Sc
 
 
 SCHEDULES = {"ddim": ddim_schedule, "dpmpp-2m": dpmpp_2m_schedule, "unipc": unipc_schedule}
-assert tuple(SCHEDULES) == SAMPLER_NAMES, "request.SAMPLERS must name every sampler here"
+assert tuple(SCHEDULES) == SAMPLER_NAMES, "limits.SAMPLERS must name every sampler here"
 
 
 def _betas(model: MatFuseModel) -> dict:

@@ -16,7 +16,7 @@ from pathlib import Path
 from pxr import Ar, Sdf, Usd
 
 from ..errors import RequestError, printable
-from ..request import DEFAULT_MAX_IMAGE_PIXELS
+from ..limits import DEFAULT_MAX_IMAGE_PIXELS
 from ..textures import TextureError, image_size, read_image
 from .schema import NAMESPACE
 

@@ -17,8 +17,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 from ..errors import printable
 from ..textures import image_size
 from ..maps import MAP_NAMES
-from ..request import (DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE,
-                       MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS, MaterialRequest, RequestError)
+from ..limits import DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS
+from ..request import MaterialRequest, RequestError
 from .attributes import (DEFAULT_MAX_IMAGE_PIXELS, asset_path, check_image_file, check_number, check_type,
                          local_file, unknown_properties)
 from .scene import require_stage
