@@ -1,6 +1,6 @@
 """The official-size model's speed and peak memory against the official code's 50-step DDIM.
 
-    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype fp32 bf16 int8]
+    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype auto fp32 bf16 int8]
                                         [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
 
 The `official` preset with random weights (speed and memory do not depend on the values), saved as
@@ -100,7 +100,7 @@ def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps:
         cpu.append(time.process_time() - start_cpu)
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times), "warm_up": warm_up,
             "cpu": statistics.median(cpu),
-            "loaded_gb": loaded, "peak_gb": peak_rss_gb()}
+            "loaded_gb": loaded, "peak_gb": peak_rss_gb(), "precision": pipe.precision, "backend": pipe.backend}
 
 
 def main():
@@ -112,7 +112,7 @@ def main():
     parser.add_argument("--sampler", default="dpmpp-2m")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--feature-cache", type=int, default=0)
-    parser.add_argument("--dtype", nargs="+", default=["fp32"], choices=("fp32", "bf16", "int8"))
+    parser.add_argument("--dtype", nargs="+", default=["fp32"], choices=("auto", "fp32", "bf16", "int8"))
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -147,7 +147,8 @@ def main():
                 rss_ok = r["peak_gb"] <= TARGET_RSS_GB[size]
                 met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'MISSED'}; "
                        f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'MISSED'}]")
-            print(f"{size:>4}^2 {dtype} {backend:>5}: median {r['seconds']:.1f} s wall (min {r['min']:.1f}, max "
+            chosen = f" ({r['precision']} {r['backend']})" if "auto" in (dtype, backend) else ""
+            print(f"{size:>4}^2 {dtype} {backend:>5}{chosen}: median {r['seconds']:.1f} s wall (min {r['min']:.1f}, max "
                   f"{r['max']:.1f}), {r['cpu']:.1f} s CPU{ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
                   f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
 

@@ -28,7 +28,6 @@ from .delivery import Delivery
 from .errors import MatfuseError, OutputError, RequestError, printable
 from .job import JobOptions, iter_job, load_pipeline, plan_job, provenance, thumbnail_for_output
 from .maps import MAP_NAMES
-from .model.devices import resolve_dtype
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
 from .textures import file_digest, is_stale_temp, read_maps, replacing, temp_path, write_maps
@@ -167,8 +166,10 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
             return _done(report, "ERR", f"{len(plan.errors)} invalid request(s): {report.errors[0]}", start)
         return _done(report, "SKIP", "no requests", start)
     try:
-        dtype = resolve_dtype(options.dtype, options.device, options.backend)
-        keys = [cache_key(r, r.model, options.feature_cache, dtype) for r in plan.requests]
+        from .model.pipeline import model_dtype  # as weights_hash: torch only when a batch runs
+
+        dtypes = {m: model_dtype(options.dtype, m, options.device, options.backend) for m in {r.model for r in plan.requests}}
+        keys = [cache_key(r, r.model, options.feature_cache, dtypes[r.model]) for r in plan.requests]
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
     except OSError as err:  # a request's file gone since it was read

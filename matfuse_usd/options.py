@@ -48,8 +48,8 @@ class JobOptions:
                                   parse=checks.real_number(0, MAX_EXTENT, open_low=True))
     device: str = option("auto", "auto, cpu, cuda, cuda:N or mps", parse=checks.device)
     dtype: str = option("auto", "the model's number format: auto (default) is bf16 on CPUs where a probe finds it "
-                                "fast (unless --backend onnx), fp32 elsewhere; fp16 for GPUs; int8: the "
-                                "UNet's linear layers in int8 (CPU)",
+                                "fast (unless --backend onnx), else int8 for a large model (the official one) on "
+                                "the CPU, else fp32; fp16 for GPUs; int8: the UNet's linear layers in int8 (CPU)",
                         choices=("auto", "fp32", "bf16", "fp16", "int8"))
     backend: str = option("auto", "where the UNet runs: onnx (ONNX Runtime, CPU fp32), eager (PyTorch), auto "
                                   "(default: onnx where it can run fp32, eager for bf16)", choices=("auto", "eager", "onnx"))

@@ -223,6 +223,27 @@ def test_dtype_auto_is_bf16_where_a_probe_kept_for_the_machine_finds_it_fast(pip
     assert again["fp32_ms"] != 1.0 and json.loads(path.read_text()) == {key: again}
 
 
+
+def test_dtype_auto_is_int8_for_a_large_unet_where_bf16_is_not_fast(tiny_model, tmp_path, monkeypatch):
+    from matfuse_usd.model import devices
+    from matfuse_usd.model.int8 import Int8Linear, int8_available
+    from matfuse_usd.model.pipeline import model_dtype
+    monkeypatch.setenv("MATFUSE_CACHE_DIR", str(tmp_path))
+    bf16 = devices.cpu_has_bf16() is not False and devices.probe_bf16()["bf16"]
+    small = "bf16" if bf16 else "fp32"
+    large = "bf16" if bf16 else "int8" if int8_available() else "fp32"
+    # From the configs alone: the official UNet (395M parameters) is large, the shipped one (11M) is not.
+    assert model_dtype("auto", "official", "cpu") == large
+    assert model_dtype("auto", "default", "cpu") == small
+    assert model_dtype("auto", "official", "cpu", "onnx") == model_dtype("auto", "official", "cuda") == "fp32"
+    assert model_dtype("auto", tmp_path / "no-model", "cpu") == small  # size unknown: the load says why
+    assert model_dtype("fp32", "official", "cpu") == "fp32"
+    # A model folder above the bar loads with its transformer linears in int8, and runs them eagerly.
+    monkeypatch.setattr(devices, "LARGE_UNET_PARAMETERS", 1000)
+    pipe = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", dtype="auto")
+    assert pipe.precision == large and pipe.backend == "eager"
+    assert any(isinstance(m, Int8Linear) for m in pipe.model.unet.modules()) == (large == "int8")
+
 @pytest.fixture
 def photo_file(tmp_path):
     """A photo that does not tile: a diagonal ramp with a bright square off centre, RGBA 16-bit."""

@@ -31,6 +31,7 @@ from torch import nn
 
 from ..textures import file_digest, is_stale_temp, temp_path
 from . import layers, unet
+from .devices import LARGE_UNET_PARAMETERS
 from .int8 import Int8Linear
 from .matfuse import MatFuseModel
 
@@ -200,7 +201,7 @@ def _prune(folder: Path) -> None:
 
 # Exporting holds the UNet two or three times over and ONNX Runtime keeps its own copy: the official
 # UNet (395M parameters) peaked at 7.5 GB on onnx against 3.4 GB eager, for a 1.27x faster material.
-AUTO_ONNX_MAX_PARAMETERS = 100_000_000
+AUTO_ONNX_MAX_PARAMETERS = LARGE_UNET_PARAMETERS
 
 
 def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet: nn.Module | None = None) -> str:

@@ -14,6 +14,12 @@ from pathlib import Path
 DTYPES = ("auto", "fp32", "bf16", "fp16", "int8")  # int8: the UNet's linear layers (model/int8.py)
 PROBE_NAME = "dtype_probe.json"  # in the cache folder: {machine key: probe record}
 BF16_MIN_SPEEDUP = 1.2  # what bf16 must win by, as a backend must (backends.py)
+# A UNet above this many parameters is large: ONNX Runtime's copies of it cost more memory than
+# its speed is worth (backends.py), and its linear layers are worth int8 where bf16 is not fast.
+# Measured at the two sizes there are: the shipped UNet (11M) ran 1.11x slower in int8 than fp32 eager
+# and 1.7x slower than fp32 on ONNX Runtime; the official one (395M) 1.30x faster in int8 than fp32
+# eager, in 0.5 GB less (2-core AVX2 EPYC, docs/model.md).
+LARGE_UNET_PARAMETERS = 100_000_000
 
 
 def resolve_device(device: str = "auto"):
@@ -96,23 +102,28 @@ def probe_bf16() -> dict:
     return record
 
 
-def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto") -> str:
-    """"auto" is bf16 on a CPU whose bf16 instructions a probe finds fast (probe_bf16), unless the
-    UNet must run on ONNX Runtime (fp32 only), and fp32 elsewhere: GPUs included, until fp16 is
-    measured on one, and CPUs without bf16 instructions unprobed (torch emulates bf16 there, several
-    times slower). Measured on a 2-core EPYC with avx512_bf16 (docs/model.md): bf16 ran the shipped
-    model's UNet as fast as ONNX Runtime at 256² and 1.1x it at 512², the official size 2.9x fp32
-    eager and 1.8x ONNX Runtime, in less memory than either; the shipped model's eval figures stayed
-    within noise of fp32."""
+def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto", unet_parameters: int | None = None) -> str:
+    """"auto" on the CPU, unless the UNet must run on ONNX Runtime (fp32 only): bf16 where a probe
+    finds this CPU's bf16 instructions fast (probe_bf16); else int8 for a large UNet (more than
+    LARGE_UNET_PARAMETERS; None: not known, not large); else fp32. CPUs without bf16 instructions
+    are not probed (torch emulates bf16 there, several times slower). Elsewhere fp32: GPUs
+    included, until fp16 is measured on one.
+    Measured on a 2-core EPYC with avx512_bf16 (docs/model.md): bf16 ran the shipped model's UNet
+    as fast as ONNX Runtime at 256² and 1.1x it at 512², the official size 2.9x fp32 eager and
+    1.8x ONNX Runtime, in less memory than either. The shipped model's eval figures stayed within
+    noise of fp32 in bf16 and in int8."""
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
     if dtype != "auto":
         return dtype
-    if backend == "onnx" or device not in ("auto", "cpu") or cpu_has_bf16() is False:
+    if backend == "onnx" or device not in ("auto", "cpu") or resolve_device(device).type != "cpu":
         return "fp32"
-    if resolve_device(device).type != "cpu":
-        return "fp32"
-    return "bf16" if probe_bf16()["bf16"] else "fp32"
+    if cpu_has_bf16() is not False and probe_bf16()["bf16"]:
+        return "bf16"
+    from .int8 import int8_available
+
+    large = unet_parameters is not None and unet_parameters > LARGE_UNET_PARAMETERS
+    return "int8" if large and int8_available() else "fp32"
 
 
 def _cpuinfo() -> str:
