@@ -65,6 +65,9 @@ def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
         first = OnnxUNet(model, cache=tmp_path)(*inputs)
         entries = list((tmp_path / "onnx").iterdir())
         assert len(entries) == 1 and (entries[0] / "unet.onnx").is_file()
+        # Kept as ONNX Runtime optimised it, for this CPU: opened without optimising, the same numbers.
+        assert (entries[0] / backends.OPTIMIZED).is_file()
+        assert torch.equal(backends._session(entries[0] / "unet.onnx", len(inputs))(*inputs), first)
         exports = []
         real_export = backends._export
         monkeypatch.setattr(backends, "_export", lambda *a: exports.append(a) or real_export(*a))
@@ -73,6 +76,9 @@ def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
         (entries[0] / "unet.onnx").write_bytes(b"damaged")
         torch.testing.assert_close(OnnxUNet(model, cache=tmp_path)(*inputs), first)
         assert len(exports) == 1
+        (entries[0] / backends.OPTIMIZED).write_bytes(b"damaged")  # the optimised graph is checked too
+        torch.testing.assert_close(OnnxUNet(model, cache=tmp_path)(*inputs), first)
+        assert len(exports) == 2
         blocked = tmp_path / "file"
         blocked.write_text("not a folder")
         torch.testing.assert_close(OnnxUNet(model, cache=blocked)(*inputs), first)

@@ -31,7 +31,7 @@ from torch import nn
 
 from ..textures import file_digest, is_stale_temp, temp_path
 from . import layers, unet
-from .devices import LARGE_UNET_PARAMETERS
+from .devices import LARGE_UNET_PARAMETERS, cpu_identity
 from .int8 import Int8Linear
 from .matfuse import MatFuseModel
 
@@ -70,15 +70,24 @@ def _names(count: int) -> list[str]:
     return [f"input{i}" for i in range(count)]
 
 
-def _session(path: Path, count: int) -> Callable[..., torch.Tensor]:
+def _options(optimized: bool = False):
+    """`optimized`: the graph is one ONNX Runtime has already optimised (`_optimize`); not again."""
     import onnxruntime
 
-    names = _names(count)
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = torch.get_num_threads()
     # Idle threads sleep rather than spin: between UNet calls torch needs the same cores.
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    if optimized:
+        options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_DISABLE_ALL
+    return options
+
+
+def _session(path: Path, count: int, optimized: bool = False) -> Callable[..., torch.Tensor]:
+    import onnxruntime
+
+    names = _names(count)
+    session = onnxruntime.InferenceSession(str(path), _options(optimized), providers=["CPUExecutionProvider"])
 
     def run(*tensors: torch.Tensor) -> torch.Tensor:
         feed = {name: t.detach().contiguous().cpu().numpy() for name, t in zip(names, tensors)}
@@ -122,7 +131,7 @@ class OnnxUNet:
             try:
                 if _record(entry) != _read_record(entry):  # not as its exporter left it
                     raise ValueError(f"{entry}: its files do not match their record")
-                session = _session(graph, len(inputs))
+                session = _open(entry, len(inputs))
                 os.utime(entry)  # recently used: pruned last
                 return session
             except Exception:  # a damaged or altered entry is exported again
@@ -131,6 +140,7 @@ class OnnxUNet:
         try:
             partial.mkdir(parents=True, exist_ok=True)
             _export(self.model, MatFuseModel.denoise, inputs, partial / "unet.onnx")
+            _optimize(partial / "unet.onnx", partial / OPTIMIZED)
             (partial / RECORD).write_text(json.dumps(_record(partial), sort_keys=True))
             os.replace(partial, entry)  # fails, harmlessly, where another process got there first
         except OSError:
@@ -140,7 +150,7 @@ class OnnxUNet:
         if not graph.is_file():  # no cache folder to be had
             return self._scratch_export(inputs)
         _prune(self.cache)
-        return _session(graph, len(inputs))
+        return _open(entry, len(inputs))
 
     def _scratch_export(self, inputs: tuple) -> Callable:
         """A graph in a temporary folder of this object's own, for its life."""
@@ -156,11 +166,34 @@ class OnnxUNet:
                 digest.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy())
             self._weights = digest.hexdigest()
         code = "".join(inspect.getsource(m) for m in (MatFuseModel.denoise, unet, layers))  # what the graph traces
-        blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__, "code": code})
+        blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__, "code": code,
+                           "cpu": cpu_identity()})  # the optimised graph is this CPU's (_optimize)
         return self.cache / hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
 RECORD = "record.json"  # {file: sha256} of an entry's files, written by its exporter
+OPTIMIZED = "unet.optimized.onnx"
+
+
+def _optimize(graph: Path, out: Path) -> None:
+    """Saves ONNX Runtime's optimisation of `graph` (its fusions and this CPU's NCHWc layouts) to
+    `out`, so that a later process opens it without optimising again: 82 ms against 263 ms for the
+    shipped UNet on a 2-core EPYC. A graph that comes in parts (over 2 GB) is left as it is."""
+    import onnxruntime
+
+    if any(p.name != graph.name for p in graph.parent.iterdir()):
+        return
+    options = _options()
+    options.optimized_model_filepath = str(out)
+    options.log_severity_level = 3  # its notice that the file is fit for this CPU only: the key names the CPU
+    onnxruntime.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
+
+
+def _open(entry: Path, count: int) -> Callable[..., torch.Tensor]:
+    optimized = entry / OPTIMIZED
+    if optimized.is_file():
+        return _session(optimized, count, optimized=True)
+    return _session(entry / "unet.onnx", count)
 
 
 def _record(entry: Path) -> dict[str, str]:

@@ -70,8 +70,7 @@ def probe_bf16() -> dict:
     from ..textures import replacing
     from .backends import _private, cache_dir
 
-    cpu = next((line for line in _cpuinfo().splitlines() if line.startswith("model name")), "")
-    key = hashlib.sha256(f"{cpu}|{_cpuinfo_flags()}|{torch.__version__}|{torch.get_num_threads()}".encode())
+    key = hashlib.sha256(f"{cpu_identity()}|{torch.__version__}|{torch.get_num_threads()}".encode())
     key, path = key.hexdigest()[:16], cache_dir() / PROBE_NAME
     private = _private(path.parent)  # a planted record would only slow a job: still, own ones only
     kept = _read_json(path) if private else {}
@@ -133,8 +132,11 @@ def _cpuinfo() -> str:
         return ""
 
 
-def _cpuinfo_flags() -> str:
-    return next((line for line in _cpuinfo().splitlines() if line.startswith("flags")), "")
+def cpu_identity() -> str:
+    """This CPU's model name and instruction flags ("" where /proc/cpuinfo cannot be read)."""
+    lines = _cpuinfo().splitlines()
+    cpu = next((line for line in lines if line.startswith("model name")), "")
+    return f"{cpu}|{next((line for line in lines if line.startswith('flags')), '')}"
 
 
 def _read_json(path: Path) -> dict:
