@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from matfuse_usd.model.backends import OnnxUNet, resolve_backend
+from matfuse_usd.model.backends import OnnxDecoder, OnnxUNet, resolve_backend
 from matfuse_usd.model.config import official, tiny
 from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
@@ -52,6 +52,9 @@ def test_a_material_from_either_backend_is_the_same(tiny_model):
     maps = onnx(request, progress=False)
     for name, image in eager.items():
         assert abs(getattr(maps, name) - image).max() < 1e-3, name
+    # The decoder went with the UNet, with wrapping convolutions (a graph of their own).
+    assert isinstance(onnx._decode, OnnxDecoder) and onnx._decode.sessions
+    assert all(key[-1] for key in onnx._decode.sessions)
 
 
 def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
@@ -66,7 +69,7 @@ def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
         entries = list((tmp_path / "onnx").iterdir())
         assert len(entries) == 1 and (entries[0] / "unet.onnx").is_file()
         # Kept as ONNX Runtime optimised it, for this CPU: opened without optimising, the same numbers.
-        assert (entries[0] / backends.OPTIMIZED).is_file()
+        assert backends.optimized_path(entries[0] / "unet.onnx").is_file()
         assert torch.equal(backends._session(entries[0] / "unet.onnx", len(inputs))(*inputs), first)
         exports = []
         real_export = backends._export
@@ -76,13 +79,26 @@ def test_exported_graphs_are_cached_across_pipelines(tmp_path, monkeypatch):
         (entries[0] / "unet.onnx").write_bytes(b"damaged")
         torch.testing.assert_close(OnnxUNet(model, cache=tmp_path)(*inputs), first)
         assert len(exports) == 1
-        (entries[0] / backends.OPTIMIZED).write_bytes(b"damaged")  # the optimised graph is checked too
+        backends.optimized_path(entries[0] / "unet.onnx").write_bytes(b"damaged")  # the optimised graph is checked too
         torch.testing.assert_close(OnnxUNet(model, cache=tmp_path)(*inputs), first)
         assert len(exports) == 2
         blocked = tmp_path / "file"
         blocked.write_text("not a folder")
         torch.testing.assert_close(OnnxUNet(model, cache=blocked)(*inputs), first)
 
+
+
+def test_the_decoder_graph_decodes_as_the_decoder_does_with_either_padding(tmp_path):
+    torch.manual_seed(0)
+    model = MatFuseModel(tiny()).eval()
+    decoder, latent = OnnxDecoder(model, cache=tmp_path), torch.randn(1, 12, 8, 8)
+    with torch.no_grad():
+        torch.testing.assert_close(decoder(latent), model.vq.decode(latent), atol=1e-4, rtol=1e-4)
+        with circular_padding(model.vq.decoder):
+            wrapped = model.vq.decode(latent)
+            torch.testing.assert_close(decoder(latent), wrapped, atol=1e-4, rtol=1e-4)
+    assert not torch.allclose(wrapped, model.vq.decode(latent), atol=1e-3)  # the two graphs differ
+    assert len(list((tmp_path / "onnx").glob("*/decoder.optimized.onnx"))) == 2
 
 def test_half_exports_of_killed_processes_are_pruned(tmp_path):
     """A process killed mid-export leaves its temporary folder; the next export removes it, and

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from ..textures import file_digest, is_stale_temp, temp_path
-from . import layers, unet
+from . import autoencoder, layers, unet
 from .devices import LARGE_UNET_PARAMETERS, cpu_identity
 from .int8 import Int8Linear
 from .matfuse import MatFuseModel
@@ -101,37 +101,37 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "matfuse_usd"
 
 
-class OnnxUNet:
-    """model.denoise in ONNX Runtime: one exported graph per input shapes and padding mode, kept in
-    the cache folder (or, where it cannot be written, a temporary one for this object's life)."""
+class OnnxGraphs:
+    """`function(module, *inputs)` in ONNX Runtime: one graph `name` exported per input shapes and
+    padding mode of `part` (the modules whose weights the graph holds), kept in the cache folder
+    (or, where it cannot be written, a temporary one for this object's life). `code`: the functions
+    and modules the graph traces, part of its cache key."""
 
-    def __init__(self, model: MatFuseModel, cache: Path | None = None):
-        self.model = model
+    def __init__(self, name: str, module: nn.Module, function: Callable, part: tuple[nn.Module, ...],
+                 code: tuple, cache: Path | None = None):
+        self.name, self.module, self.function, self.part, self.code = name, module, function, part, code
         self.cache = (cache or cache_dir()) / "onnx"
-        self._weights: str | None = None  # sha256 of the UNet's tensors, at the first export
+        self._weights: str | None = None  # sha256 of the part's tensors, at the first export
         self._scratch: tempfile.TemporaryDirectory | None = None
         self.sessions: dict[tuple, Callable] = {}
 
-    def __call__(self, latent, t, sketch_feat, context, density: float = 1.0) -> torch.Tensor:
-        inputs = (latent.float(), t, sketch_feat.float(), context.float())
-        if self.model.config.unet.density_condition:  # an input of the graph, not a constant of it
-            inputs += (torch.full((latent.shape[0],), float(density)),)
-        circular = any(m.padding_mode == "circular" for m in self.model.unet.modules() if isinstance(m, nn.Conv2d))
+    def __call__(self, *inputs: torch.Tensor) -> torch.Tensor:
+        circular = any(m.padding_mode == "circular" for p in self.part for m in p.modules() if isinstance(m, nn.Conv2d))
         key = tuple(tuple(x.shape) for x in inputs) + (circular,)
         if key not in self.sessions:
             self.sessions[key] = self._load_or_export(inputs, key)
-        return self.sessions[key](*inputs).to(latent.device)
+        return self.sessions[key](*inputs).to(inputs[0].device)
 
     def _load_or_export(self, inputs: tuple, key: tuple) -> Callable:
         if not _private(self.cache):  # a graph planted by another user would run here: not read
             return self._scratch_export(inputs)
         entry = self._entry(key)
-        graph = entry / "unet.onnx"
+        graph = entry / f"{self.name}.onnx"
         if graph.is_file():
             try:
                 if _record(entry) != _read_record(entry):  # not as its exporter left it
                     raise ValueError(f"{entry}: its files do not match their record")
-                session = _open(entry, len(inputs))
+                session = _open(graph, len(inputs))
                 os.utime(entry)  # recently used: pruned last
                 return session
             except Exception:  # a damaged or altered entry is exported again
@@ -139,8 +139,8 @@ class OnnxUNet:
         partial = temp_path(entry)  # a folder: large graphs come in parts
         try:
             partial.mkdir(parents=True, exist_ok=True)
-            _export(self.model, MatFuseModel.denoise, inputs, partial / "unet.onnx")
-            _optimize(partial / "unet.onnx", partial / OPTIMIZED)
+            _export(self.module, self.function, inputs, partial / graph.name)
+            _optimize(partial / graph.name)
             (partial / RECORD).write_text(json.dumps(_record(partial), sort_keys=True))
             os.replace(partial, entry)  # fails, harmlessly, where another process got there first
         except OSError:
@@ -150,50 +150,80 @@ class OnnxUNet:
         if not graph.is_file():  # no cache folder to be had
             return self._scratch_export(inputs)
         _prune(self.cache)
-        return _open(entry, len(inputs))
+        return _open(graph, len(inputs))
 
     def _scratch_export(self, inputs: tuple) -> Callable:
         """A graph in a temporary folder of this object's own, for its life."""
         self._scratch = self._scratch or tempfile.TemporaryDirectory(prefix="matfuse-onnx-")
-        return export_onnx(self.model, MatFuseModel.denoise, inputs,
-                           Path(self._scratch.name) / f"unet{len(self.sessions)}.onnx")
+        return export_onnx(self.module, self.function, inputs,
+                           Path(self._scratch.name) / f"{self.name}{len(self.sessions)}.onnx")
 
     def _entry(self, key: tuple) -> Path:
         if self._weights is None:
             digest = hashlib.sha256()
-            for name, tensor in self.model.unet.state_dict().items():
-                digest.update(name.encode())
-                digest.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy())
+            for part in self.part:
+                for name, tensor in part.state_dict().items():
+                    digest.update(name.encode())
+                    digest.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy())
             self._weights = digest.hexdigest()
-        code = "".join(inspect.getsource(m) for m in (MatFuseModel.denoise, unet, layers))  # what the graph traces
-        blob = json.dumps({"weights": self._weights, "inputs": key, "torch": torch.__version__, "code": code,
-                           "cpu": cpu_identity()})  # the optimised graph is this CPU's (_optimize)
+        code = "".join(inspect.getsource(c) for c in self.code)
+        blob = json.dumps({"graph": self.name, "weights": self._weights, "inputs": key, "torch": torch.__version__,
+                           "code": code, "cpu": cpu_identity()})  # the optimised graph is this CPU's (_optimize)
         return self.cache / hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
+class OnnxUNet(OnnxGraphs):
+    """model.denoise in ONNX Runtime."""
+
+    def __init__(self, model: MatFuseModel, cache: Path | None = None):
+        super().__init__("unet", model, MatFuseModel.denoise, (model.unet,), (MatFuseModel.denoise, unet, layers),
+                         cache)
+        self.model = model
+
+    def __call__(self, latent, t, sketch_feat, context, density: float = 1.0) -> torch.Tensor:
+        inputs = (latent.float(), t, sketch_feat.float(), context.float())
+        if self.model.config.unet.density_condition:  # an input of the graph, not a constant of it
+            inputs += (torch.full((latent.shape[0],), float(density)),)
+        return super().__call__(*inputs)
+
+
+class OnnxDecoder(OnnxGraphs):
+    """model.vq.decode in ONNX Runtime: (B, 12, h, w) latent -> (B, 12, 8h, 8w) maps."""
+
+    def __init__(self, model: MatFuseModel, cache: Path | None = None):
+        vq = model.vq
+        super().__init__("decoder", vq, type(vq).decode, (vq.post_quant_conv, vq.decoder),
+                         (type(vq).decode, autoencoder, layers), cache)
+
+    def __call__(self, latent: torch.Tensor) -> torch.Tensor:
+        return super().__call__(latent.float())
+
+
 RECORD = "record.json"  # {file: sha256} of an entry's files, written by its exporter
-OPTIMIZED = "unet.optimized.onnx"
 
 
-def _optimize(graph: Path, out: Path) -> None:
-    """Saves ONNX Runtime's optimisation of `graph` (its fusions and this CPU's NCHWc layouts) to
-    `out`, so that a later process opens it without optimising again: 82 ms against 263 ms for the
+def optimized_path(graph: Path) -> Path:
+    return graph.with_suffix(".optimized.onnx")
+
+
+def _optimize(graph: Path) -> None:
+    """Saves ONNX Runtime's optimisation of `graph` (its fusions and this CPU's NCHWc layouts) beside
+    it, so that a later process opens it without optimising again: 82 ms against 263 ms for the
     shipped UNet on a 2-core EPYC. A graph that comes in parts (over 2 GB) is left as it is."""
     import onnxruntime
 
     if any(p.name != graph.name for p in graph.parent.iterdir()):
         return
     options = _options()
-    options.optimized_model_filepath = str(out)
+    options.optimized_model_filepath = str(optimized_path(graph))
     options.log_severity_level = 3  # its notice that the file is fit for this CPU only: the key names the CPU
     onnxruntime.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
 
 
-def _open(entry: Path, count: int) -> Callable[..., torch.Tensor]:
-    optimized = entry / OPTIMIZED
-    if optimized.is_file():
-        return _session(optimized, count, optimized=True)
-    return _session(entry / "unet.onnx", count)
+def _open(graph: Path, count: int) -> Callable[..., torch.Tensor]:
+    if optimized_path(graph).is_file():
+        return _session(optimized_path(graph), count, optimized=True)
+    return _session(graph, count)
 
 
 def _record(entry: Path) -> dict[str, str]:
@@ -257,3 +287,9 @@ def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet
 def unet_backend(model: MatFuseModel, backend: str) -> Callable[..., torch.Tensor]:
     """-> a function like `model.denoise` that runs on `backend` ("eager" or "onnx")."""
     return OnnxUNet(model) if backend == "onnx" else model.denoise
+
+
+def decoder_backend(model: MatFuseModel, backend: str) -> Callable[..., torch.Tensor]:
+    """-> a function like `model.vq.decode` that runs on `backend`: the decoder goes where the UNet
+    does (1.27x eager at 256², 1.80x at 512² for the shipped model on a 2-core AVX2 EPYC)."""
+    return OnnxDecoder(model) if backend == "onnx" else model.vq.decode

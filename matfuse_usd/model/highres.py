@@ -70,10 +70,12 @@ def upsample(packed: torch.Tensor, size: int, wrap: bool) -> torch.Tensor:
 def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: int, cond: Conditioning,
                uncond: Conditioning, guidance: float, sampler: str, steps: int, noise: torch.Tensor,
                tileable: bool, strength: float = DETAIL_STRENGTH, tile: int | None = 512,
-               norm_sample: int = NORM_SAMPLE, structure: torch.Tensor | None = None) -> torch.Tensor:
+               norm_sample: int = NORM_SAMPLE, structure: torch.Tensor | None = None,
+               decode: Callable | None = None) -> torch.Tensor:
     """The detail pass of one material: coarse packed maps (1, 12, h, h) in [-1, 1] -> (1, 12, size,
     size). `cond` and `uncond` are the structure pass's, sketch features at its latent size; `noise`
-    (1, 12, size/8, size/8); `unet` a function like `model.denoise` (the backend's). `structure`:
+    (1, 12, size/8, size/8); `unet` and `decode` functions like `model.denoise` and
+    `model.vq.decode` (the backend's; None: the decoder's own). `structure`:
     the structure pass's latent (1, 12, h/8, h/8), upsampled to start from; None: the coarse maps resized and
     encoded."""
     if structure is not None:  # no VQ encode at the final size
@@ -94,7 +96,7 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     schedule = SCHEDULES[sampler](model, steps, strength)
     x0 = sample(denoise, schedule.start(init, noise.to(init)), schedule, progress=False)
     with circular_padding(model.vq.decoder) if tileable else contextlib.nullcontext():
-        detailed = model.from_latent(x0, tile=tile, norm_sample=norm_sample)
+        detailed = model.from_latent(x0, tile=tile, norm_sample=norm_sample, decode=decode)
     return keep_structure(detailed, coarse, tileable)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import contextmanager
 
 import torch
@@ -76,14 +77,16 @@ class MatFuseModel(nn.Module):
             latent = self.vq.encode(maps)
         return latent * self.config.schedule.scale_factor
 
-    def from_latent(self, latent: torch.Tensor, tile: int | None = None, norm_sample: int = 1) -> torch.Tensor:
+    def from_latent(self, latent: torch.Tensor, tile: int | None = None, norm_sample: int = 1,
+                    decode: Callable | None = None) -> torch.Tensor:
         """The diffusion latent -> maps (B, 12, H, W); decoded in tiles of `tile` map pixels when the
         maps are larger than that (the same result within float rounding, a bounded working memory;
-        with `norm_sample` > 1 the GroupNorm statistics are estimated from part of the map, faster)."""
+        with `norm_sample` > 1 the GroupNorm statistics are estimated from part of the map, faster).
+        `decode`: a function like `self.vq.decode` for maps decoded whole (the backend's)."""
         latent = latent / self.config.schedule.scale_factor
         if tile and max(latent.shape[-2:]) * self.config.vq.downsample > tile:
             return tiled_decode(self.vq, latent, tile, norm_sample)
-        return self.vq.decode(latent)
+        return (decode or self.vq.decode)(latent)
 
     def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor) -> torch.Tensor:
         """-> (B, 3, D): [image, text, palette]."""

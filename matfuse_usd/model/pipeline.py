@@ -21,7 +21,7 @@ from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, p
 from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
-from .backends import resolve_backend, unet_backend
+from .backends import decoder_backend, resolve_backend, unet_backend
 from .config import PRESETS, MatFuseConfig
 from .devices import cpu_has_bf16, resolve_device, resolve_dtype
 from .feature_cache import CachedUNet
@@ -77,6 +77,7 @@ class MatFusePipeline:
             quantize_linears(model.unet)
         self.backend = resolve_backend(backend, self.device, self.dtype, model.unet)  # where the UNet runs
         self._unet = unet_backend(self.model, self.backend)
+        self._decode = decoder_backend(self.model, self.backend)  # maps decoded whole; tiles stay eager
         self.feature_cache = feature_cache  # N > 1: the whole UNet every N-th step (model/feature_cache.py)
         # Latent pixels: wider latents are sampled over overlapping windows, a quarter of one
         # overlapping (model/windows.py). None: the whole latent at once (the default for now: at
@@ -226,7 +227,8 @@ class MatFusePipeline:
                 denoise = guided_denoiser(model, cond, uncond, guidance, unet)
                 x0 = sample(denoise, x_t, SCHEDULES[sampler](model, steps), callback, blend, progress)
             # One material at a time: a batch of 4 decoded together took 1.5x as long as 4 alone on 2 cores.
-            decoded = [model.from_latent(x[None].float(), tile=self.vq_tile).clamp(-1, 1) for x in x0]
+            decoded = [model.from_latent(x[None].float(), tile=self.vq_tile, decode=self._decode).clamp(-1, 1)
+                       for x in x0]
         out = []
         for i, (r, given, packed, source, mask) in enumerate(zip(batch, inputs, decoded, sources, masks)):
             if final_size > size:  # detail at the final size, over the structure just made
@@ -252,7 +254,7 @@ class MatFusePipeline:
         with self._autocast():
             return add_detail(self.model, self._unet, coarse, size, cond, uncond, r.guidance_scale, r.sampler,
                               r.steps, noise.to(self.device), r.tileable, self.detail_strength,
-                              self.vq_tile, structure=structure).clamp(-1, 1)
+                              self.vq_tile, structure=structure, decode=self._decode).clamp(-1, 1)
 
     def _autocast(self):  # no weight cache: 0.5 GB less at the official size, at the same speed
         return contextlib.nullcontext() if self.dtype == torch.float32 else torch.autocast(
