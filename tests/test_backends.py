@@ -100,6 +100,19 @@ def test_the_decoder_graph_decodes_as_the_decoder_does_with_either_padding(tmp_p
     assert not torch.allclose(wrapped, model.vq.decode(latent), atol=1e-3)  # the two graphs differ
     assert len(list((tmp_path / "onnx").glob("*/decoder.optimized.onnx"))) == 2
 
+
+def test_an_optimised_graph_that_cannot_be_saved_leaves_the_graph_as_exported(tmp_path, monkeypatch):
+    from matfuse_usd.model import backends
+    torch.manual_seed(0)
+    model = MatFuseModel(tiny()).eval()
+    latent = torch.randn(1, 12, 8, 8)
+    monkeypatch.setattr(backends, "optimized_path", lambda graph: tmp_path / "no-such-folder" / graph.name)
+    with torch.no_grad():
+        torch.testing.assert_close(OnnxDecoder(model, cache=tmp_path)(latent), model.vq.decode(latent),
+                                   atol=1e-4, rtol=1e-4)
+    (entry,) = (tmp_path / "onnx").iterdir()
+    assert sorted(p.name for p in entry.iterdir()) == ["decoder.onnx", "record.json"]
+
 def test_half_exports_of_killed_processes_are_pruned(tmp_path):
     """A process killed mid-export leaves its temporary folder; the next export removes it, and
     leaves alone the temporary of a process that is still running."""

@@ -1,13 +1,14 @@
-"""Where the UNet runs: eager PyTorch, or ONNX Runtime on the CPU.
+"""Where the UNet and the VQ decoder run: eager PyTorch, or ONNX Runtime on the CPU.
 
     unet = unet_backend(model, "onnx")   # (latent, t, sketch_feat, context[, density]) -> output, as model.denoise
+    decode = decoder_backend(model, "onnx")   # latent -> maps, as model.vq.decode
 
-`onnx` exports the model's own UNet for each new set of input shapes and padding mode (a tileable
-request exports with circular padding). An export takes 2-4 s, more than it saves on a few
-materials, so exported graphs are kept in a cache folder ($MATFUSE_CACHE_DIR, else
+`onnx` exports the model's own UNet (and decoder) for each new set of input shapes and padding mode
+(a tileable request exports with circular padding). An export takes 2-4 s, more than it saves on a
+few materials, so exported graphs are kept in a cache folder ($MATFUSE_CACHE_DIR, else
 $XDG_CACHE_HOME/matfuse_usd or ~/.cache/matfuse_usd; the newest CACHE_ENTRIES are kept) under a
-key of the UNet's weights, the shapes, the torch version and the UNet's code: a machine pays for
-each once.
+key of the weights, the shapes, the torch version, the code traced and the CPU (the entry keeps
+ONNX Runtime's optimisation for it): a machine pays for each once.
 benchmarks/backends.py measures every backend against eager (channels_last and torch.compile too,
 which did not win by the 1.2x a backend must).
 """
@@ -217,7 +218,10 @@ def _optimize(graph: Path) -> None:
     options = _options()
     options.optimized_model_filepath = str(optimized_path(graph))
     options.log_severity_level = 3  # its notice that the file is fit for this CPU only: the key names the CPU
-    onnxruntime.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
+    try:
+        onnxruntime.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
+    except Exception:  # not saved (a full disk): the graph is opened as exported, optimised each time
+        optimized_path(graph).unlink(missing_ok=True)
 
 
 def _open(graph: Path, count: int) -> Callable[..., torch.Tensor]:
