@@ -166,7 +166,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
             return _done(report, "ERR", f"{len(plan.errors)} invalid request(s): {report.errors[0]}", start)
         return _done(report, "SKIP", "no requests", start)
     try:
-        from .model.pipeline import model_dtype  # as weights_hash: torch only when a batch runs
+        from .model.devices import model_dtype  # as weights_hash: torch only when a batch runs
 
         dtypes = {m: model_dtype(options.dtype, m, options.device, options.backend) for m in {r.model for r in plan.requests}}
         keys = [cache_key(r, r.model, options.feature_cache, dtypes[r.model]) for r in plan.requests]

@@ -227,7 +227,7 @@ def test_dtype_auto_is_bf16_where_a_probe_kept_for_the_machine_finds_it_fast(pip
 def test_dtype_auto_is_int8_for_a_large_unet_where_bf16_is_not_fast(tiny_model, tmp_path, monkeypatch):
     from matfuse_usd.model import devices
     from matfuse_usd.model.int8 import Int8Linear, int8_available
-    from matfuse_usd.model.pipeline import model_dtype
+    from matfuse_usd.model.devices import model_dtype
     monkeypatch.setenv("MATFUSE_CACHE_DIR", str(tmp_path))
     bf16 = devices.cpu_has_bf16() is not False and devices.probe_bf16()["bf16"]
     small = "bf16" if bf16 else "fp32"

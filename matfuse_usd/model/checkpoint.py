@@ -22,6 +22,7 @@ from .int8 import quantize_linears, transformer_linears
 from .matfuse import MatFuseModel, store_autocast_weights
 
 CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"  # the model shipped in the package
 EMPTY_PROMPT_NAME = "empty_prompt.safetensors"  # the frozen text tower's features of "" (offline towers)
 # Frozen hub towers inside official checkpoints: CLIP comes from its own local folder instead.
 _FROZEN_PREFIXES = ("cond_stage_model.image_embed.", "cond_stage_model.text_embed.")

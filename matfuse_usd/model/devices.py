@@ -1,7 +1,8 @@
 """Where the model runs and in what number format: the device, and the dtype `auto` picks.
 
-Only torch is imported here, and only to resolve a device: a job settles both before it knows
-whether it will generate anything (a batch's cache keys name the dtype).
+Imported lazily here: torch, to resolve a device, and for a model's size its config and its UNet
+built on the meta device (no weights read). A job settles both before it knows whether it will
+generate anything (a batch's cache keys name the dtype).
 """
 
 from __future__ import annotations
@@ -123,6 +124,32 @@ def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto", unet_
 
     large = unet_parameters is not None and unet_parameters > LARGE_UNET_PARAMETERS
     return "int8" if large and int8_available() else "fp32"
+
+
+def model_dtype(dtype: str, model: str | Path, device: str = "auto", backend: str = "auto") -> str:
+    """resolve_dtype for the model `model` names ("default", a model folder or a preset), from its
+    config alone: auto's choice depends on the UNet's size. A config that cannot be read counts as
+    a UNet of unknown size (loading the model then says what is wrong with it)."""
+    if dtype != "auto":
+        return resolve_dtype(dtype)
+    import torch
+
+    from .checkpoint import CONFIG_NAME, DEFAULT_MODEL
+    from .config import PRESETS, MatFuseConfig
+    from .unet import UNet
+    folder = DEFAULT_MODEL if model == "default" else Path(model)
+    try:
+        config = PRESETS[model]() if model in PRESETS else MatFuseConfig.load(folder / CONFIG_NAME)
+        with torch.device("meta"):  # shapes only
+            parameters = unet_parameters(UNet(config.unet))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError, ZeroDivisionError, RuntimeError):
+        parameters = None
+    return resolve_dtype(dtype, device, backend, parameters)
+
+
+def unet_parameters(unet) -> int:
+    """The UNet module's parameter count (auto's measure of its size)."""
+    return sum(p.numel() for p in unet.parameters())
 
 
 def _cpuinfo() -> str:

@@ -21,49 +21,28 @@ from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, p
 from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
+from .checkpoint import DEFAULT_MODEL
 from .backends import decoder_backend, resolve_backend, unet_backend
-from .config import PRESETS, MatFuseConfig
-from .devices import cpu_has_bf16, resolve_device, resolve_dtype
+from .config import PRESETS
+from .devices import cpu_has_bf16, model_dtype, resolve_device, resolve_dtype, unet_parameters
 from .feature_cache import CachedUNet
 from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
 from .int8 import int8_available, quantize_linears
 from .matfuse import MatFuseModel, circular_padding, store_autocast_weights
 from .sampling import SCHEDULES, Conditioning, Inpainting, guided_denoiser, sample, volumetric_inpainting
-from .unet import UNet
 from .windows import WindowedUNet
 
 TORCH_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16,
                 "int8": torch.float32}  # int8: the UNet's linear layers in int8 (model/int8.py), the rest fp32
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "weights" / "default"
 FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
 VQ_TILE = 1024  # map pixels; larger maps are encoded and decoded in tiles (model/tiled_vq.py)
-
-
-def model_dtype(dtype: str, model: str | Path, device: str = "auto", backend: str = "auto") -> str:
-    """resolve_dtype for the model `model` names ("default", a model folder or a preset), from its
-    config alone: auto's choice depends on the UNet's size. A config that cannot be read counts as
-    a UNet of unknown size (loading the model then says what is wrong with it)."""
-    if dtype != "auto":
-        return resolve_dtype(dtype)
-    folder = DEFAULT_MODEL if model == "default" else Path(model)
-    try:
-        config = PRESETS[model]() if model in PRESETS else MatFuseConfig.load(folder / checkpoint.CONFIG_NAME)
-        with torch.device("meta"):  # shapes only
-            parameters = _parameters(UNet(config.unet))
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError, ZeroDivisionError, RuntimeError):
-        parameters = None
-    return resolve_dtype(dtype, device, backend, parameters)
-
-
-def _parameters(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = "", vq_tile: int | None = VQ_TILE, backend: str = "auto",
                  feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH):
-        self.precision = resolve_dtype(dtype, device, backend, _parameters(model.unet))  # fp32, bf16, fp16, int8
+        self.precision = resolve_dtype(dtype, device, backend, unet_parameters(model.unet))  # fp32, bf16, fp16, int8
         self.device = resolve_device(device)
         if self.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
             warnings.warn("bf16 on a CPU without bf16 instructions is emulated and far slower than fp32",
