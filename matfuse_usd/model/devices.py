@@ -102,10 +102,10 @@ def probe_bf16() -> dict:
     return record
 
 
-def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto", unet_parameters: int | None = None) -> str:
+def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto", unet_size: int | None = None) -> str:
     """"auto" on the CPU, unless the UNet must run on ONNX Runtime (fp32 only): bf16 where a probe
-    finds this CPU's bf16 instructions fast (probe_bf16); else int8 for a large UNet (more than
-    LARGE_UNET_PARAMETERS; None: not known, not large); else fp32. CPUs without bf16 instructions
+    finds this CPU's bf16 instructions fast (probe_bf16); else int8 for a large UNet (`unet_size`,
+    its parameter count, above LARGE_UNET_PARAMETERS; None: not known, not large); else fp32. CPUs without bf16 instructions
     are not probed (torch emulates bf16 there, several times slower). Elsewhere fp32: GPUs
     included, until fp16 is measured on one.
     Measured on a 2-core EPYC with avx512_bf16 (docs/model.md): bf16 ran the shipped model's UNet
@@ -122,7 +122,7 @@ def resolve_dtype(dtype: str, device: str = "auto", backend: str = "auto", unet_
         return "bf16"
     from .int8 import int8_available
 
-    large = unet_parameters is not None and unet_parameters > LARGE_UNET_PARAMETERS
+    large = unet_size is not None and unet_size > LARGE_UNET_PARAMETERS
     return "int8" if large and int8_available() else "fp32"
 
 

@@ -21,8 +21,8 @@ from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, p
 from ..maps import MAP_NAMES, MaterialMaps
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
-from .checkpoint import DEFAULT_MODEL
 from .backends import decoder_backend, resolve_backend, unet_backend
+from .checkpoint import DEFAULT_MODEL
 from .config import PRESETS
 from .devices import cpu_has_bf16, model_dtype, resolve_device, resolve_dtype, unet_parameters
 from .feature_cache import CachedUNet
