@@ -32,7 +32,7 @@ from torch import nn
 
 from ..textures import file_digest, is_stale_temp, temp_path
 from . import autoencoder, layers, unet
-from .devices import LARGE_UNET_PARAMETERS, cpu_identity
+from .devices import LARGE_UNET_PARAMETERS, cpu_identity, unet_parameters
 from .int8 import Int8Linear
 from .matfuse import MatFuseModel
 
@@ -267,13 +267,13 @@ def _prune(folder: Path) -> None:
 
 
 # Exporting holds the UNet two or three times over and ONNX Runtime keeps its own copy: the official
-# UNet (395M parameters) peaked at 7.5 GB on onnx against 3.4 GB eager, for a 1.27x faster material.
-AUTO_ONNX_MAX_PARAMETERS = LARGE_UNET_PARAMETERS
+# UNet (395M parameters) peaked at 7.5 GB on onnx against 3.4 GB eager, for a 1.27x faster material:
+# `auto` keeps a large UNet (devices.LARGE_UNET_PARAMETERS) off it.
 
 
 def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet: nn.Module | None = None) -> str:
     """"auto" is onnx where it runs (a CPU, fp32, onnxruntime installed) and the UNet is small enough
-    to hold twice (<= AUTO_ONNX_MAX_PARAMETERS), eager elsewhere."""
+    to hold twice (not over LARGE_UNET_PARAMETERS), eager elsewhere."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
     int8 = unet is not None and any(isinstance(m, Int8Linear) for m in unet.modules())
@@ -283,7 +283,7 @@ def resolve_backend(backend: str, device: torch.device, dtype: torch.dtype, unet
                          f"{device.type} / {'int8' if int8 else str(dtype).removeprefix('torch.')}")
     if backend == "auto":
         runs_onnx = runs_onnx and importlib.util.find_spec("onnxruntime") is not None  # not imported: 0.3 s
-        small = unet is None or sum(p.numel() for p in unet.parameters()) <= AUTO_ONNX_MAX_PARAMETERS
+        small = unet is None or unet_parameters(unet) <= LARGE_UNET_PARAMETERS
         return "onnx" if runs_onnx and small else "eager"
     return backend
 
