@@ -119,7 +119,8 @@ def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
     size = {} if request.is_edit else {"resolution": request.resolution, "extent": request.extent}  # edits: the source's
     return {"requestHash": request.content_hash(), "model": model_id, "seed": request.seed, "steps": request.steps, **size,
             "sampler": request.sampler, "guidanceScale": request.guidance_scale, "packageVersion": __version__,
-            "prim": request.prim_path, "prompt": request.prompt,
+            "prim": request.prim_path, "prompt": request.prompt, "priors": request.priors,
+            **({"promptReading": request.reading.summary()} if request.reading is not None and request.prompt else {}),
             **({"photo": Path(request.photo).name} if request.is_photo else {}), **extra}
 
 

@@ -9,6 +9,7 @@ MAX_SEED = 2**32 - 1  # torch's CPU generator keeps 32 bits of the seed: 7 and 2
 MAX_GUIDANCE = 100.0
 MAX_STEPS = 1000
 SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one schedule for each
+PRIORS = ("on", "off")  # whether the prompt's words steer the maps with measured values (matfuse_usd/priors)
 IMAGE_MODES = ("full", "embedding")  # what an image prompt conditions on: see MaterialRequest.image_mode
 PHOTO_GENERATED = ("normal", "roughness", "specular")  # the maps a photo material generates around its photo
 # DPM-Solver++ 2M at 12 steps held the shipped model's evaluation against the paper's DDIM-50 on 24

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 from . import checks
 from .limits import (DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS,
-                     SAMPLERS)
+                     PRIORS, SAMPLERS)
 
 if TYPE_CHECKING:
     from .request import MaterialRequest
@@ -46,6 +46,9 @@ class JobOptions:
     extent: float | None = option(None, "surface covered, in model tiles across a side: 1 = the 256 px preview's "
                                         "material at any --resolution (wins over matfuse:extent; not for edits)",
                                   parse=checks.real_number(0, MAX_EXTENT, open_low=True))
+    priors: str | None = option(None, "on: the prompt's material, colour and finish words steer the maps with "
+                                      "measured values; off: the model alone (wins over matfuse:priors)",
+                                choices=PRIORS)
     device: str = option("auto", "auto, cpu, cuda, cuda:N or mps", parse=checks.device)
     dtype: str = option("auto", "the model's number format: auto (default) is bf16 on CPUs where a probe finds it "
                                 "fast (unless --backend onnx), else int8 for a large model (the official one) on "
@@ -70,7 +73,7 @@ class JobOptions:
 
     def apply(self, request: MaterialRequest) -> MaterialRequest:
         changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed,
-                   "sampler": self.sampler, "resolution": self.resolution, "extent": self.extent}
+                   "sampler": self.sampler, "resolution": self.resolution, "extent": self.extent, "priors": self.priors}
         if request.is_edit:  # an edit keeps its source maps' size and density
             changes.update(resolution=None, extent=None)
         return dataclasses.replace(request, **{k: v for k, v in changes.items() if v is not None})

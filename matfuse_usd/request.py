@@ -14,8 +14,9 @@ import numpy as np
 
 from .errors import RequestError, printable
 from .limits import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, IMAGE_MODES, MAX_EXTENT, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
-                     PHOTO_GENERATED, SAMPLERS)
+                     PHOTO_GENERATED, PRIORS, SAMPLERS)
 from .maps import MAP_NAMES, MaterialMaps
+from .priors import PRIORS_VERSION, PromptReading, read_prompt
 from .textures import file_digest, read_colour_image, read_image, read_maps
 
 
@@ -42,6 +43,10 @@ class MaterialRequest:
     (the model's native size, 256 px for the shipped one) across a side: extent 1 at 2048 px is the
     material of 256 px at eight times the texel density; extent 8 at 2048 px is eight tiles' worth
     at the native density. Edits keep the source maps' size and density (extent is not used).
+
+    `priors` "on": what the prompt's words say of the material (`reading`: measured albedo, F0 and
+    finish, matfuse_usd/priors) steers a generated material; an authored palette wins over the
+    implied one. Photos and edits keep their pixels and are not steered.
     """
 
     prompt: str = ""
@@ -57,6 +62,7 @@ class MaterialRequest:
     guidance_scale: float = 5.0
     sampler: str = DEFAULT_SAMPLER
     tileable: bool = True
+    priors: str = "on"
     model: str = "default"
     edit_maps: tuple[str, ...] = ()
     edit_mask: str | None = None
@@ -101,6 +107,8 @@ class MaterialRequest:
             fail("matfuse:guidanceScale", f"{self.guidance_scale} is not between 0 and {MAX_GUIDANCE:g}")
         if self.image_mode not in IMAGE_MODES:
             fail("matfuse:image:mode", f"unknown mode {self.image_mode!r} (expected {', '.join(IMAGE_MODES)})")
+        if self.priors not in PRIORS:
+            fail("matfuse:priors", f"unknown value {printable(repr(self.priors))[:40]} (expected {' or '.join(PRIORS)})")
         if self.photo is not None and self.edit_maps:
             fail("matfuse:photo", "a photo material cannot also edit another material (matfuse:edit:maps)")
         if self.sampler not in SAMPLERS:
@@ -132,6 +140,13 @@ class MaterialRequest:
         return self.photo is not None
 
     @property
+    def reading(self) -> PromptReading | None:
+        """What the prompt says of the material, where it steers the maps: priors on, not a photo or an edit."""
+        if self.priors != "on" or self.is_edit or self.is_photo:
+            return None
+        return read_prompt(self.prompt)
+
+    @property
     def regenerated_maps(self) -> tuple[str, ...]:
         """The maps sampled around kept ones: an edit's, or a photo material's three."""
         return PHOTO_GENERATED if self.is_photo else self.edit_maps
@@ -145,6 +160,8 @@ class MaterialRequest:
             if fields[name]:
                 fields[name] = file_digest(fields[name])
         fields["edit_source_maps"] = {k: file_digest(v) for k, v in sorted(self.edit_source_maps.items())}
+        if self.priors == "on":  # the tables and rules the words are read with
+            fields["priors"] = f"on/{PRIORS_VERSION}"
         blob = json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
 

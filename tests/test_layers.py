@@ -11,12 +11,13 @@ from .conftest import REPO
 
 def test_import_contracts_are_kept():
     """Layers (cli -> front doors -> job -> usd writer -> delivery -> preview -> usd readers -> model
-    -> core), the runtime apart from the lab, and the model apart from USD."""
+    -> core), the runtime apart from the lab, the prompt reader apart from torch and USD, and the model apart
+    from USD."""
     lint = Path(sys.executable).with_name("lint-imports")
     run = subprocess.run([str(lint), "--config", "setup.cfg", "--no-cache"], capture_output=True, text=True,
                          cwd=REPO, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr
-    assert run.stdout.count("KEPT") == 3 and "BROKEN" not in run.stdout
+    assert run.stdout.count("KEPT") == 4 and "BROKEN" not in run.stdout
 
 
 def test_importing_the_package_changes_nothing_in_the_process():

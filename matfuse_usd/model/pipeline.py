@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
+from ..priors import apply_reading, implied_palette
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
 from .backends import decoder_backend, resolve_backend, unet_backend
@@ -219,6 +220,8 @@ class MatFusePipeline:
             elif final_size < size:
                 packed = resize_maps(packed, final_size, tileable)
             maps = _normalise_normals(MaterialMaps.from_packed(packed[0].cpu()))
+            if r.reading is not None:  # the measured F0, diffuse and finish the prompt's words name
+                maps = apply_reading(maps, r.reading)
             if source is not None:
                 maps = _composite(maps, source, mask)
             out.append(photo.unroll(maps) if r.is_photo and r.tileable else maps)
@@ -257,8 +260,10 @@ class MatFusePipeline:
                           else np.zeros((size, size), np.float32))
             # A tileable photo is sampled rolled by half (model/photo.py): its structure must lie where it does.
             sketches.append(photo.roll_half(sketch) if r.is_photo and r.tileable else sketch)
-            if r.palette or reference:
-                chosen = r.palette or extract_palette(image.permute(1, 2, 0).numpy(), colours)
+            implied = implied_palette(r.reading) if r.reading is not None else ()
+            if r.palette or reference or implied:
+                chosen = r.palette or (extract_palette(image.permute(1, 2, 0).numpy(), colours) if reference
+                                       else implied)
                 palettes.append(pad_palette(chosen, colours))
             else:
                 palettes.append(np.zeros((colours, 3), np.float32))

@@ -42,6 +42,7 @@ ATTRIBUTES = {
     "guidanceScale": REAL,
     "sampler": STRINGS,
     "tileable": ("bool",),
+    "priors": STRINGS,
     "model": STRINGS + ("asset",),
     "edit:maps": STRING_ARRAYS,
     "edit:mask": ("asset",),

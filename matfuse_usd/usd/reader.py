@@ -115,6 +115,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         guidance_scale=float(reader.number("guidanceScale", DEFAULTS["guidance_scale"], 0.0, MAX_GUIDANCE)),
         sampler=str(reader.get("sampler", DEFAULTS["sampler"])),
         tileable=bool(reader.get("tileable", DEFAULTS["tileable"])),
+        priors=str(reader.get("priors", DEFAULTS["priors"])),
         model=reader.model(),
         edit_maps=edit_maps,
         edit_mask=reader.image_file("edit:mask"),
@@ -328,7 +329,7 @@ def _authoring_layer(obj) -> str:
 
 
 def describe(request: MaterialRequest) -> str:
-    """One line for `matfuse-usd requests`."""
+    """The request's line for `matfuse-usd requests`, and a second, indented, with what its prompt was read as."""
     parts = [request.prim_path, f"({request.target})"]
     if request.prompt:
         parts.append(f"prompt={printable(json.dumps(request.prompt, ensure_ascii=False))}")
@@ -342,5 +343,10 @@ def describe(request: MaterialRequest) -> str:
         parts.append(f"edit={request.edit_source}[{','.join(request.edit_maps)}]")
     extent = f" extent={request.extent:g}" if request.extent != 1.0 and not request.is_edit else ""
     parts.append(f"{request.resolution}px{extent} seed={request.seed} {request.sampler} steps={request.steps} "
-                 f"guidance={request.guidance_scale:g}{' tileable' if request.tileable else ''}")
-    return " ".join(parts)
+                 f"guidance={request.guidance_scale:g}{' tileable' if request.tileable else ''}"
+                 f"{' priors=off' if request.priors == 'off' else ''}")
+    reading = request.reading
+    read_as = f"\n    prompt read as: {reading.summary()}" if reading is not None and request.prompt else ""
+    if reading is not None and request.palette and reading.palette_source is not None:
+        read_as += " (the authored palette wins)"
+    return " ".join(parts) + read_as
