@@ -65,10 +65,8 @@ def test_finish_words_set_the_roughness_range_and_unknown_words_change_nothing()
     assert read_prompt("brushed steel").roughness == (0.25, 0.45)
     wet = read_prompt("wet cobblestones").roughness
     assert wet[1] <= 0.2
-    # the database's roughness where it is a property of the material, made rougher by wear
-    assert read_prompt("brick").roughness == pytest.approx((0.75, 1.0))
-    assert read_prompt("weathered brick").roughness == pytest.approx((0.85, 1.0))
-    assert read_prompt("steel").roughness is None  # a metal's roughness is its finish's
+    assert read_prompt("weathered matte brick").roughness == pytest.approx((0.7, 1.0))  # wear: rougher
+    assert read_prompt("brick").roughness is None and read_prompt("steel").roughness is None  # no finish named
     odd = read_prompt("gold with zorblax frobnicated")
     assert odd.unknown == ("zorblax", "frobnicated")
     assert odd.material == read_prompt("gold").material
@@ -146,7 +144,7 @@ def test_a_dielectric_gets_a_grey_f0_from_its_ior_never_a_coloured_one():
         spec = srgb_to_linear(out.specular)
         assert np.array_equal(spec[..., 0], spec[..., 1]) and np.array_equal(spec[..., 1], spec[..., 2])
         f0 = database()[entry].f0[0] if entry else 0.04
-        assert spec.max() <= f0 * 1.001 and spec.mean() > 0.8 * f0  # clean: the IOR's F0; cavities: less
+        np.testing.assert_allclose(spec, f0, rtol=1e-3)  # the IOR's, all over
         assert np.array_equal(out.diffuse, maps.diffuse)  # a dielectric's colour is the model's to make
         assert out.to_metallic_roughness()[1].max() == 0.0
 
@@ -159,7 +157,7 @@ def test_a_rusty_metal_is_metal_only_where_its_maps_show_bare_metal():
     steel = np.asarray(database()["Stainless Steel"].f0)
     np.testing.assert_allclose(spec[:, :half].reshape(-1, 3).mean(axis=0), steel, atol=0.03)
     right = spec[:, half:]
-    assert np.array_equal(right[..., 0], right[..., 2]) and right.mean() < 0.06  # the rust stays dielectric
+    np.testing.assert_allclose(right, 0.04, rtol=1e-3)  # the rust stays dielectric
     assert np.array_equal(out.diffuse[:, half:], maps.diffuse[:, half:])
     metallic = out.to_metallic_roughness()[1]
     assert metallic[:, :half].min() > 0.99 and metallic[:, half:].max() == 0.0
@@ -187,7 +185,7 @@ def test_a_tiny_model_makes_gold_a_metal_and_plaster_a_dielectric(pipe):
     np.testing.assert_allclose(spec, database()["Gold"].f0, atol=0.1)
     assert gold.diffuse.max() == 0.0 and gold.roughness.max() <= 0.15
     p = srgb_to_linear(plaster.specular)
-    assert np.array_equal(p[..., 0], p[..., 2]) and 0.03 < p.mean() and p.max() <= 0.04 * 1.001
+    np.testing.assert_allclose(p, 0.04, rtol=1e-3)
     assert gold_off.diffuse.max() > 0.0  # off: the model's maps as they are
 
 

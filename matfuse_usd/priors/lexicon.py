@@ -23,7 +23,6 @@ class Material:
     metal: bool
     albedo: tuple[float, float, float] | None = None  # linear sRGB: a metal's F0, a dielectric's albedo
     ior: float = DEFAULT_IOR
-    roughness: float | None = None  # the database's, where it is a property of the material
     measured: bool = True
     form: bool = False  # a word for a shape more than a substance (tiles, plates): any other noun wins
 
@@ -126,9 +125,8 @@ def database() -> dict[str, Material]:
         colour = tuple(e["color"])
         # A clear substance's base colour is its transmission, and a plastic's or liquid's its dye or contents.
         see_through = e["category"] in ("Plastic", "Liquid") or min(colour) >= 0.95
-        rough = e.get("roughness")
         out[e["name"]] = Material(e["name"], metal, None if see_through and not metal else colour,
-                                  e.get("ior") or DEFAULT_IOR, rough if rough else None)
+                                  e.get("ior") or DEFAULT_IOR)
     return out
 
 

@@ -1,10 +1,11 @@
 """`apply_reading`: generated maps made to agree with what the prompt says, keeping their structure.
 
 In the specular workflow a bare metal has a black diffuse and reflects its measured F0; a
-dielectric reflects a grey F0 from its IOR (0.04 at n = 1.5), never a coloured one. The generated
-maps keep their say in where and how much: the specular's own variation (scratches, grime, cavities)
-modulates the measured F0, a partly bare metal (rusty, painted) is metal only where the generated
-maps show bare metal, and roughness keeps its generated variation inside the finish's range.
+dielectric reflects a grey F0 from its IOR (0.04 at n = 1.5), never a coloured one, the same all
+over. The generated maps keep their say in where and how much: the specular's own variation
+(scratches, grime) modulates a metal's measured F0, a partly bare metal (rusty, painted) is metal
+only where the generated maps show bare metal, and roughness keeps its generated variation inside
+the finish's range.
 """
 
 from __future__ import annotations
@@ -29,10 +30,8 @@ def apply_reading(maps: MaterialMaps, reading: PromptReading) -> MaterialMaps:
         # (H, W, 1) share of bare metal: 1 for a plain metal; a rusty or painted one where its maps show metal
         bare = np.zeros_like(luminance) if not material.metal else (
             _bare_metal(maps) if reading.partial_metal else np.ones_like(luminance))
-        # a dielectric's F0 where it is clean, less in its cavities and grime: never above its IOR's
-        # (above 0.04 the metallic export would read a grey specular as part metal)
-        grey = np.float32(((material.ior - 1) / (material.ior + 1)) ** 2)
-        dielectric = grey * np.minimum(_relative(luminance, 1 - bare), 1.0)
+        # a dielectric's F0 is its IOR's, the same all over (as real scans' specular maps are)
+        dielectric = np.full_like(luminance, ((material.ior - 1) / (material.ior + 1)) ** 2)
         if material.metal:
             metal = _modulated(np.asarray(material.f0, np.float32), _relative(luminance, bare))
             specular = dielectric * (1 - bare) + metal * bare

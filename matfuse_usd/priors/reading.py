@@ -238,9 +238,9 @@ def read_prompt(prompt: str) -> PromptReading:
         (words.append((word, "finish")) if word in ROUGHER else unknown.append(word))
         rougher += ROUGHER.get(word, 0.0)
 
+    # Only a finish word sets the range: the database's roughness is its render's, not a texture's (its
+    # brick's 0.9 against 0.52-0.58 for the real bricks' roughness maps in fixtures/real-pbr).
     roughness = finish
-    if roughness is None and material is not None and material.roughness is not None and not material.metal:
-        roughness = (max(material.roughness - 0.15, 0.0), min(material.roughness + 0.1, 1.0))
     if roughness is not None and rougher:
         roughness = (min(roughness[0] + rougher, 1.0), min(roughness[1] + rougher, 1.0))
     return PromptReading(prompt, material, tuple(colours), noun_modifiers, roughness, partial, tuple(words),
