@@ -78,11 +78,15 @@ class TextureError(MatfuseError):
     """A texture that cannot be read or written; the message names the file."""
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """(H, W, C) float32; 8/16-bit files scaled to [0, 1], float files as stored."""
+def read_image(path: str | os.PathLike, unassociated: bool = False) -> np.ndarray:
+    """(H, W, C) float32; 8/16-bit files scaled to [0, 1], float files as stored. `unassociated`: the
+    colour as stored beside its alpha (a PNG's), not multiplied by it as OpenImageIO does by default."""
     path = str(path)
     _require_regular(path)
-    inp = oiio.ImageInput.open(path)
+    config = oiio.ImageSpec()
+    if unassociated:
+        config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(path, config)
     if inp is None:
         raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
     try:
@@ -110,8 +114,9 @@ def _first_line(message: str) -> str:
 
 def read_colour_image(path: str | os.PathLike) -> np.ndarray:
     """(H, W, 3) sRGB-encoded float32 in [0, 1], as a photo or reference is meant: grey expanded to
-    RGB, alpha dropped, 8/16-bit values as stored, float files (EXR, HDR: scene-linear) encoded."""
-    pixels = read_image(path)
+    RGB, alpha dropped (the colour as stored, never darkened by it), 8/16-bit values as stored, float
+    files (EXR, HDR: scene-linear) encoded."""
+    pixels = read_image(path, unassociated=True)
     channels = pixels.shape[2]
     rgb = np.repeat(pixels[..., :1], 3, axis=2) if channels < 3 else pixels[..., :3]
     if image_size(path, with_format=True)[2] in ("half", "float", "double"):

@@ -67,7 +67,7 @@ def test_a_photo_reads_as_srgb_rgb_whatever_its_channels_and_depth(tmp_path):
     from matfuse_usd.maps import linear_to_srgb
     from matfuse_usd.textures import read_colour_image
     grey_alpha = write_image(tmp_path / "ga.png", np.dstack([np.full((8, 8), 0.5), np.zeros((8, 8))]), fmt="png16")
-    assert np.allclose(read_colour_image(grey_alpha), read_image(grey_alpha)[..., :1])  # grey to RGB, alpha dropped
+    assert np.allclose(read_colour_image(grey_alpha), 0.5, atol=1e-4)  # grey to RGB, alpha dropped (not multiplied in)
     assert read_colour_image(grey_alpha).shape == (8, 8, 3)
     linear = np.full((8, 8, 4), [0.2, 0.5, 2.0, 1.0], np.float32)  # scene-linear, over 1 in blue
     exr = write_image(tmp_path / "photo.exr", linear, fmt="exr")
@@ -86,3 +86,17 @@ def test_replacing_leaves_the_old_file_when_the_write_fails(tmp_path):
     with replacing(target) as tmp:
         tmp.write_text("new")
     assert target.read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+
+
+def test_a_photo_with_alpha_keeps_its_colour(tmp_path):
+    """PNG stores colour beside its alpha; OpenImageIO multiplies it in unless told not to, which
+    turned alpha 0 black and alpha 128 half as bright."""
+    from PIL import Image
+
+    from matfuse_usd.textures import read_colour_image
+    rgba = np.zeros((4, 4, 4), np.uint8)
+    rgba[..., :3] = (200, 50, 25)
+    rgba[:2, :, 3], rgba[2:, :, 3] = 0, 128
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "photo.png")
+    np.testing.assert_allclose(read_colour_image(tmp_path / "photo.png") * 255, np.broadcast_to((200, 50, 25), (4, 4, 3)),
+                               atol=0.01)

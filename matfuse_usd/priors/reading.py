@@ -52,11 +52,12 @@ class PromptReading:
     @property
     def palette_source(self) -> tuple[float, float, float] | None:
         """The colour the implied palette is built around (sRGB-encoded), before any modifier: the
-        first colour word's, else the measured noun's (a metal's: its specular-workflow diffuse)."""
+        first colour word's, else the measured noun's (a metal's: its specular-workflow diffuse; none
+        for a rusty or painted one, whose rust and paint are the model's to colour)."""
         main = [c for c in self.colours if c.main]
         if main:
             return main[0].srgb
-        if self.material is not None and self.material.albedo is not None:
+        if self.material is not None and self.material.albedo is not None and not self.partial_metal:
             albedo = self.material.albedo
             if self.material.metal:  # a bare metal's diffuse is near black: 5 % of its F0
                 albedo = tuple(METAL_DIFFUSE * min(c, 1.0) for c in albedo)
@@ -80,7 +81,8 @@ class PromptReading:
         if self.roughness is not None:
             parts.append(f"roughness {self.roughness[0]:.2f}-{self.roughness[1]:.2f}")
         if self.palette_source is not None:
-            from_albedo = m is not None and m.albedo is not None and not any(c.main for c in self.colours)
+            from_albedo = (m is not None and m.albedo is not None and not self.partial_metal
+                           and not any(c.main for c in self.colours))
             named = [f"{m.name} albedo"] * from_albedo + [c.name for c in self.colours]
             parts.append(f"palette {len(palette_plan(self))} colours from {', '.join(named)}")
         text = ", ".join(parts) if parts else "nothing known"
