@@ -6,7 +6,7 @@ import torch
 
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.matfuse import MatFuseModel
-from matfuse_usd.model.photo import fit_photo, seam_half_width
+from matfuse_usd.model.photo import fit_photo, photo_diffuse
 from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest, RequestError, read_inputs
@@ -271,30 +271,22 @@ def test_a_tileable_photo_above_the_native_size_tiles_and_keeps_the_photo(pipe, 
     path, _ = photo_file
     size = 2 * RES
     out = generate(pipe, request(photo=path, resolution=size))
-    photo = fit_photo(read_image(path)[..., :3], size)
-    band = seam_half_width(size, FEATHER_PX) + 1
-    centre = np.s_[band:size - band, band:size - band]
-    assert np.abs(out.diffuse[centre] - photo[centre]).max() < 1e-4
-    for name in ("normal", "roughness", "specular"):
+    assert np.array_equal(out.diffuse, photo_diffuse(read_image(path)[..., :3], size, tileable=True))
+    for name in ("diffuse", "normal", "roughness", "specular"):
         assert seam_ratio(getattr(out, name)) < 1.2, name
 
 
-def test_tileable_photo_is_made_seamless_and_kept_away_from_its_edges(pipe, photo_file):
+def test_tileable_photo_is_made_seamless_with_its_own_pixels(pipe, photo_file):
     path, rgb = photo_file
     out = generate(pipe, request(photo=path))
-    half = seam_half_width(RES, FEATHER_PX)
     assert seam_ratio(rgb) > 3  # the photo itself does not tile ...
-    # ... its material does: the wrap step is no larger than the steps of the regenerated band around
-    # it (a random tiny model fills the band with noise, so the whole map's ratio would mostly see that).
-    generated = half - FEATHER_PX  # rows each side of the wrap that are wholly generated
-    d = out.diffuse
-    for strip in (np.concatenate([d[-generated:], d[:generated]], axis=0),
-                  np.concatenate([d[:, -generated:], d[:, :generated]], axis=1).transpose(1, 0, 2)):
-        steps = np.abs(np.diff(strip, axis=0)).mean(axis=(1, 2))
-        assert steps[generated - 1] <= 1.2 * steps.mean(), (steps[generated - 1], steps.mean())
-    band = half + 1
+    assert seam_ratio(out.diffuse) < 1.2  # ... its material does
+    # every pixel is the photo's own: the centre where it was, the bands along its edges from elsewhere in it
+    stored = read_image(path)[..., :3]
+    assert np.array_equal(out.diffuse, photo_diffuse(stored, RES, tileable=True))
+    band = RES // 16 + RES // 32 + 1
     centre = np.s_[band:RES - band, band:RES - band]
-    assert np.abs(out.diffuse[centre] - rgb[centre]).max() < 1e-4  # the photo, exactly, away from its edges
+    assert np.array_equal(out.diffuse[centre], stored[centre])
     for name in ("normal", "roughness", "specular"):
         assert seam_ratio(getattr(out, name)) < 1.2, name
 

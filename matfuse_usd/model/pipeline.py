@@ -224,7 +224,7 @@ class MatFusePipeline:
                 maps = apply_reading(maps, r.reading)
             if source is not None:
                 maps = _composite(maps, source, mask)
-            out.append(photo.unroll(maps) if r.is_photo and r.tileable else maps)
+            out.append(maps)
         return out
 
     def _add_detail(self, r: MaterialRequest, coarse: torch.Tensor, size: int, cond: Conditioning,
@@ -258,8 +258,7 @@ class MatFusePipeline:
             else:
                 sketch = (extract_sketch(image.permute(1, 2, 0).numpy()) if reference
                           else np.zeros((size, size), np.float32))
-            # A tileable photo is sampled rolled by half (model/photo.py): its structure must lie where it does.
-            sketches.append(photo.roll_half(sketch) if r.is_photo and r.tileable else sketch)
+            sketches.append(sketch)
             implied = implied_palette(r.reading) if r.reading is not None else ()
             if r.palette or reference or implied:
                 chosen = r.palette or (extract_palette(image.permute(1, 2, 0).numpy(), colours) if reference
@@ -335,7 +334,7 @@ def _source_maps(r: MaterialRequest, given: RequestInputs, size: int) -> Materia
     if r.is_edit:
         return given.edit_source
     if r.is_photo:
-        return photo.photo_source(photo.fit_photo(given.photo, size), r.tileable)
+        return photo.photo_source(given.photo, size, r.tileable)
     return None
 
 
@@ -343,10 +342,7 @@ def _regenerated(r: MaterialRequest, given: RequestInputs, size: int) -> dict[st
     """{map: (size, size) float32, 1 where it is sampled} of the maps an edit or photo material
     regenerates; the maps it does not name are kept whole."""
     if r.is_photo:
-        masks = {name: np.ones((size, size), np.float32) for name in r.regenerated_maps}
-        if r.tileable:  # the rolled photo's seams (model/photo.py)
-            masks["diffuse"] = photo.seam_band(size, FEATHER_PX)
-        return masks
+        return {name: np.ones((size, size), np.float32) for name in r.regenerated_maps}
     region = _mask(given.edit_mask, size) if given.edit_mask is not None else np.ones((size, size), np.float32)
     return {name: region for name in r.regenerated_maps}
 
