@@ -11,6 +11,7 @@ MAX_STEPS = 1000
 SAMPLERS = ("ddim", "dpmpp-2m", "unipc")  # model/sampling.py has one schedule for each
 PRIORS = ("on", "off")  # whether the prompt's words steer the maps with measured values (matfuse_usd/priors)
 IMAGE_MODES = ("full", "embedding")  # what an image prompt conditions on: see MaterialRequest.image_mode
+PHOTO_FITS = ("crop", "mirror")  # how a photo that is not square becomes one: its centre square, or mirrored out
 PHOTO_GENERATED = ("normal", "roughness", "specular")  # the maps a photo material generates around its photo
 # DPM-Solver++ 2M at 12 steps held the shipped model's evaluation against the paper's DDIM-50 on 24
 # samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.

@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import RequestError, printable
 from .limits import (DEFAULT_MAX_RESOLUTION, DEFAULT_SAMPLER, DEFAULT_STEPS, IMAGE_MODES, MAX_EXTENT, MAX_GUIDANCE, MAX_PALETTE_COLOURS, MAX_SEED, MAX_STEPS,
-                     PHOTO_GENERATED, PRIORS, SAMPLERS)
+                     PHOTO_FITS, PHOTO_GENERATED, PRIORS, SAMPLERS)
 from .maps import MAP_NAMES, MaterialMaps
 from .priors import PRIORS_VERSION, PromptReading, read_prompt
 from .textures import file_digest, read_colour_image, read_image, read_maps
@@ -34,8 +34,9 @@ class MaterialRequest:
 
     `photo` is kept as the diffuse (albedo) map, exactly (resampled only to `resolution`), and the
     other three maps are generated around it by volumetric inpainting (the paper's map-level
-    editing); with `tileable` the photo is first made seamless (its seams inpainted, see
-    model/photo.py). `image_mode` "full" conditions an image prompt on the image's embedding and
+    editing); with `tileable` the photo is first made seamless with its own pixels (model/quilting.py).
+    A photo that is not square is made so by `photo_fit`: "crop" its centre square, "mirror" it out
+    to a square of its long side. `image_mode` "full" conditions an image prompt on the image's embedding and
     also on its own palette and structure (sketch), unless the request gives its own; "embedding"
     on the embedding alone, as the paper does.
 
@@ -55,6 +56,7 @@ class MaterialRequest:
     image: str | None = None
     image_mode: str = "full"
     photo: str | None = None
+    photo_fit: str = "crop"
     seed: int = 0
     resolution: int = 256
     extent: float = 1.0
@@ -109,6 +111,9 @@ class MaterialRequest:
             fail("matfuse:image:mode", f"unknown mode {self.image_mode!r} (expected {', '.join(IMAGE_MODES)})")
         if self.priors not in PRIORS:
             fail("matfuse:priors", f"unknown value {printable(repr(self.priors))[:40]} (expected {' or '.join(PRIORS)})")
+        if self.photo_fit not in PHOTO_FITS:
+            fail("matfuse:photo:fit", f"unknown value {printable(repr(self.photo_fit))[:40]} "
+                                      f"(expected {' or '.join(PHOTO_FITS)})")
         if self.photo is not None and self.edit_maps:
             fail("matfuse:photo", "a photo material cannot also edit another material (matfuse:edit:maps)")
         if self.sampler not in SAMPLERS:
@@ -190,9 +195,25 @@ def read_inputs(request: MaterialRequest) -> RequestInputs:
     return RequestInputs(
         sketch=read_image(request.sketch) if request.sketch else None,
         image=read_colour_image(request.image) if request.image else None,
-        photo=read_colour_image(request.photo) if request.photo else None,
+        photo=square_photo(read_colour_image(request.photo), request.photo_fit) if request.photo else None,
         edit_mask=read_image(request.edit_mask) if request.edit_mask else None,
         edit_source=read_maps(request.edit_source_maps) if request.is_edit else None)
+
+
+def square_photo(photo: np.ndarray, fit: str) -> np.ndarray:
+    """(H, W, C) -> the square a photo material is made from: its centre square ("crop"), or the
+    photo mirrored out on both sides of its short axis to its long side ("mirror")."""
+    h, w = photo.shape[:2]
+    if h == w:
+        return photo
+    if fit == "crop":
+        side = min(h, w)
+        top, left = (h - side) // 2, (w - side) // 2
+        return np.ascontiguousarray(photo[top:top + side, left:left + side])
+    pad = abs(h - w)
+    before, after = pad // 2, pad - pad // 2
+    widths = ((before, after), (0, 0)) if h < w else ((0, 0), (before, after))
+    return np.pad(photo, widths + ((0, 0),) * (photo.ndim - 2), mode="symmetric")
 
 
 def _is_sequence(value) -> bool:

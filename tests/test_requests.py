@@ -3,7 +3,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdShade
 
 from matfuse_usd.request import MaterialRequest, RequestError
-from matfuse_usd.textures import write_image
+from matfuse_usd.textures import read_image, write_image
 from matfuse_usd.usd.reader import read_requests
 
 from .conftest import EXAMPLES
@@ -244,11 +244,33 @@ def test_photo_request_is_the_photos_size_unless_a_resolution_is_authored(tmp_pa
     assert box.content_hash() != MaterialRequest(photo=str(rgba16), resolution=48).content_hash()  # the mode counts
 
 
+@pytest.mark.parametrize("fit, side", [("crop", 32), ("mirror", 48)])
+def test_a_photo_that_is_not_square_is_cropped_or_mirrored_to_a_square(tmp_path, fit, side):
+    from matfuse_usd.request import read_inputs
+    y, x = np.mgrid[0:32, 0:48].astype(np.float32)
+    wide = write_image(tmp_path / "wide.png", np.stack([x / 47, y / 31, np.zeros_like(x)], axis=2), fmt="png16")
+
+    def author(stage, box):
+        set_attr(box, "photo", Sdf.ValueTypeNames.Asset, str(wide))
+        if fit != "crop":  # crop is the default
+            set_attr(box, "photo:fit", Sdf.ValueTypeNames.Token, fit)
+    stage, _ = scene_with(tmp_path, author)
+    (request,) = read_requests(stage).requests
+    assert request.resolution == side and request.photo_fit == fit
+    photo = read_inputs(request).photo
+    stored = read_image(wide)[..., :3]
+    assert photo.shape == (side, side, 3)
+    if fit == "crop":
+        assert np.array_equal(photo, stored[:, 8:40])  # the centre square
+    else:
+        assert np.array_equal(photo[8:40], stored) and np.array_equal(photo[:8], stored[7::-1])  # mirrored out
+
+
 @pytest.mark.parametrize("case, expected", [
     ("missing", "file not found: missing.png"),
     ("not_an_image", "unreadable image"),
     ("too_large", "above the cap of"),
-    ("not_square", "needs a square image"),
+    ("not_square", "unknown value 'stretch'"),
     ("odd_size", "not a multiple of 8"),
     ("with_edit", "cannot also edit"),
     ("bad_mode", "unknown mode 'both'"),
@@ -270,6 +292,8 @@ def test_bad_photo_is_one_line_naming_file_prim_and_attribute(tmp_path, case, ex
             box.CreateRelationship("matfuse:edit:source").SetTargets(["/World/Looks/Mat"])
         if case == "bad_mode":
             set_attr(box, "image:mode", Sdf.ValueTypeNames.Token, "both")
+        if case == "not_square":
+            set_attr(box, "photo:fit", Sdf.ValueTypeNames.Token, "stretch")
         fine = UsdGeom.Mesh.Define(stage, "/World/Fine").GetPrim()  # the scene's other request still reads
         set_attr(fine, "prompt", Sdf.ValueTypeNames.String, "oak")
     stage, path = scene_with(tmp_path, author)

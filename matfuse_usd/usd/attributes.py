@@ -35,6 +35,7 @@ ATTRIBUTES = {
     "image": ("asset",),
     "image:mode": STRINGS,
     "photo": ("asset",),
+    "photo:fit": STRINGS,
     "seed": INT,
     "resolution": INT,
     "extent": REAL,

@@ -99,7 +99,8 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
 
     photo = reader.image_file("photo")
     # A photo material is the photo's size unless a resolution is authored (a schema fallback is not).
-    photo_size = reader.photo_size(photo) if photo else None
+    photo_fit = str(reader.get("photo:fit", DEFAULTS["photo_fit"]))
+    photo_size = reader.photo_size(photo, photo_fit) if photo else None
     own_size = photo_size if photo_size and not reader.authored("resolution") else None
     request = dict(
         prompt=reader.get("prompt", DEFAULTS["prompt"]),
@@ -108,6 +109,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
         image=reader.image_file("image"),
         image_mode=str(reader.get("image:mode", DEFAULTS["image_mode"])),
         photo=photo,
+        photo_fit=photo_fit,
         seed=reader.number("seed", DEFAULTS["seed"], 0, MAX_SEED),
         resolution=source_size or own_size or reader.number("resolution", DEFAULTS["resolution"], 8, 2**31),  # validate() caps it
         extent=float(reader.number("extent", DEFAULTS["extent"], 0.0, MAX_EXTENT)),  # validate() refuses 0
@@ -249,16 +251,16 @@ class _AttributeReader:
         prop = self.prim.GetAttribute(f"{NAMESPACE}:{name}")
         return bool(prop) and prop.HasAuthoredValue()
 
-    def photo_size(self, path: str) -> int:
-        """The side of a square photo, the size its material is made at when no resolution is authored."""
+    def photo_size(self, path: str, fit: str) -> int:
+        """The side of the square a photo becomes (matfuse:photo:fit: its short side cropped, its long
+        side mirrored), the size its material is made at when no resolution is authored."""
         width, height = image_size(path)
-        if width != height:
-            raise self.error("photo", f"{printable(Path(path).name)} is {width}x{height}: a photo material "
-                                      f"needs a square image (crop it to a square)")
-        if width % 8 and not self.authored("resolution"):
-            raise self.error("photo", f"{printable(Path(path).name)} is {width}x{height}, not a multiple of 8: "
+        side = max(width, height) if fit == "mirror" else min(width, height)
+        if side % 8 and not self.authored("resolution"):
+            raise self.error("photo", f"{printable(Path(path).name)} is {width}x{height}, whose "
+                                      f"{'long' if fit == 'mirror' else 'short'} side is not a multiple of 8: "
                                       f"author matfuse:resolution to resample it")
-        return width
+        return side
 
     def edit_source(self, target: str, max_resolution: int = DEFAULT_MAX_RESOLUTION) -> tuple[str, dict[str, str], int]:
         """The source Material's path, {map: file} and size in pixels, each file checked as an image
