@@ -11,7 +11,7 @@ import torch
 
 from matfuse_usd.maps import MaterialMaps, srgb_to_linear
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.priors import apply_reading, implied_palette, read_prompt
+from matfuse_usd.priors import IMPLIED_PALETTE_STRENGTH, apply_reading, implied_palette, read_prompt
 from matfuse_usd.priors.lexicon import database
 from matfuse_usd.request import MaterialRequest, RequestError
 
@@ -190,10 +190,10 @@ def test_a_tiny_model_makes_gold_a_metal_and_plaster_a_dielectric(pipe):
 
 
 def test_an_authored_palette_wins_over_the_implied_one(pipe, monkeypatch):
-    seen = []
+    seen, strengths = [], []
     real = pipe.model.context
-    monkeypatch.setattr(pipe.model, "context", lambda image, text, palette: seen.append(palette.clone())
-                        or real(image, text, palette))
+    monkeypatch.setattr(pipe.model, "context", lambda image, text, palette, strength=None: seen.append(palette.clone())
+                        or strengths.append(strength) or real(image, text, palette, strength))
     authored = ((0.1, 0.5, 0.9),)
     pipe([tiny(prompt="red brick", palette=authored), tiny(prompt="red brick"), tiny(prompt="red brick", priors="off")],
          progress=False)
@@ -201,6 +201,7 @@ def test_an_authored_palette_wins_over_the_implied_one(pipe, monkeypatch):
     np.testing.assert_allclose(cond[0].numpy(), np.repeat(np.array(authored, np.float32), 5, axis=0))
     np.testing.assert_allclose(cond[1, 0].numpy(), implied_palette(read_prompt("red brick"))[0], atol=1e-6)
     assert not cond[2].any()  # off: no palette, as before
+    assert strengths[0].tolist() == pytest.approx([1.0, IMPLIED_PALETTE_STRENGTH, 1.0])  # the words' palette: a hint
 
 
 def test_priors_are_part_of_the_request_and_its_hash():

@@ -88,9 +88,15 @@ class MatFuseModel(nn.Module):
             return tiled_decode(self.vq, latent, tile, norm_sample)
         return (decode or self.vq.decode)(latent)
 
-    def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor) -> torch.Tensor:
-        """-> (B, 3, D): [image, text, palette]."""
-        return torch.stack([image_tokens, text_tokens, self.palette_encoder(palette)], dim=1)
+    def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor,
+                palette_strength: torch.Tensor | None = None) -> torch.Tensor:
+        """-> (B, 3, D): [image, text, palette]. `palette_strength` (B,): how far each palette token
+        goes from the absent palette's (1: as trained; less: a lighter hint)."""
+        palette_tokens = self.palette_encoder(palette)
+        if palette_strength is not None:
+            absent = self.palette_encoder(torch.zeros_like(palette[:1]))
+            palette_tokens = absent + palette_strength.to(palette_tokens)[:, None] * (palette_tokens - absent)
+        return torch.stack([image_tokens, text_tokens, palette_tokens], dim=1)
 
     def denoise(self, latent: torch.Tensor, t: torch.Tensor, sketch_feat: torch.Tensor,
                 context: torch.Tensor, density: float | torch.Tensor = 1.0) -> torch.Tensor:

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
-from ..priors import apply_reading, implied_palette
+from ..priors import IMPLIED_PALETTE_STRENGTH, apply_reading, implied_palette
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
 from .backends import decoder_backend, resolve_backend, unet_backend
@@ -250,7 +250,7 @@ class MatFusePipeline:
         images = torch.stack([_rgb_tensor(ref, size) if ref is not None else torch.zeros(3, size, size)
                               for ref in references])
         colours = model.config.conditions.palette_colours
-        sketches, palettes = [], []
+        sketches, palettes, strengths = [], [], []
         for r, given, image in zip(batch, inputs, images):  # (3, size, size) each
             reference = (r.image or r.photo) and r.image_mode == "full"  # it also lends its palette and structure
             if given.sketch is not None:
@@ -266,6 +266,8 @@ class MatFusePipeline:
                 palettes.append(pad_palette(chosen, colours))
             else:
                 palettes.append(np.zeros((colours, 3), np.float32))
+            # the words' palette is a hint: at full strength it overrode the prompt's material (priors/reading.py)
+            strengths.append(IMPLIED_PALETTE_STRENGTH if implied and not (r.palette or reference) else 1.0)
         sketches = torch.from_numpy(np.stack(sketches))[:, None]
         palettes = torch.from_numpy(np.stack(palettes))
         null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
@@ -275,7 +277,7 @@ class MatFusePipeline:
         image_tok = (torch.where(has_image, model.prompts.encode_image(images.to(dev)), null_image)
                      if has_image.any() else null_image)
         text_tok = model.prompts.encode_text([r.prompt for r in batch], device=dev)
-        cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev)),
+        cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev), torch.tensor(strengths, device=dev)),
                             model.sketch_encoder(sketches.to(dev)))
         uncond = Conditioning(model.context(null_image, null_text, torch.zeros_like(palettes, device=dev)),
                               model.sketch_encoder(torch.zeros_like(sketches, device=dev)))

@@ -3,9 +3,9 @@
 (`apply_reading`: a metal's measured F0, a dielectric's grey one, the finish's roughness)."""
 
 from .maps import apply_reading
-from .reading import PromptReading, implied_palette, read_prompt
+from .reading import IMPLIED_PALETTE_STRENGTH, PromptReading, implied_palette, read_prompt
 
 # Part of every request's hash with priors on: raise it when the tables or the rules change what is made.
 PRIORS_VERSION = 1
 
-__all__ = ["PRIORS_VERSION", "PromptReading", "apply_reading", "implied_palette", "read_prompt"]
+__all__ = ["IMPLIED_PALETTE_STRENGTH", "PRIORS_VERSION", "PromptReading", "apply_reading", "implied_palette", "read_prompt"]

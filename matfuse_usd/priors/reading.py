@@ -99,6 +99,11 @@ PALETTE_SHADES = 3  # shades of the main colour in an implied palette (the other
 # palette, the shipped model turned it green, while a brick red of chroma 52 came out within dE 7-9.
 PALETTE_LIGHTNESS = (10.0, 86.0)
 PALETTE_CHROMA = 50.0
+# How far the implied palette's token goes from the absent palette's (1: an authored palette's). On the
+# shipped model (benchmarks/prompts.py, 2 seeds): at 1.0 the palette overrode the prompt's material
+# (family 69.9 %, against 74.3 % with priors off); at 0.6 family 77.9 %, colour words 98.3 %, measured
+# materials 86.2 %.
+IMPLIED_PALETTE_STRENGTH = 0.6
 
 
 def palette_plan(reading: PromptReading) -> list[tuple[tuple[float, float, float], tuple[str, ...], float]]:
