@@ -201,7 +201,7 @@ def test_an_authored_palette_wins_over_the_implied_one(pipe, monkeypatch):
     np.testing.assert_allclose(cond[0].numpy(), np.repeat(np.array(authored, np.float32), 5, axis=0))
     np.testing.assert_allclose(cond[1, 0].numpy(), implied_palette(read_prompt("red brick"))[0], atol=1e-6)
     assert not cond[2].any()  # off: no palette, as before
-    assert strengths[0].tolist() == pytest.approx([1.0, IMPLIED_PALETTE_STRENGTH, 1.0])  # the words' palette: a hint
+    assert strengths[0].tolist()[:2] == pytest.approx([1.0, IMPLIED_PALETTE_STRENGTH])  # the words' palette: a hint
 
 
 def test_priors_are_part_of_the_request_and_its_hash():

@@ -259,15 +259,9 @@ class MatFusePipeline:
                 sketch = (extract_sketch(image.permute(1, 2, 0).numpy()) if reference
                           else np.zeros((size, size), np.float32))
             sketches.append(sketch)
-            implied = implied_palette(r.reading) if r.reading is not None else ()
-            if r.palette or reference or implied:
-                chosen = r.palette or (extract_palette(image.permute(1, 2, 0).numpy(), colours) if reference
-                                       else implied)
-                palettes.append(pad_palette(chosen, colours))
-            else:
-                palettes.append(np.zeros((colours, 3), np.float32))
-            # the words' palette is a hint: at full strength it overrode the prompt's material (priors/reading.py)
-            strengths.append(IMPLIED_PALETTE_STRENGTH if implied and not (r.palette or reference) else 1.0)
+            palette, strength = _palette(r, reference, image, colours)
+            palettes.append(pad_palette(palette, colours))  # no colours: zeros, the absent palette
+            strengths.append(strength)
         sketches = torch.from_numpy(np.stack(sketches))[:, None]
         palettes = torch.from_numpy(np.stack(palettes))
         null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
@@ -347,6 +341,17 @@ def _regenerated(r: MaterialRequest, given: RequestInputs, size: int) -> dict[st
         return {name: np.ones((size, size), np.float32) for name in r.regenerated_maps}
     region = _mask(given.edit_mask, size) if given.edit_mask is not None else np.ones((size, size), np.float32)
     return {name: region for name in r.regenerated_maps}
+
+
+def _palette(r: MaterialRequest, reference: bool, image: torch.Tensor, colours: int) -> tuple:
+    """(colours, strength) a request conditions on: the authored palette, else its image prompt's
+    (full mode), else the one its words imply (priors/reading.py), as a hint (at full strength it
+    overrode the material the prompt names); () when none."""
+    if r.palette:
+        return r.palette, 1.0
+    if reference:
+        return extract_palette(image.permute(1, 2, 0).numpy(), colours), 1.0
+    return (implied_palette(r.reading) if r.reading is not None else ()), IMPLIED_PALETTE_STRENGTH
 
 
 def _rgb_tensor(img: np.ndarray, size: int) -> torch.Tensor:
