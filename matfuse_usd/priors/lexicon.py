@@ -58,6 +58,7 @@ SYNONYMS = {
     "Car Paint": ("car paint",),
     "Cardboard": ("cardboard",),
     "Charcoal": ("charcoal",),
+    "Chocolate": ("chocolate",),
     "Concrete": ("concrete", "cement", "concrete wall"),
     "Glass (Soda-lime)": ("glass", "window glass"),
     "Grass": ("grass", "lawn", "turf"),
