@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from skimage.color import rgb2lab
 
-from ..maps import MaterialMaps, srgb_to_linear
+from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
 from ..priors.lexicon import database
 from ..request import MaterialRequest
 
@@ -50,9 +50,7 @@ MEASURED = (
 
 
 def _lab(linear_rgb) -> np.ndarray:
-    encoded = np.clip(np.asarray(linear_rgb, np.float64), 0, 1)
-    encoded = np.where(encoded <= 0.0031308, encoded * 12.92, 1.055 * encoded ** (1 / 2.4) - 0.055)
-    return rgb2lab(encoded.reshape(1, 1, 3))[0, 0]
+    return rgb2lab(linear_to_srgb(np.asarray(linear_rgb)).reshape(1, 1, 3))[0, 0]
 
 
 def _luminance(linear: np.ndarray) -> float:

@@ -19,6 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..maps import linear_to_srgb
 from .lexicon import (FINISHES, METALS, MODIFIERS, PARTIAL_METAL, ROUGHER, STOPWORDS, Material, colour_names,
                       nouns)
 
@@ -61,7 +62,7 @@ class PromptReading:
             albedo = self.material.albedo
             if self.material.metal:  # a bare metal's diffuse is near black: 5 % of its F0
                 albedo = tuple(METAL_DIFFUSE * min(c, 1.0) for c in albedo)
-            return tuple(_encode(c) for c in albedo)
+            return tuple(float(c) for c in linear_to_srgb(np.asarray(albedo)))
         return self.colours[0].srgb if self.colours else None
 
     @property
@@ -141,11 +142,6 @@ def implied_palette(reading: PromptReading) -> tuple[tuple[float, float, float],
         lab = [lightness, lab[1] * chroma, lab[2] * chroma]
         out.append(tuple(float(min(max(c, 0.0), 1.0)) for c in lab2rgb(lab)))
     return tuple(out)
-
-
-def _encode(linear: float) -> float:
-    linear = min(max(linear, 0.0), 1.0)
-    return 12.92 * linear if linear <= 0.0031308 else 1.055 * linear ** (1 / 2.4) - 0.055
 
 
 def _tokens(prompt: str) -> list[str]:
