@@ -281,10 +281,12 @@ def test_requests_says_what_each_prompt_was_read_as_and_generate_records_it(tmp_
     assert provenance("/W/Gold")["priors"] == "on"
     assert provenance("/W/Off")["priors"] == "off" and "promptReading" not in provenance("/W/Off")
 
-    flag = cli("requests", scene)  # --priors off on generate wins over the attribute
-    assert "prompt read as" in flag.stdout
-    made = cli("generate", scene, "--out", tmp_path / "out2", "--model", tiny_model, "--steps", "2", "--no-thumbnail",
-               "--quiet", "--priors", "off")
-    assert made.returncode == 0, made.stderr[-2000:]
-    stage = Usd.Stage.Open(str(tmp_path / "out2" / "scene.usda"))
-    assert provenance("/W/Gold")["priors"] == "off"
+
+
+def test_the_priors_flag_wins_over_the_attribute():
+    from matfuse_usd.parser import build_parser, job_options
+    args = build_parser().parse_args(["generate", "scene.usda", "--out", "out", "--priors", "off"])
+    options = job_options(args)
+    assert options.priors == "off" and options.apply(tiny(prompt="gold")).priors == "off"
+    assert job_options(build_parser().parse_args(["generate", "s.usda", "--out", "o"])).apply(
+        tiny(prompt="gold", priors="off")).priors == "off"  # no flag: the prim's value
