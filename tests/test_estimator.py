@@ -76,3 +76,17 @@ def test_a_tiny_run_trains_resumes_and_writes_a_model_that_loads(tmp_path):
     out = model(torch.rand(1, 3, 32, 32))
     assert out["normal"].shape == (1, 3, 32, 32) and out["roughness"].shape == (1, 1, 32, 32)
     torch.testing.assert_close(out["normal"].norm(dim=1), torch.ones(1, 32, 32))
+
+
+def test_estimates_of_a_large_photo_in_tiles_match_one_whole_pass():
+    from matfuse_usd.model.estimator import estimate
+    torch.manual_seed(0)
+    model = MapEstimator(EstimatorConfig(widths=(8, 16))).eval()
+    rng = np.random.default_rng(0)
+    photo = rng.random((96, 80, 3)).astype(np.float32)
+    whole = estimate(model, photo, tileable=True, tile=512)
+    tiled = estimate(model, photo, tileable=True, tile=48, overlap=16)
+    assert whole["normal"].shape == (96, 80, 3) and tiled["roughness"].shape == (96, 80, 1)
+    np.testing.assert_allclose(np.linalg.norm(tiled["normal"], axis=2), 1.0, atol=1e-5)
+    # GroupNorm sees a tile's statistics, not the photo's: close to the whole pass, not equal
+    assert np.abs(tiled["roughness"] - whole["roughness"]).mean() < 0.05

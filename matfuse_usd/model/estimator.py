@@ -8,6 +8,7 @@ out), roughness, metalness and a relative height.
 
     estimator = MapEstimator(EstimatorConfig())
     out = estimator(photo)   # (B, 3, H, W) sRGB in [0, 1] -> {"normal": (B, 3, H, W), "roughness": ...}
+    maps = estimate(estimator, photo_hwc, tileable=True)   # any size, in overlapping tiles: numpy maps
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -49,15 +51,20 @@ class MapEstimator(nn.Module):
         self.head = nn.Conv2d(w[0], 5, 1)  # normal x, y; roughness; metalness; height
 
     @staticmethod
-    def normalise(photo: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) sRGB -> (B, 6, H, W): each channel over its own mean and spread (the colour's
-        exposure and balance divided out), and the photo itself around mid grey (its absolute tone)."""
-        mean = photo.mean(dim=(2, 3), keepdim=True)
-        std = photo.std(dim=(2, 3), keepdim=True).clamp_min(0.02)
+    def statistics(photo: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, 1, 1) mean and spread of each channel: what `normalise` divides out."""
+        return photo.mean(dim=(2, 3), keepdim=True), photo.std(dim=(2, 3), keepdim=True).clamp_min(0.02)
+
+    @classmethod
+    def normalise(cls, photo: torch.Tensor, statistics=None) -> torch.Tensor:
+        """(B, 3, H, W) sRGB -> (B, 6, H, W): each channel over its mean and spread (the colour's
+        exposure and balance divided out; a tile uses its whole photo's), and the photo itself
+        around mid grey (its absolute tone)."""
+        mean, std = statistics if statistics is not None else cls.statistics(photo)
         return torch.cat([(photo - mean) / std, (photo - 0.5) * 2], dim=1)
 
-    def forward(self, photo: torch.Tensor) -> dict[str, torch.Tensor]:
-        x = self.normalise(photo)
+    def forward(self, photo: torch.Tensor, statistics=None) -> dict[str, torch.Tensor]:
+        x = self.normalise(photo, statistics)
         skips = []
         for i, block in enumerate(self.down):
             x = block(x if i == 0 else F.avg_pool2d(x, 2))
@@ -90,3 +97,45 @@ class MapEstimator(nn.Module):
         model = cls(EstimatorConfig(widths=tuple(raw["widths"]), groups=int(raw["groups"])))
         model.load_state_dict(load_file(str(folder / WEIGHTS_NAME)))
         return model.eval()
+
+
+TILE, OVERLAP = 512, 64  # pixels: larger photos are estimated in tiles this size, blended over the overlap
+
+
+@torch.no_grad()
+def estimate(model: MapEstimator, photo: np.ndarray, tileable: bool, tile: int = TILE,
+             overlap: int = OVERLAP) -> dict[str, np.ndarray]:
+    """(H, W, 3) sRGB photo -> {"normal": (H, W, 3) unit vectors, "roughness", "metalness", "height":
+    (H, W, 1)}. The photo is padded (wrapping when it tiles, mirrored when not) to whole tiles of at
+    most `tile` pixels that overlap by `overlap`, each blended in with a ramp over its overlap, so
+    memory follows the tile and a tileable photo's maps tile too."""
+    h, w = photo.shape[:2]
+    step = tile - overlap
+    pad = overlap // 2
+    cover = lambda n: max(tile, -(-(n + 2 * pad - overlap) // step) * step + overlap)  # noqa: E731
+    height, width = (cover(h), cover(w)) if max(h, w) > tile else (_up(h + 2 * pad, model), _up(w + 2 * pad, model))
+    mode = "wrap" if tileable else "symmetric"
+    padded = np.pad(photo[..., :3], ((pad, height - h - pad), (pad, width - w - pad), (0, 0)), mode=mode)
+    statistics = MapEstimator.statistics(torch.from_numpy(np.ascontiguousarray(photo[..., :3])).permute(2, 0, 1)[None])
+    sums, weights = {}, np.zeros((height, width, 1), np.float32)
+    size_y, size_x = min(tile, height), min(tile, width)
+    ramp = lambda n: np.clip(np.minimum(np.arange(n) + 0.5, n - np.arange(n) - 0.5) / max(overlap / 2, 1), 0, 1)  # noqa: E731
+    blend = (ramp(size_y)[:, None] * ramp(size_x)[None, :])[..., None].astype(np.float32) + 1e-4
+    for y in range(0, height - size_y + 1, step if height > size_y else size_y):
+        for x in range(0, width - size_x + 1, step if width > size_x else size_x):
+            window = torch.from_numpy(np.ascontiguousarray(padded[y:y + size_y, x:x + size_x])).permute(2, 0, 1)[None]
+            out = model(window.float(), statistics)
+            for name, value in out.items():
+                arr = value[0].permute(1, 2, 0).numpy()
+                sums.setdefault(name, np.zeros((height, width, arr.shape[2]), np.float32))
+                sums[name][y:y + size_y, x:x + size_x] += arr * blend
+            weights[y:y + size_y, x:x + size_x] += blend
+    maps = {name: (total / weights)[pad:pad + h, pad:pad + w] for name, total in sums.items()}
+    maps["normal"] /= np.maximum(np.linalg.norm(maps["normal"], axis=2, keepdims=True), 1e-6)
+    return maps
+
+
+def _up(n: int, model: MapEstimator) -> int:
+    """`n` rounded up to a size the model's levels divide."""
+    m = model.config.multiple
+    return -(-n // m) * m
