@@ -99,7 +99,7 @@ class MapEstimator(nn.Module):
         return model.eval()
 
 
-TILE, OVERLAP = 512, 64  # pixels: larger photos are estimated in tiles this size, blended over the overlap
+TILE, OVERLAP = 1152, 64  # pixels: photos over 1K are estimated in tiles this size, blended over the overlap
 
 
 @torch.no_grad()
@@ -110,19 +110,16 @@ def estimate(model: MapEstimator, photo: np.ndarray, tileable: bool, tile: int =
     most `tile` pixels that overlap by `overlap`, each blended in with a ramp over its overlap, so
     memory follows the tile and a tileable photo's maps tile too."""
     h, w = photo.shape[:2]
-    step = tile - overlap
     pad = overlap // 2
-    cover = lambda n: max(tile, -(-(n + 2 * pad - overlap) // step) * step + overlap)  # noqa: E731
-    height, width = (cover(h), cover(w)) if max(h, w) > tile else (_up(h + 2 * pad, model), _up(w + 2 * pad, model))
+    (height, size_y, rows), (width, size_x, columns) = (_grid(n + 2 * pad, tile, overlap, model) for n in (h, w))
     mode = "wrap" if tileable else "symmetric"
     padded = np.pad(photo[..., :3], ((pad, height - h - pad), (pad, width - w - pad), (0, 0)), mode=mode)
     statistics = MapEstimator.statistics(torch.from_numpy(np.ascontiguousarray(photo[..., :3])).permute(2, 0, 1)[None])
     sums, weights = {}, np.zeros((height, width, 1), np.float32)
-    size_y, size_x = min(tile, height), min(tile, width)
     ramp = lambda n: np.clip(np.minimum(np.arange(n) + 0.5, n - np.arange(n) - 0.5) / max(overlap / 2, 1), 0, 1)  # noqa: E731
     blend = (ramp(size_y)[:, None] * ramp(size_x)[None, :])[..., None].astype(np.float32) + 1e-4
-    for y in range(0, height - size_y + 1, step if height > size_y else size_y):
-        for x in range(0, width - size_x + 1, step if width > size_x else size_x):
+    for y in rows:
+        for x in columns:
             window = torch.from_numpy(np.ascontiguousarray(padded[y:y + size_y, x:x + size_x])).permute(2, 0, 1)[None]
             out = model(window.float(), statistics)
             for name, value in out.items():
@@ -135,7 +132,12 @@ def estimate(model: MapEstimator, photo: np.ndarray, tileable: bool, tile: int =
     return maps
 
 
-def _up(n: int, model: MapEstimator) -> int:
-    """`n` rounded up to a size the model's levels divide."""
-    m = model.config.multiple
-    return -(-n // m) * m
+def _grid(n: int, tile: int, overlap: int, model: MapEstimator) -> tuple[int, int, range]:
+    """(padded length, window length, window starts) covering `n` pixels: one window when it fits
+    a tile (rounded up to a size the model's levels divide), else tiles overlapping by `overlap`."""
+    if n <= tile:
+        m = model.config.multiple
+        return -(-n // m) * m, -(-n // m) * m, range(0, 1)
+    step = tile - overlap
+    count = -(-(n - overlap) // step)
+    return count * step + overlap, tile, range(0, count * step, step)
