@@ -15,7 +15,7 @@ from .parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, build_parser, job_options
 
 
 def _cmd_requests(args) -> int:
-    from .usd.reader import describe, read_requests
+    from .usd.reader import describe, describe_reading, read_requests
     from .usd.scene import composition_warnings, open_scene
 
     stage = open_scene(args.scene)
@@ -24,6 +24,8 @@ def _cmd_requests(args) -> int:
     scan = read_requests(stage, max_resolution=args.max_resolution, max_image_pixels=args.max_image_pixels)
     for request in scan.requests:
         print(describe(request))
+        if reading := describe_reading(request):
+            print(f"    {reading}")
     for warning in scan.warnings:
         print(f"WARN {warning}", file=sys.stderr)
     for error in scan.errors:

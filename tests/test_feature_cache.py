@@ -46,9 +46,9 @@ def test_the_whole_unet_runs_every_interval_calls(monkeypatch):
 
 def test_a_cached_run_stays_near_the_uncached_one_and_is_recorded(tiny_model):
     pipe = MatFusePipeline.from_pretrained(str(tiny_model), device="cpu", backend="eager")
-    request = MaterialRequest(prompt="granite", steps=12, seed=5, sampler="dpmpp-2m")
+    request = MaterialRequest(prompt="granite", steps=12, seed=5, sampler="dpmpp-2m", priors="off")  # the maps as made
     plain = pipe(request, progress=False)
-    other_seed = pipe(MaterialRequest(prompt="granite", steps=12, seed=6, sampler="dpmpp-2m"), progress=False)
+    other_seed = pipe(MaterialRequest(prompt="granite", steps=12, seed=6, sampler="dpmpp-2m", priors="off"), progress=False)
     pipe.feature_cache = 2
     cached = pipe(request, progress=False)
     for name, image in plain.items():

@@ -331,7 +331,7 @@ def _authoring_layer(obj) -> str:
 
 
 def describe(request: MaterialRequest) -> str:
-    """The request's line for `matfuse-usd requests`, and a second, indented, with what its prompt was read as."""
+    """The request's line for `matfuse-usd requests`."""
     parts = [request.prim_path, f"({request.target})"]
     if request.prompt:
         parts.append(f"prompt={printable(json.dumps(request.prompt, ensure_ascii=False))}")
@@ -347,8 +347,14 @@ def describe(request: MaterialRequest) -> str:
     parts.append(f"{request.resolution}px{extent} seed={request.seed} {request.sampler} steps={request.steps} "
                  f"guidance={request.guidance_scale:g}{' tileable' if request.tileable else ''}"
                  f"{' priors=off' if request.priors == 'off' else ''}")
+    return " ".join(parts)
+
+
+def describe_reading(request: MaterialRequest) -> str | None:
+    """What the request's prompt was read as (matfuse_usd/priors), for the line under its own; None
+    where nothing was read (no prompt, priors off, a photo or an edit)."""
     reading = request.reading
-    read_as = f"\n    prompt read as: {reading.summary()}" if reading is not None and request.prompt else ""
-    if reading is not None and request.palette and reading.palette_source is not None:
-        read_as += " (the authored palette wins)"
-    return " ".join(parts) + read_as
+    if reading is None or not request.prompt:
+        return None
+    authored = " (the authored palette wins)" if request.palette and reading.palette_source is not None else ""
+    return f"prompt read as: {reading.summary()}{authored}"
