@@ -129,18 +129,18 @@ def implied_palette(reading: PromptReading) -> tuple[tuple[float, float, float],
     plan = palette_plan(reading)
     if not plan:
         return ()
-    from skimage.color import lab2rgb, rgb2lab  # with scipy: only when a palette is made
+    import cv2  # CIE Lab as scikit-image has it (within 0.1 dE), without scipy's 0.5 s import in a generate
 
     out = []
     for srgb, modifiers, offset in plan:
-        lab = rgb2lab(list(srgb))
+        lab = cv2.cvtColor(np.float32([[srgb]]), cv2.COLOR_RGB2Lab)[0, 0].astype(np.float64)
         light, chroma = offset, 1.0
         for word in modifiers:
             light, chroma = light + MODIFIERS[word][0], chroma * MODIFIERS[word][1]
         lightness = min(max(lab[0] + light, PALETTE_LIGHTNESS[0]), PALETTE_LIGHTNESS[1])
         chroma *= min(1.0, PALETTE_CHROMA / max(float(np.hypot(lab[1], lab[2])) * chroma, 1e-6))
-        lab = [lightness, lab[1] * chroma, lab[2] * chroma]
-        out.append(tuple(float(min(max(c, 0.0), 1.0)) for c in lab2rgb(lab)))
+        lab = np.float32([[[lightness, lab[1] * chroma, lab[2] * chroma]]])
+        out.append(tuple(float(min(max(c, 0.0), 1.0)) for c in cv2.cvtColor(lab, cv2.COLOR_Lab2RGB)[0, 0]))
     return tuple(out)
 
 
