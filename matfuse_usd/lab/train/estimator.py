@@ -89,7 +89,7 @@ def main(argv=None) -> int:
         optimiser.step()
         step += 1
         if step % 20 == 0:
-            log.write(step, {k: float(v) for k, v in parts.items()})
+            log.write(step, {k: float(v.detach()) for k, v in parts.items()})
         if step % args.save_every == 0 or step == args.steps:
             save_state(run / "state.pt", {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
                                           "step": step, "held_out": held, "widths": list(config.widths)})
