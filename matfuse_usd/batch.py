@@ -135,10 +135,20 @@ def weights_hash(model: str) -> str:
     return _WEIGHT_HASHES[key]
 
 
+def estimator_hash() -> str:
+    from .model.estimator import SHIPPED, WEIGHTS_NAME  # torch only when a batch runs
+    weights = SHIPPED / WEIGHTS_NAME
+    if str(weights) not in _WEIGHT_HASHES:
+        _WEIGHT_HASHES[str(weights)] = file_digest(weights) if weights.is_file() else "none"
+    return _WEIGHT_HASHES[str(weights)]
+
+
 def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") -> str:
     """What decides a material's maps (not the backend or device: they differ by float rounding)."""
     parts = {"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
              "sampler": request.sampler, "guidance": request.guidance_scale, "version": __version__}
+    if request.is_photo:  # a photo's maps are the shipped estimator's where it has one
+        parts["estimator"] = estimator_hash()
     if feature_cache > 1:  # caching changes the maps; without it, keys stay those of earlier runs
         parts["featureCache"] = feature_cache
     if dtype != "fp32":  # so does a lower precision

@@ -88,7 +88,8 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
             if error is not None:
                 yield _request_error(error, request, source)
             else:
-                record = provenance(request, pipe.model_id, **_speed(pipe))
+                record = provenance(request, pipe.model_id, **_speed(pipe),
+                                    **({"photoMaps": "estimated"} if pipe.estimates(request) else {}))
                 yield GeneratedMaterial(request, maps, record, seconds, together)
 
 

@@ -88,5 +88,18 @@ def test_estimates_of_a_large_photo_in_tiles_match_one_whole_pass():
     tiled = estimate(model, photo, tileable=True, tile=48, overlap=16)
     assert whole["normal"].shape == (96, 80, 3) and tiled["roughness"].shape == (96, 80, 1)
     np.testing.assert_allclose(np.linalg.norm(tiled["normal"], axis=2), 1.0, atol=1e-5)
-    # GroupNorm sees a tile's statistics, not the photo's: close to the whole pass, not equal
-    assert np.abs(tiled["roughness"] - whole["roughness"]).mean() < 0.05
+    # a pixel's estimate is its neighbourhood's, whichever tile it fell in (BatchNorm at inference)
+    for name in ("normal", "roughness", "metalness"):
+        np.testing.assert_allclose(tiled[name], whole[name], atol=1e-3, err_msg=name)
+
+
+def test_the_estimates_of_a_tileable_photo_wrap_around():
+    """Rolling a tileable photo rolls its maps: no seam at its edges, wherever they fall."""
+    from matfuse_usd.model.estimator import estimate
+    torch.manual_seed(0)
+    model = MapEstimator(EstimatorConfig(widths=(8, 16))).eval()
+    photo = np.random.default_rng(1).random((64, 64, 3)).astype(np.float32)
+    maps = estimate(model, photo, tileable=True)
+    rolled = estimate(model, np.roll(photo, (21, 37), axis=(0, 1)), tileable=True)
+    for name in ("normal", "roughness", "metalness"):
+        np.testing.assert_allclose(rolled[name], np.roll(maps[name], (21, 37), axis=(0, 1)), atol=1e-3)

@@ -5,8 +5,10 @@ import pytest
 import torch
 
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
+from matfuse_usd.priors.lexicon import FINISHES
+from matfuse_usd.model.estimator import EstimatorConfig, MapEstimator, estimate
 from matfuse_usd.model.matfuse import MatFuseModel
-from matfuse_usd.model.photo import fit_photo, photo_diffuse
+from matfuse_usd.model.photo import DIELECTRIC_SPECULAR, fit_photo, photo_diffuse
 from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest, RequestError, read_inputs
@@ -289,6 +291,41 @@ def test_tileable_photo_is_made_seamless_with_its_own_pixels(pipe, photo_file):
     assert np.array_equal(out.diffuse[centre], stored[centre])
     for name in ("normal", "roughness", "specular"):
         assert seam_ratio(getattr(out, name)) < 1.2, name
+
+
+def tiny_estimator(metalness_bias: float) -> "MapEstimator":
+    """A tiny map estimator whose metalness is all one way (its head's bias): a dielectric or a metal."""
+    torch.manual_seed(0)
+    model = MapEstimator(EstimatorConfig(widths=(8, 16))).eval()
+    with torch.no_grad():
+        model.head.bias[3] = metalness_bias
+    return model
+
+
+def test_photo_maps_are_read_from_the_photo_where_an_estimator_is_given(photo_file):
+    path, _ = photo_file
+    pipe = MatFusePipeline.from_pretrained("tiny", device="cpu", estimator=tiny_estimator(-10.0))
+    stored = read_image(path)[..., :3]
+    out = generate(pipe, request(photo=path, tileable=False))
+    want = estimate(pipe.estimator, stored, tileable=False)
+    assert np.array_equal(out.diffuse, stored)  # a dielectric keeps the photo exactly, with a grey specular
+    np.testing.assert_allclose(out.specular, DIELECTRIC_SPECULAR, atol=1e-6)
+    np.testing.assert_allclose(out.roughness, want["roughness"], atol=1e-6)
+    np.testing.assert_allclose(out.normal * 2 - 1, want["normal"], atol=2e-2)  # 8-bit-like quantisation aside
+    # a finish word narrows the roughness to its range; the maps keep the photo's resolution or the one asked
+    polished = generate(pipe, request(photo=path, tileable=False, prompt="polished stone", resolution=2 * RES))
+    assert polished.resolution == (2 * RES, 2 * RES)
+    low, high = FINISHES["polished"]
+    assert low - 1e-6 <= polished.roughness.min() and polished.roughness.max() <= high + 1e-6
+    tiled = generate(pipe, request(photo=path))  # the maps of the photo made seamless, estimated wrapping around
+    seamless = photo_diffuse(stored, RES, tileable=True)
+    assert np.array_equal(tiled.diffuse, seamless) and seam_ratio(tiled.diffuse) < 1.2
+    np.testing.assert_allclose(tiled.roughness, estimate(pipe.estimator, seamless, tileable=True)["roughness"],
+                               atol=1e-6)
+    # bare metal reflects the photo's colour over a black diffuse
+    pipe.estimator = tiny_estimator(10.0)
+    metal = generate(pipe, request(photo=path, tileable=False))
+    assert np.array_equal(metal.specular, stored) and not metal.diffuse.any()
 
 
 def test_an_edit_decodes_each_source_map_once(pipe, edit_setup, monkeypatch):

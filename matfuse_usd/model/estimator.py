@@ -23,12 +23,12 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 CONFIG_NAME, WEIGHTS_NAME = "estimator.json", "estimator.safetensors"
+SHIPPED = Path(__file__).resolve().parents[1] / "weights" / "estimator"  # the package's own, where it ships one
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
     widths: tuple[int, ...] = (16, 32, 64, 96)  # channels at each level; each level halves the size
-    groups: int = 8  # GroupNorm groups
 
     @property
     def multiple(self) -> int:
@@ -36,18 +36,20 @@ class EstimatorConfig:
         return 2 ** (len(self.widths) - 1)
 
 
-def _block(c_in: int, c_out: int, groups: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.GroupNorm(min(groups, c_out), c_out), nn.SiLU(),
-                         nn.Conv2d(c_out, c_out, 3, padding=1), nn.GroupNorm(min(groups, c_out), c_out), nn.SiLU())
+def _block(c_in: int, c_out: int) -> nn.Sequential:
+    # BatchNorm, not GroupNorm: at inference it is a fixed affine map, so a pixel's maps do not
+    # depend on the tile or window it was estimated in (tiles agree, a tileable photo's maps wrap)
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.SiLU(),
+                         nn.Conv2d(c_out, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.SiLU())
 
 
 class MapEstimator(nn.Module):
     def __init__(self, config: EstimatorConfig = EstimatorConfig()):
         super().__init__()
         self.config = config
-        w, g = config.widths, config.groups
-        self.down = nn.ModuleList([_block(6, w[0], g)] + [_block(a, b, g) for a, b in zip(w, w[1:])])
-        self.up = nn.ModuleList([_block(b + a, a, g) for a, b in zip(w[:-1], w[1:])])
+        w = config.widths
+        self.down = nn.ModuleList([_block(6, w[0])] + [_block(a, b) for a, b in zip(w, w[1:])])
+        self.up = nn.ModuleList([_block(b + a, a) for a, b in zip(w[:-1], w[1:])])
         self.head = nn.Conv2d(w[0], 5, 1)  # normal x, y; roughness; metalness; height
 
     @staticmethod
@@ -94,9 +96,14 @@ class MapEstimator(nn.Module):
         from safetensors.torch import load_file
         folder = Path(folder)
         raw = json.loads((folder / CONFIG_NAME).read_text())
-        model = cls(EstimatorConfig(widths=tuple(raw["widths"]), groups=int(raw["groups"])))
+        model = cls(EstimatorConfig(widths=tuple(raw["widths"])))
         model.load_state_dict(load_file(str(folder / WEIGHTS_NAME)))
         return model.eval()
+
+
+def shipped_estimator() -> MapEstimator | None:
+    """The estimator the package ships, or None where it ships none."""
+    return MapEstimator.load(SHIPPED) if (SHIPPED / WEIGHTS_NAME).is_file() else None
 
 
 TILE, OVERLAP = 1152, 64  # pixels: photos over 1K are estimated in tiles this size, blended over the overlap

@@ -1,10 +1,14 @@
-"""A photo as the diffuse map of a material: the source maps its inpainting starts from.
+"""A photo as the diffuse map of a material, and the maps made around it.
 
-A photo material keeps the photo as its diffuse (albedo) map and samples the normal, roughness and
-specular maps around it, as the paper's map-level editing regenerates chosen maps of a material:
-the other maps' latents start from noise, the diffuse latent is the photo's at every step. A
-tileable photo is first made seamless with its own pixels (model/quilting.py), at its own size, so
-the maps generated around it (with wrap-around sampling) stay registered with it.
+A photo material keeps the photo as its diffuse (albedo) map. A tileable photo is first made
+seamless with its own pixels (model/quilting.py), at its own size, so the maps made around it stay
+registered with it. Those maps come one of two ways:
+
+- `estimated_maps`: read from the photo by the map estimator (model/estimator.py), at the photo's
+  own resolution, with no latent in between (the package's default where its estimator ships);
+- `photo_source`: the source an inpainting starts from, as the paper's map-level editing
+  regenerates chosen maps: the other maps' latents start from noise, the diffuse latent is the
+  photo's at every step.
 """
 
 from __future__ import annotations
@@ -13,11 +17,13 @@ import cv2
 import numpy as np
 
 from ..maps import MaterialMaps
+from .estimator import MapEstimator, estimate
 from .quilting import make_seamless
 
 FLAT_NORMAL = (0.5, 0.5, 1.0)  # placeholders for the generated maps: their latents are sampled anyway
 MID_ROUGHNESS = 0.5
-DIELECTRIC_SPECULAR = 0.239
+DIELECTRIC_SPECULAR = 0.239  # sRGB of F0 0.047 (IOR 1.55): a dielectric's grey specular
+METAL_THRESHOLD = 0.5  # estimated metalness above which a texel is bare metal (real scans are 0 or 1)
 
 
 def fit_photo(photo: np.ndarray, size: int) -> np.ndarray:
@@ -41,3 +47,27 @@ def photo_source(photo: np.ndarray, size: int, tileable: bool) -> MaterialMaps:
     full = lambda value, channels: np.full((size, size, channels), value, np.float32)  # noqa: E731
     return MaterialMaps(diffuse=photo_diffuse(photo, size, tileable), normal=full(FLAT_NORMAL, 3),
                         roughness=full(MID_ROUGHNESS, 1), specular=full(DIELECTRIC_SPECULAR, 3))
+
+
+def estimated_maps(estimator: MapEstimator, photo: np.ndarray, size: int, tileable: bool,
+                   roughness_range: tuple[float, float] | None = None) -> MaterialMaps:
+    """A photo material's maps, (size, size): the photo (made seamless when it will tile) as the
+    diffuse, and the normal, roughness and metalness the estimator reads from it at the photo's own
+    resolution, fitted to `size`. Bare metal (estimated metalness over METAL_THRESHOLD) reflects the
+    photo's colour with a black diffuse, as the specular workflow has it; elsewhere the diffuse is
+    the photo exactly and the specular a dielectric's grey. `roughness_range`: the finish the
+    prompt names (priors/maps.py: remap_roughness), else the estimate as it is."""
+    from ..priors.maps import remap_roughness
+
+    kept = make_seamless(photo) if tileable else photo
+    est = estimate(estimator, kept[..., :3], tileable)
+    diffuse = fit_photo(kept, size)
+    normal = fit_photo(est["normal"] * 0.5 + 0.5, size) * 2 - 1
+    normal /= np.maximum(np.linalg.norm(normal, axis=2, keepdims=True), 1e-6)
+    roughness, metal = (fit_photo(est[name], size).reshape(size, size, 1) for name in ("roughness", "metalness"))
+    if roughness_range is not None:
+        roughness = remap_roughness(roughness, *roughness_range)
+    bare = metal > METAL_THRESHOLD  # (size, size, 1)
+    specular = np.where(bare, diffuse, np.float32(DIELECTRIC_SPECULAR))
+    return MaterialMaps(diffuse=np.where(bare, 0.0, diffuse), normal=normal * 0.5 + 0.5, roughness=roughness,
+                        specular=specular)

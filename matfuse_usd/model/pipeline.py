@@ -19,12 +19,13 @@ import torch.nn.functional as F
 
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps
-from ..priors import IMPLIED_PALETTE_STRENGTH, apply_reading, implied_palette
+from ..priors import IMPLIED_PALETTE_STRENGTH, apply_reading, implied_palette, read_prompt
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
 from .backends import decoder_backend, resolve_backend, unet_backend
 from .checkpoint import DEFAULT_MODEL
 from .config import PRESETS
+from .estimator import MapEstimator, shipped_estimator
 from .devices import cpu_has_bf16, model_dtype, resolve_device, resolve_dtype, unet_parameters
 from .feature_cache import CachedUNet
 from .highres import DETAIL_STRENGTH, add_detail, resize_maps, structure_size
@@ -42,7 +43,8 @@ VQ_TILE = 1024  # map pixels; larger maps are encoded and decoded in tiles (mode
 class MatFusePipeline:
     def __init__(self, model: MatFuseModel, device: str = "auto", dtype: str = "fp32", batch_size: int = 4,
                  model_id: str = "", vq_tile: int | None = VQ_TILE, backend: str = "auto",
-                 feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH):
+                 feature_cache: int = 0, window: int | None = None, detail_strength: float = DETAIL_STRENGTH,
+                 estimator: MapEstimator | None = None):
         self.precision = resolve_dtype(dtype, device, backend, unet_parameters(model.unet))  # fp32, bf16, fp16, int8
         self.device = resolve_device(device)
         if self.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
@@ -78,6 +80,9 @@ class MatFusePipeline:
         self._lock = threading.RLock()
         self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
         self._text_ready = False  # warm_up loaded the text tower
+        # Photo materials: their maps read from the photo by this (model/estimator.py), not sampled
+        # around it; None: sampled (model/photo.py: photo_source)
+        self.estimator = estimator
         self.model_id = model_id or model.config.name
 
     @classmethod
@@ -93,6 +98,7 @@ class MatFusePipeline:
                                       kwargs.get("backend", "auto"))
         model = checkpoint.from_pretrained(folder, clip_dir=clip_dir, lazy_encoders=True,  # read at a first edit
                                            dtype=TORCH_DTYPES[kwargs["dtype"]], int8=kwargs["dtype"] == "int8")
+        kwargs.setdefault("estimator", shipped_estimator())
         return cls(model, model_id=str(name_or_folder), **kwargs)
 
     @torch.no_grad()
@@ -138,8 +144,11 @@ class MatFusePipeline:
         with self._lock:
             results: list[MaterialMaps | None] = [None] * len(requests)
             for chunk in self.batches(requests):
-                made = self._generate([requests[i] for i in chunk], [inputs[i] for i in chunk],
-                                      [latents[i] for i in chunk], progress, callback)
+                if self.estimates(requests[chunk[0]]):
+                    made = [self._estimated(requests[i], inputs[i]) for i in chunk]
+                else:
+                    made = self._generate([requests[i] for i in chunk], [inputs[i] for i in chunk],
+                                          [latents[i] for i in chunk], progress, callback)
                 for i, maps in zip(chunk, made):
                     results[i] = maps
         return results[0] if single else results
@@ -156,8 +165,12 @@ class MatFusePipeline:
             batches += [group[start:start + self.batch_size] for start in range(0, len(group), self.batch_size)]
         return batches
 
+    def estimates(self, r: MaterialRequest) -> bool:
+        """Whether the request's maps are read from its photo by the estimator, not sampled."""
+        return r.is_photo and self.estimator is not None
+
     def _batch_key(self, r: MaterialRequest):
-        return (r.resolution, self.structure_size(r), r.steps, r.tileable, r.sampler)
+        return (self.estimates(r), r.resolution, self.structure_size(r), r.steps, r.tileable, r.sampler)
 
     def structure_size(self, r: MaterialRequest) -> int:
         """Map pixels of the pass that lays the material out: its extent at the model's native texel
@@ -174,7 +187,7 @@ class MatFusePipeline:
     def _generate(self, batch: list[MaterialRequest], inputs: list[RequestInputs], latents: list, progress: bool,
                   callback=None) -> list[MaterialMaps]:
         model, dev = self.model, self.device
-        final_size, size, steps, tileable, sampler = self._batch_key(batch[0])
+        _, final_size, size, steps, tileable, sampler = self._batch_key(batch[0])
         if final_size % self.resolution_step:
             raise ValueError(f"{batch[0].prim_path or 'request'}: resolution {final_size} is not a multiple of "
                              f"{self.resolution_step}")
@@ -226,6 +239,10 @@ class MatFusePipeline:
                 maps = _composite(maps, source, mask)
             out.append(maps)
         return out
+
+    def _estimated(self, r: MaterialRequest, given: RequestInputs) -> MaterialMaps:
+        finish = read_prompt(r.prompt).roughness if r.prompt and r.priors == "on" else None
+        return photo.estimated_maps(self.estimator, given.photo, r.resolution, r.tileable, finish)
 
     def _add_detail(self, r: MaterialRequest, coarse: torch.Tensor, size: int, cond: Conditioning,
                     uncond: Conditioning, structure: torch.Tensor | None = None) -> torch.Tensor:

@@ -78,10 +78,13 @@ def turn(maps: dict[str, np.ndarray], quarter_turns: int, flip: bool) -> dict[st
     return {k: np.ascontiguousarray(v) for k, v in out.items()}
 
 
-def sample_crop(material: RealMaterial, rng: np.random.Generator, size: int = 128) -> dict[str, np.ndarray]:
-    """One augmented `size`^2 crop: {"color", "normal", "roughness", "metalness", "height", "has_height"}."""
+def sample_crop(material: RealMaterial, rng: np.random.Generator, size: int = 128,
+                zoom: float = 1.5) -> dict[str, np.ndarray]:
+    """One augmented `size`^2 crop: {"color", "normal", "roughness", "metalness", "height", "has_height"}.
+    Its side spans `size` to `zoom` x `size` scan pixels: photos are estimated at their own
+    resolution, so most crops are near the scan's scale, a few shrunk (a coarser photo)."""
     side = material.color.shape[0]
-    crop = int(rng.integers(size, side + 1)) if side > size else side  # covers 1/4 to all of the scan
+    crop = int(rng.integers(size, min(side, int(size * zoom)) + 1)) if side > size else side
     y, x = (int(v) for v in rng.integers(0, side - crop + 1, size=2))
     maps = {"color": material.color, "normal": material.normal, "roughness": material.roughness,
             "metalness": material.metalness,

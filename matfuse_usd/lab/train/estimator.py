@@ -25,8 +25,8 @@ from ..data.real_pbr import family_folds, load_real_pbr, sample_crop
 from .common import LossLog, load_state, save_state
 
 
-def batch(materials, rng, size: int, count: int) -> dict[str, torch.Tensor]:
-    crops = [sample_crop(materials[int(rng.integers(len(materials)))], rng, size) for _ in range(count)]
+def batch(materials, rng, size: int, count: int, zoom: float) -> dict[str, torch.Tensor]:
+    crops = [sample_crop(materials[int(rng.integers(len(materials)))], rng, size, zoom) for _ in range(count)]
     out = {k: torch.from_numpy(np.stack([c[k] for c in crops])) for k in crops[0] if k != "has_height"}
     out = {k: v.permute(0, 3, 1, 2).float() for k, v in out.items()}
     out["has_height"] = torch.tensor([c["has_height"] for c in crops]).float()
@@ -35,14 +35,16 @@ def batch(materials, rng, size: int, count: int) -> dict[str, torch.Tensor]:
 
 def losses(model: MapEstimator, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     out = model(b["color"])
-    cos = (out["normal"] * b["normal"]).sum(dim=1)
+    # the chord |n - truth| is the angle (radians) for small angles: the figure judged, and unlike
+    # 1 - cos (the angle squared over 2) it does not let a near-flat answer off lightly
+    chord = ((out["normal"] - b["normal"]).pow(2).sum(dim=1) + 1e-8).sqrt()
     height = (out["height"] - out["height"].mean(dim=(2, 3), keepdim=True))
     height = height / height.std(dim=(2, 3), keepdim=True).clamp_min(1e-3)
     height_l1 = ((height - b["height"]).abs().mean(dim=(1, 2, 3)) * b["has_height"]).sum() / b["has_height"].sum().clamp_min(1)
-    parts = {"normal": (1 - cos).mean(), "roughness": (out["roughness"] - b["roughness"]).abs().mean(),
+    parts = {"normal": chord.mean(), "roughness": (out["roughness"] - b["roughness"]).abs().mean(),
              "metalness": F.binary_cross_entropy(out["metalness"], b["metalness"].clamp(0, 1)),
              "height": height_l1}
-    parts["total"] = 4 * parts["normal"] + parts["roughness"] + 0.3 * parts["metalness"] + 0.1 * parts["height"]
+    parts["total"] = 2 * parts["normal"] + parts["roughness"] + 0.3 * parts["metalness"] + 0.1 * parts["height"]
     return parts
 
 
@@ -55,6 +57,7 @@ def main(argv=None) -> int:
     p.add_argument("--minutes", type=float, default=0, help="stop (and write the model) after this long")
     p.add_argument("--batch", type=int, default=12)
     p.add_argument("--crop", type=int, default=128)
+    p.add_argument("--zoom", type=float, default=1.5, help="crops span crop to zoom x crop scan pixels")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--widths", default="16,32,64,96")
     p.add_argument("--save-every", type=int, default=100)
@@ -83,7 +86,7 @@ def main(argv=None) -> int:
         lr = float(args.lr * min(1.0, (step + 1) / 200) * 0.5 * (1 + np.cos(np.pi * step / args.steps)))  # cosine
         for group in optimiser.param_groups:
             group["lr"] = lr
-        parts = losses(model, batch(train, rng, args.crop, args.batch))
+        parts = losses(model, batch(train, rng, args.crop, args.batch, args.zoom))
         optimiser.zero_grad(set_to_none=True)
         parts["total"].backward()
         optimiser.step()
