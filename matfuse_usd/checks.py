@@ -18,9 +18,11 @@ def whole_number(lo: int, hi: int | None = None, multiple: int = 1):
             value = int(text)
         except ValueError:
             raise ValueError(f"expected a whole number, got {text!r}") from None
-        if value < lo or (hi is not None and value > hi) or value % multiple:
-            bound = f"{lo}..{hi}" if hi is not None else f">= {lo}"
-            raise ValueError(f"{value} is not {bound}" + (f" and a multiple of {multiple}" if multiple > 1 else ""))
+        if value < lo or (hi is not None and value > hi):
+            raise ValueError(f"{value} is not in {lo}..{hi}" if hi is not None else f"{value} is below {lo}")
+        if value % multiple:
+            below, above = value - value % multiple, value - value % multiple + multiple
+            raise ValueError(f"{value} is not a multiple of {multiple} (try {below} or {above})")
         return value
     return parse
 
@@ -72,3 +74,16 @@ def argparse_type(parse):
         except ValueError as err:
             raise argparse.ArgumentTypeError(str(err)) from None
     return run
+
+
+# Never an output folder: the filesystem's own roots, and anything inside the system's folders.
+SYSTEM_ROOTS = {"/", "/tmp", "/home", "/root", "/var", "/opt", "/mnt", "/media", "/srv", "/Users", "/Volumes"}
+SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc", "/run", "/sbin", "/sys",
+                "/usr", "/System", "/Library")
+
+
+def is_system_folder(folder: str | Path) -> bool:
+    """Whether `folder` (resolved) is a filesystem root, the home folder or inside a system folder."""
+    text = Path(folder).expanduser().resolve().as_posix()
+    home = Path.home().resolve().as_posix()
+    return text in SYSTEM_ROOTS or text == home or any(text == t or text.startswith(t + "/") for t in SYSTEM_TREES)

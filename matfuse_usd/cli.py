@@ -207,6 +207,20 @@ def _cmd_train(args) -> int:
     return EXIT_OK
 
 
+def _refuse_early(args) -> None:
+    """What the arguments alone refuse, answered before USD, torch or a model loads: a source scene
+    that is not there, an output folder that is a system folder (exit 2). A batch's missing input is
+    that input's failure, not the batch's (its other scenes still run)."""
+    from .checks import is_system_folder
+    from .errors import printable
+    scene = getattr(args, "scene", None)
+    if scene and not (Path(scene).exists() or Path(scene).is_symlink()):
+        raise UsageError(f"{printable(scene)}: no such file")
+    if args.command in ("generate", "batch", "import-maps") and is_system_folder(args.out):
+        raise UsageError(f"--out {printable(args.out)}: refusing to write into a system folder; give a folder "
+                         "of its own")
+
+
 def _command(args):
     """The function that runs the parsed command (looked up when called, so that it can be replaced)."""
     return {"requests": _cmd_requests, "import-maps": _cmd_import_maps, "generate": _cmd_generate,
@@ -230,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     from .errors import MatfuseError, OutputError, printable
     try:
+        _refuse_early(args)
         return _command(args)(args)
     except KeyboardInterrupt:
         print("matfuse-usd: interrupted", file=sys.stderr)

@@ -107,7 +107,9 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     with Sdf.ChangeBlock():
         merge_layer(authored, layer)
     if options.thumbnail:
-        result.thumbnail, skipped = thumbnail_into_layer(stage, layer, options.thumbnail_size, texture_dir, prefix)
+        # beside the layer's file, as the CLI and the Pyblish integrator put it; an anonymous layer's with its textures
+        folder, where = (None, ".") if layer.realPath else (texture_dir, prefix)
+        result.thumbnail, skipped = thumbnail_into_layer(stage, layer, options.thumbnail_size, folder, where)
         result.warnings += [skipped] if skipped else []
     if options.delivery.mtlx and layer.realPath:  # beside the layer, where its texture paths resolve
         result.mtlx = write_document(materials_document(authored), Path(layer.realPath).with_suffix(".mtlx"))

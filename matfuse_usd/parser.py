@@ -6,6 +6,7 @@ import argparse
 from dataclasses import fields
 
 from . import checks
+from .version import __version__
 from .delivery.arguments import add_delivery_arguments
 from .options import JobOptions
 from .limits import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_SEED, MAX_STEPS, SAMPLERS
@@ -25,6 +26,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="matfuse-usd", description=DESCRIPTION)
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("--version", action="version", version=f"matfuse-usd {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     _add_scene_commands(commands)
@@ -80,7 +82,7 @@ def _add_scene_commands(commands) -> None:
     p.add_argument("--out", required=True, help="output root; each scene's folder mirrors its relative path")
     p.add_argument("--jobs", type=_int_in(1, 256), default=1,
                    help="scenes in parallel processes (model loaded once each)")
-    p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: this task's share of the scenes")
+    p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: task I's share of the scenes, I counting from 0 (0/4 to 3/4 for 4 tasks)")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--force", action="store_true", help="regenerate even what is cached or up to date")
     p.add_argument("--usdz", action="store_true", help="also package each output as .usdz")

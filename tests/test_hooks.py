@@ -47,7 +47,7 @@ def test_process_writes_only_into_the_given_layer(example_scene, tmp_path, tiny_
     assert material.GetPath() == "/World/Looks/Floor"
     assert material.ComputeSurfaceSource()[0].GetInput("diffuseColor").GetConnectedSources()[0]
     thumbs = UsdMedia.AssetPreviewsAPI(composed.GetDefaultPrim()).GetDefaultThumbnails()
-    assert thumbs.defaultImage.resolvedPath == str(tmp_path / "textures" / "lighting_thumbnail.png")
+    assert thumbs.defaultImage.resolvedPath == str(tmp_path / "lighting_thumbnail.png")  # beside the layer
     # The layer keeps what it already said, and the hook's binding is an `over`.
     assert Sdf.Layer.FindOrOpen(str(active)).GetPrimAtPath("/World/Floor").specifier == Sdf.SpecifierOver
 

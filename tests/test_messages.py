@@ -47,6 +47,21 @@ def test_bf16_on_a_cpu_without_it_is_refused(tmp_path):
              2, "--dtype bf16", "no bf16 instructions")
 
 
+def test_what_the_arguments_alone_refuse_is_refused_before_any_heavy_import(tmp_path):
+    """A missing scene and a system --out are usage errors (exit 2), answered before torch, a model
+    or a stage loads."""
+    probe = ("import sys; from matfuse_usd.cli import main; code = main(sys.argv[1:]); "
+             "heavy = sorted(m for m in ('torch', 'pxr.Usd', 'pxr.UsdShade') if m in sys.modules); print(code, heavy)")
+    for args, words in ((["generate", tmp_path / "nothere.usda", "--out", tmp_path / "o"], ["nothere.usda: no such file"]),
+                        (["requests", tmp_path / "nothere.usda"], ["no such file"]),
+                        (["generate", EXAMPLES / "scene.usda", "--out", "/usr"], ["--out /usr", "system folder"])):
+        run = subprocess.run([sys.executable, "-c", probe, *map(str, args)], capture_output=True, text=True,
+                             cwd=REPO, timeout=300)
+        one_line(run, 0, *words)  # the probe itself exits 0 and prints main's status
+        assert run.stdout.split()[0] == "2" and run.stdout.strip().endswith("[]"), run.stdout
+    assert not (tmp_path / "o").exists()
+
+
 def test_other_usage_errors(tmp_path):
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "0"), 2, "--jobs")
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "-3"), 2, "--jobs")
@@ -72,6 +87,9 @@ def test_scene_errors_keep_their_location_and_composition_warnings_are_one_line_
     (tmp_path / "syntax.usda").write_text('#usda 1.0\ndef Xform "World"\n{\n    float x = \n}\n')
     one_line(cli("requests", tmp_path / "syntax.usda"), 1, f"{tmp_path / 'syntax.usda'}:4:5:")
     one_line(cli("preview", tmp_path / "syntax.usda", "--out", tmp_path / "p.png"), 1, "syntax.usda:4:5:")
+    (tmp_path / "quote.usda").write_text('#usda 1.0\ndef Xform "World"\n{\n    string s = "abc\n}\n')
+    line = one_line(cli("requests", tmp_path / "quote.usda"), 1, "quote.usda:4:", "a string is never closed")
+    assert "pegtl" not in line and len(line) < 200, line  # not the parser's C++ grammar names
     (tmp_path / "broken.usda").write_text('#usda 1.0\n(\n    subLayers = [@./missing.usda@, @./cycle.usda@]\n)\n'
                                           'def Xform "World" ( references = @./nope.usda@ ) {}\n')
     (tmp_path / "cycle.usda").write_text('#usda 1.0\n(\n    subLayers = [@./broken.usda@]\n)\n')

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from pxr import Sdf, Tf, UsdUtils
 
+from ..checks import is_system_folder
 from ..errors import OutputError, printable
 from ..textures import TextureError, is_stale_temp
 from .scene import quiet_usd
@@ -28,10 +29,6 @@ TEXTURE_DIR = "textures"
 # Files a run writes; only these are ever removed, and only when no root layer refers to them.
 _OWNED_TEXTURE = re.compile(r"^.+_(diffuse|basecolor|normal|roughness|specular|metallic)\.[0-9a-f]{8}\.(png|exr)$")  # in textures/
 _OWNED_LAYER = re.compile(r"^.+\.materials\.[0-9a-f]{8}\.usda$")  # and marked as ours inside
-# Never an output folder: the filesystem's own roots, and anything inside the system's folders.
-_SYSTEM_ROOTS = {"/", "/tmp", "/home", "/root", "/var", "/opt", "/mnt", "/media", "/srv", "/Users", "/Volumes"}
-_SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc", "/run", "/sbin", "/sys",
-                 "/usr", "/System", "/Library")
 _SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 
 
@@ -71,8 +68,7 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
     system folder, not a folder, not writable, or holds the source scene's own root layer name."""
     out = Path(out_dir).expanduser().resolve()
     text = out.as_posix()
-    home = Path.home().resolve().as_posix()
-    if text in _SYSTEM_ROOTS or text == home or any(text == t or text.startswith(t + "/") for t in _SYSTEM_TREES):
+    if is_system_folder(out):
         raise OutputError(f"{printable(out)}: refusing to write into a system folder; give a folder of its own",
                           refused=True)
     if "\\" in text and os.sep == "/":

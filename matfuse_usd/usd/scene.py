@@ -75,10 +75,22 @@ def _tf_reason(err: Exception, path: Path) -> str:
     text = " ".join(str(err).split())
     located = re.search(r"'(/[^':]+:\d+:\d+: .*?)'\s*(?:Error in|$)", text)
     if located:
-        return printable(f"not a USD scene: {located.group(1).strip()}")
+        return printable(f"not a USD scene: {_readable_parse_error(located.group(1).strip())}")
     quoted = text.rsplit(" : '", 1)
     reason = quoted[-1].rstrip("'") if len(quoted) == 2 else text
     return printable(f"{path}: not a USD scene ({reason})")
+
+
+def _readable_parse_error(message: str) -> str:
+    """The parser's message with its grammar's C++ type names (`...pegtl::until<...>`) put in words."""
+    if "pegtl::" not in message:
+        return message
+    place = message.split(": parse error", 1)[0]
+    quote = re.search(r"::(one|three)<'\\?(.)'>", message)  # the rule that reads up to a closing quote
+    if quote:
+        closing = quote.group(2) * (3 if quote.group(1) == "three" else 1)
+        return f"{place}: a string is never closed (no closing {closing} after its opening one)"
+    return f"{place}: the text here does not parse as USD"
 
 
 def require_stage(stage, function: str) -> None:
