@@ -1,12 +1,13 @@
 # Two commands set everything up on a fresh Debian machine (as root) and run:
 #   make demo   - the main job on the example scene
-#   make test   - the whole test suite
+#   make test   - the whole test suite (a line per test file as it runs, then what was skipped or failed)
+#   make test-quick - the tests that run in-process on arrays and files (minutes): run them first
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup clean
+.PHONY: demo test test-quick setup clean
 
 setup: $(STAMP)
 
@@ -33,7 +34,10 @@ demo: $(STAMP)
 	@echo "open out/demo/scene.usda in any USD reader; thumbnail: out/demo/scene_thumbnail.png, sheet: out/demo/preview.png"
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -ra --durations=15 tests
+
+test-quick: $(STAMP)
+	$(BIN)/python -m pytest -ra -m "not end_to_end" tests
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

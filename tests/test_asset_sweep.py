@@ -15,6 +15,8 @@ from matfuse_usd.cli import main
 
 from .conftest import USD_WG
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 SCENES = sorted(p for p in USD_WG.rglob("*") if p.suffix in (".usd", ".usda", ".usdc", ".usdz"))
 
 

@@ -12,6 +12,8 @@ from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def test_onnx_unet_matches_eager_for_each_shape_and_padding(tmp_path):
     torch.manual_seed(0)

@@ -15,6 +15,8 @@ from matfuse_usd.batch import discover, in_shard
 
 from .conftest import EXAMPLES, REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def make_library(root):
     """Good scenes, a scene with one bad request among good ones, a non-USD file, an unreadable one, an empty folder."""

@@ -12,6 +12,8 @@ from matfuse_usd.model.matfuse import MatFuseModel
 
 from .conftest import FIXTURES
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 OFFICIAL = FIXTURES / "official"
 
 

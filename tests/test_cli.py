@@ -2,9 +2,12 @@ import shutil
 import subprocess
 import sys
 
+import pytest
 from pxr import Usd, UsdShade
 
 from .conftest import EXAMPLES
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def run(*args, cwd=None):

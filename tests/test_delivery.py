@@ -27,6 +27,8 @@ from matfuse_usd.usd.writer import GeneratedMaterial
 
 from .conftest import EXAMPLES, REPO, TEAPOT, TEXCOORD, VEHICLES
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 VALIDATOR = REPO / ".venv" / "node" / "node_modules"
 
 

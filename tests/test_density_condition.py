@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 
 from matfuse_usd.lab.data.datasets import ProceduralCropsDataset
@@ -21,6 +22,8 @@ from matfuse_usd.lab.train.common import load_state
 
 from .conftest import REPO
 from .test_train import COMMON
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def density_model(seed: int = 0) -> MatFuseModel:

@@ -1,9 +1,12 @@
 """The evaluation's measures on procedural materials, where the right answer is known."""
 
 import numpy as np
+import pytest
 
 from matfuse_usd.lab.data.procedural import FAMILY_NAMES, generate
 from matfuse_usd.lab.evaluate import FamilyClassifier, _blur_maps, edge_f1, palette_delta_e
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def test_palette_delta_e_separates_a_material_from_another():

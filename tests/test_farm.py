@@ -15,6 +15,8 @@ from matfuse_usd.usd.validate import added_errors
 
 from .conftest import EXAMPLES, REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 TEMPLATE = EXAMPLES / "farm" / "matfuse_batch.openjd.yaml"
 BIN = Path(sys.executable).parent
 

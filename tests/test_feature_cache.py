@@ -10,6 +10,8 @@ from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def _inputs(model, batch=2, side=12):
     torch.manual_seed(1)

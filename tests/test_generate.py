@@ -4,9 +4,12 @@ import re
 import subprocess
 import sys
 
+import pytest
 from pxr import Usd, UsdMedia, UsdShade
 
 from .conftest import REPO
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def generate(*args):

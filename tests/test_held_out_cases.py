@@ -5,7 +5,11 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from .conftest import EXAMPLES, REPO
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def cli(*args, timeout=300):

@@ -21,6 +21,8 @@ from matfuse_usd.textures import read_image
 
 from .conftest import REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def test_structure_size_is_the_extent_at_the_native_density():
     assert structure_size(2048, 1.0, 256, 8) == 256  # extent 1: the preview's material, 8x the texels

@@ -5,12 +5,15 @@ import subprocess
 import sys
 
 import pyblish.api
+import pytest
 import pyblish.util
 from pxr import Sdf, Usd, UsdMedia, UsdShade
 
 from matfuse_usd.hooks import ProcessOptions, process, validate
 
 from .conftest import EXAMPLES, REPO
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 PLUGINS = REPO / "pipeline_hooks" / "pyblish"
 

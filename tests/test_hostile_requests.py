@@ -19,6 +19,8 @@ from matfuse_usd.usd.reader import describe, read_requests
 
 from .conftest import REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 # USD value type -> a strategy of values that type can hold.
 _TEXT = st.text(st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12)
 _REAL = st.floats(allow_nan=True, allow_infinity=True, width=32)

@@ -6,7 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from .conftest import REPO
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def test_import_contracts_are_kept():

@@ -12,6 +12,8 @@ from matfuse_usd.preview.thumbnail import render_stage
 
 from .conftest import EXAMPLES, REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def cli(*args):
     return subprocess.run([sys.executable, "-m", "matfuse_usd.cli", *map(str, args)], capture_output=True, text=True,

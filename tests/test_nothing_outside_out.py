@@ -26,6 +26,8 @@ from matfuse_usd.usd.writer import GeneratedMaterial
 
 from .conftest import EXAMPLES, REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 BRICKS = EXAMPLES / "materials" / "bricks"
 
 

@@ -19,6 +19,8 @@ from matfuse_usd.model.sampling import Conditioning, Inpainting, ddim_sample
 
 from .conftest import FIXTURES
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 SET = Path(os.environ.get("MATFUSE_OFFICIAL_FIXTURES", FIXTURES / "official"))
 FORWARD_TOL = 1e-5  # single forward passes: max abs difference over max(1, max |reference|)
 RUN_TOL = 1e-4  # relative to the tensor's largest magnitude, whole sampling runs

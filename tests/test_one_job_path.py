@@ -21,6 +21,8 @@ from matfuse_usd.usd.scene import open_scene
 
 from .conftest import REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 PLUGINS = REPO / "pipeline_hooks" / "pyblish"
 FAST = ["--steps", "1", "--resolution", "32", "--no-thumbnail"]
 

@@ -6,6 +6,8 @@ import torch
 from matfuse_usd.model.conditions import ClipPromptTowers, OfflinePromptTowers
 from matfuse_usd.model.config import ConditionConfig
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def test_missing_clip_folder_says_what_to_place_where(tmp_path, monkeypatch):
     monkeypatch.delenv(ClipPromptTowers.ENV, raising=False)

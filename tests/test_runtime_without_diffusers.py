@@ -15,6 +15,8 @@ from matfuse_usd.model.unet import UNet
 
 from .conftest import REPO
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def _scrambled(state: dict) -> dict:
     """Random weights everywhere (a fresh model's zero-initialised layers would hide mistakes)."""

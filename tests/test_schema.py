@@ -1,12 +1,15 @@
 import subprocess
 import sys
 
+import pytest
 from pxr import Usd
 
 import matfuse_usd
 from matfuse_usd.usd import schema
 
 from .conftest import REPO
+
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
 
 def test_schema_registered_on_import():

@@ -21,6 +21,8 @@ import pytest
 from .conftest import EXAMPLES, REPO
 from .test_farm import small_library
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 FARM = EXAMPLES / "farm"
 BIN = Path(sys.executable).parent
 

@@ -17,6 +17,8 @@ from matfuse_usd.textures import read_maps
 
 from .conftest import FIXTURES
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def _vq(config):
     torch.manual_seed(0)

@@ -19,6 +19,8 @@ from matfuse_usd.request import MaterialRequest
 
 from .conftest import REPO, uneven_tiny_config
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
 COMMON = ["--train-seeds", "0:8", "--size", "64", "--batch", "2", "--log-every", "1", "--save-every", "2",
           "--device", "cpu", "--config", "tiny"]

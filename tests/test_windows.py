@@ -8,6 +8,8 @@ from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.model.windows import WindowedUNet
 from matfuse_usd.request import MaterialRequest
 
+pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
+
 
 def _pointwise(seen):
     """A stand-in UNet whose output at a pixel depends only on that pixel: any correct split and
