@@ -63,11 +63,18 @@ def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions =
 
 def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = True, model: str = "default",
                   seed: int = 0, steps: int | None = None, device: str = "auto", pipelines: dict | None = None):
-    """A material folder's missing maps generated around the maps it has, which are kept exactly:
-    an edit whose source has placeholders for the missing maps. -> (maps, provenance)."""
+    """A material folder's missing maps made around the maps it has, which are kept exactly -> (maps,
+    provenance). With a colour map and the package's map estimator, the missing maps are read from
+    the colour map (model/estimator.py); otherwise they are generated: an edit whose source has
+    placeholders for the missing maps."""
     import tempfile
 
     import numpy as np
+
+    from .model.estimator import shipped_estimator
+    estimator = shipped_estimator() if "diffuse" in files else None
+    if estimator is not None:
+        return _estimated_maps(estimator, files, missing, tileable)
 
     width, height = image_size(next(iter(files.values())))
     placeholders = {"normal": photo.FLAT_NORMAL, "roughness": (photo.MID_ROUGHNESS,),
@@ -83,3 +90,17 @@ def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = T
     if errors:
         raise errors[0]
     return generated[0].maps, {"model": generated[0].provenance["model"], "seed": seed, "steps": request.steps}
+
+
+def _estimated_maps(estimator, files: dict[str, Path], missing: list[str], tileable: bool):
+    """The missing maps read from the colour map by `estimator`; the given maps as read_maps reads them."""
+    from .model.estimator import estimate
+    from .textures import TextureError, read_image
+
+    given = {name: read_image(path)[..., :3] for name, path in files.items()}  # alpha dropped
+    estimated = photo.material_of(given["diffuse"], estimate(estimator, given["diffuse"], tileable), None)
+    try:
+        maps = estimated.replace(**given)
+    except ValueError as err:
+        raise TextureError(f"{Path(files['diffuse']).parent}: {err}") from None
+    return maps, {"estimator": "shipped"}

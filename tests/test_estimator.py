@@ -103,3 +103,27 @@ def test_the_estimates_of_a_tileable_photo_wrap_around():
     rolled = estimate(model, np.roll(photo, (21, 37), axis=(0, 1)), tileable=True)
     for name in ("normal", "roughness", "metalness"):
         np.testing.assert_allclose(rolled[name], np.roll(maps[name], (21, 37), axis=(0, 1)), atol=1e-3)
+
+
+def test_a_folder_with_only_some_maps_is_completed_by_the_estimator(tmp_path, monkeypatch):
+    """import-maps' completion: the maps a folder has are kept exactly, the missing ones are the
+    estimator's reading of its colour map, at its size (square or not)."""
+    from matfuse_usd.generate import complete_maps
+    from matfuse_usd.model import estimator as estimator_module
+    from matfuse_usd.model.estimator import estimate
+    from matfuse_usd.textures import read_image, write_image
+    torch.manual_seed(0)
+    model = MapEstimator(EstimatorConfig(widths=(8, 16))).eval()
+    with torch.no_grad():
+        model.head.bias[3] = -10.0  # a dielectric
+    monkeypatch.setattr(estimator_module, "SHIPPED", model.save(tmp_path / "estimator"))
+    rng = np.random.default_rng(2)
+    files = {"diffuse": write_image(tmp_path / "diffuse.png", rng.random((40, 56, 3), np.float32)),
+             "normal": write_image(tmp_path / "normal.png", rng.random((40, 56, 3), np.float32))}
+    maps, provenance = complete_maps(files, ["roughness", "specular"], tileable=True)
+    assert provenance["estimator"] == "shipped" and maps.resolution == (40, 56)
+    for name, path in files.items():
+        assert np.array_equal(getattr(maps, name), read_image(path)), name
+    want = estimate(model, read_image(files["diffuse"]), tileable=True)
+    np.testing.assert_allclose(maps.roughness, want["roughness"], atol=1e-6)
+    np.testing.assert_allclose(maps.specular, 0.239, atol=1e-6)  # a dielectric's grey

@@ -51,23 +51,28 @@ def photo_source(photo: np.ndarray, size: int, tileable: bool) -> MaterialMaps:
 
 def estimated_maps(estimator: MapEstimator, photo: np.ndarray, size: int, tileable: bool,
                    roughness_range: tuple[float, float] | None = None) -> MaterialMaps:
-    """A photo material's maps, (size, size): the photo (made seamless when it will tile) as the
-    diffuse, and the normal, roughness and metalness the estimator reads from it at the photo's own
-    resolution, fitted to `size`. Bare metal (estimated metalness over METAL_THRESHOLD) reflects the
-    photo's colour with a black diffuse, as the specular workflow has it; elsewhere the diffuse is
-    the photo exactly and the specular a dielectric's grey. `roughness_range`: the finish the
-    prompt names (priors/maps.py: remap_roughness), else the estimate as it is."""
+    """A photo material's maps, (size, size): the photo made seamless when it will tile, and what
+    the estimator reads from it at the photo's own resolution (wrapping around when it tiles)."""
+    kept = make_seamless(photo) if tileable else photo
+    return material_of(kept, estimate(estimator, kept[..., :3], tileable), size, roughness_range)
+
+
+def material_of(photo: np.ndarray, estimated: dict[str, np.ndarray], size: int | None,
+                roughness_range: tuple[float, float] | None = None) -> MaterialMaps:
+    """(size, size) maps of a photo and its estimates (model/estimator.py: estimate), both fitted to
+    `size` (None: the photo's own, square or not). Bare metal (estimated metalness over METAL_THRESHOLD) reflects the photo's colour over a
+    black diffuse, as the specular workflow has it; elsewhere the diffuse is the photo exactly and
+    the specular a dielectric's grey. `roughness_range`: the finish the prompt names
+    (priors/maps.py: remap_roughness), else the estimate as it is."""
     from ..priors.maps import remap_roughness
 
-    kept = make_seamless(photo) if tileable else photo
-    est = estimate(estimator, kept[..., :3], tileable)
-    diffuse = fit_photo(kept, size)
-    normal = fit_photo(est["normal"] * 0.5 + 0.5, size) * 2 - 1
+    fit = (lambda a: a) if size is None else (lambda a: fit_photo(a, size).reshape(size, size, -1))  # noqa: E731
+    diffuse = fit(photo[..., :3])
+    normal = fit(estimated["normal"] * 0.5 + 0.5) * 2 - 1
     normal /= np.maximum(np.linalg.norm(normal, axis=2, keepdims=True), 1e-6)
-    roughness, metal = (fit_photo(est[name], size).reshape(size, size, 1) for name in ("roughness", "metalness"))
+    roughness, metal = fit(estimated["roughness"]), fit(estimated["metalness"])
     if roughness_range is not None:
         roughness = remap_roughness(roughness, *roughness_range)
     bare = metal > METAL_THRESHOLD  # (size, size, 1)
-    specular = np.where(bare, diffuse, np.float32(DIELECTRIC_SPECULAR))
     return MaterialMaps(diffuse=np.where(bare, 0.0, diffuse), normal=normal * 0.5 + 0.5, roughness=roughness,
-                        specular=specular)
+                        specular=np.where(bare, diffuse, np.float32(DIELECTRIC_SPECULAR)))

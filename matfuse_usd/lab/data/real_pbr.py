@@ -49,6 +49,20 @@ def load_real_pbr(folder: str | Path) -> list[RealMaterial]:
     return out
 
 
+def procedural_material(seed: int, size: int = 256) -> RealMaterial:
+    """A procedural material (lab/data/procedural.py) in the scans' form: its metallic workflow's
+    base colour as the photo, its normal, roughness, metalness and height."""
+    from .procedural import procedural_maps
+    maps, height, _, family = procedural_maps(seed, size, variants=True)
+    colour, metal, _ = maps.to_metallic_roughness()
+    normal = maps.normal * 2 - 1
+    normal /= np.maximum(np.linalg.norm(normal, axis=2, keepdims=True), 1e-6)
+    height = (height - height.mean()) / max(float(height.std()), 1e-4)
+    return RealMaterial(f"procedural-{seed}", f"procedural {family}", colour.astype(np.float32),
+                        normal.astype(np.float32), maps.roughness, (metal > 0.5).astype(np.float32),
+                        height[..., None].astype(np.float32))
+
+
 def family_folds(materials: list[RealMaterial], folds: int = 4) -> list[list[str]]:
     """Material names in `folds` groups, whole families to a group (largest families spread first)."""
     families: dict[str, list[str]] = {}

@@ -21,12 +21,17 @@ import torch
 import torch.nn.functional as F
 
 from ...model.estimator import EstimatorConfig, MapEstimator
-from ..data.real_pbr import family_folds, load_real_pbr, sample_crop
+from ..data.real_pbr import family_folds, load_real_pbr, procedural_material, sample_crop
 from .common import LossLog, load_state, save_state
 
 
-def batch(materials, rng, size: int, count: int, zoom: float) -> dict[str, torch.Tensor]:
-    crops = [sample_crop(materials[int(rng.integers(len(materials)))], rng, size, zoom) for _ in range(count)]
+def batch(materials, rng, size: int, count: int, zoom: float, procedural=(), share: float = 0.0
+          ) -> dict[str, torch.Tensor]:
+    """`count` crops, each from a random real material, or with chance `share` a procedural one."""
+    def pick():
+        pool = procedural if procedural and rng.random() < share else materials
+        return pool[int(rng.integers(len(pool)))]
+    crops = [sample_crop(pick(), rng, size, zoom) for _ in range(count)]
     out = {k: torch.from_numpy(np.stack([c[k] for c in crops])) for k in crops[0] if k != "has_height"}
     out = {k: v.permute(0, 3, 1, 2).float() for k, v in out.items()}
     out["has_height"] = torch.tensor([c["has_height"] for c in crops]).float()
@@ -58,6 +63,8 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=12)
     p.add_argument("--crop", type=int, default=128)
     p.add_argument("--zoom", type=float, default=1.5, help="crops span crop to zoom x crop scan pixels")
+    p.add_argument("--procedural", type=float, default=0.0, help="share of crops from procedural materials")
+    p.add_argument("--procedural-count", type=int, default=300, help="procedural materials in the pool")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--widths", default="16,32,64,96")
     p.add_argument("--save-every", type=int, default=100)
@@ -70,6 +77,7 @@ def main(argv=None) -> int:
         k, n = (int(v) for v in args.hold_out.split("/"))
         held = family_folds(materials, n)[k]
     train = [m for m in materials if m.name not in held]
+    procedural = [procedural_material(10_000 + i) for i in range(args.procedural_count)] if args.procedural else []
     config = EstimatorConfig(widths=tuple(int(w) for w in args.widths.split(",")))
     model = MapEstimator(config)
     optimiser = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
@@ -86,7 +94,7 @@ def main(argv=None) -> int:
         lr = float(args.lr * min(1.0, (step + 1) / 200) * 0.5 * (1 + np.cos(np.pi * step / args.steps)))  # cosine
         for group in optimiser.param_groups:
             group["lr"] = lr
-        parts = losses(model, batch(train, rng, args.crop, args.batch, args.zoom))
+        parts = losses(model, batch(train, rng, args.crop, args.batch, args.zoom, procedural, args.procedural))
         optimiser.zero_grad(set_to_none=True)
         parts["total"].backward()
         optimiser.step()
