@@ -262,7 +262,7 @@ def test_export_library_from_a_metallic_directx_output(example_scene, tmp_path):
     for g in generated:
         folder = tmp_path / "lib" / out.materials[g.request.prim_path].rsplit("/", 1)[-1]
         info = json.loads((folder / "material.json").read_text())
-        assert all((folder / f).is_file() for f in info["files"].values())
+        assert all((folder / f["name"]).stat().st_size == f["size"] for f in info["files"].values())
         assert info["provenance"]["workflow"] == "metallic" and info["provenance"]["model"] == "procedural"
         # Read back through the metallic, DirectX files: the normals exactly, the colours closely.
         np.testing.assert_allclose(read_image(folder / "normal.png"), g.maps.normal, atol=1.01 / 255)
@@ -272,7 +272,7 @@ def test_export_library_from_a_metallic_directx_output(example_scene, tmp_path):
                                    atol=1.01 / 255)
         assert np.abs(read_image(folder / "diffuse.png") - g.maps.diffuse).mean() < 0.03
         doc = mx.createDocument()
-        mx.readFromXmlFile(doc, str(folder / info["files"]["mtlx"]))
+        mx.readFromXmlFile(doc, str(folder / info["files"]["mtlx"]["name"]))
         validate(doc)
         assert _validate_glb(folder / info["files"]["glb"])["issues"]["numErrors"] == 0
     again = export_library(out.root_layer, tmp_path / "lib")  # replaces, leaves nothing behind

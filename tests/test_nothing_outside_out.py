@@ -73,6 +73,38 @@ def test_export_replaces_only_its_own_folders(example_scene, tmp_path):
     assert (theirs / names[0] / "notes.txt").read_text() == "the user's own"
 
 
+def test_a_planted_record_or_an_edited_export_is_refused_and_added_files_stay(example_scene, tmp_path):
+    """A folder is a previous export only when our record lists every file of ours with its size and
+    hash as it still is; a re-export keeps the files someone added."""
+    import json
+    output = delivered(example_scene, tmp_path / "out")
+    first = export_library(output.root_layer, tmp_path / "lib")
+    name = first[0].name
+    planted = tmp_path / "planted" / name  # a user's folder with a record naming the material
+    planted.mkdir(parents=True)
+    (planted / "diffuse.png").write_bytes(b"the user's painting")
+    (planted / "material.json").write_text(json.dumps({"exporter": "matfuse-usd", "name": name,
+                                                       "files": {"diffuse": "diffuse.png"}}))
+    with pytest.raises(OutputError, match="is not a material exported by matfuse-usd"):
+        export_library(output.root_layer, tmp_path / "planted")
+    assert (planted / "diffuse.png").read_bytes() == b"the user's painting"
+
+    folder = first[0]  # an artist adds a height map and references to an exported folder
+    (folder / "height.png").write_bytes(b"hand-painted")
+    (folder / "refs").mkdir()
+    (folder / "refs" / "photo.jpg").write_bytes(b"reference")
+    assert export_library(output.root_layer, tmp_path / "lib") == first
+    assert (folder / "height.png").read_bytes() == b"hand-painted"
+    assert (folder / "refs" / "photo.jpg").read_bytes() == b"reference"
+    assert (folder / "diffuse.png").is_file() and (folder / "material.json").is_file()
+
+    (folder / "roughness.png").write_bytes(b"edited since")  # one of ours, changed: refused, nothing replaced
+    before = digests(folder)
+    with pytest.raises(OutputError, match="changed since"):
+        export_library(output.root_layer, tmp_path / "lib")
+    assert digests(folder) == before
+
+
 def test_export_into_the_output_never_replaces_its_textures(tmp_path):
     """A Mesh named `textures` exported into the output folder itself."""
     scene = tmp_path / "shot.usda"
