@@ -125,7 +125,7 @@ def test_half_exports_of_killed_processes_are_pruned(tmp_path):
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     onnx_dir = tmp_path / "onnx"
     onnx_dir.mkdir()
-    live = temp_path(onnx_dir / "0123")  # this process's name: alive
+    live = temp_path(onnx_dir / ("0123" * 8))  # an entry's temporary in this process's name: alive
     dead = Path(str(live).replace(f"-{os.getpid()}.tmp", f"-{int(gone.stdout)}.tmp"))
     for folder in (live, dead):
         folder.mkdir()
@@ -162,3 +162,43 @@ def test_a_planted_graph_is_never_run_and_a_world_writable_cache_is_not_used(tmp
         (shared / "onnx").chmod(0o777 | stat.S_ISVTX)
         torch.testing.assert_close(OnnxUNet(model, cache=shared)(*inputs), first)
         assert not list((shared / "onnx").iterdir())
+
+
+def test_the_cache_prunes_only_its_own_entries_and_never_blocks_on_a_record(tmp_path, monkeypatch):
+    """A cache folder that also holds someone's folders keeps them, whatever their age; a FIFO in
+    place of a record is an entry to export again, not a hang; a group-writable cache is used only
+    when the group is trusted."""
+    import stat
+
+    from matfuse_usd.model import backends
+    onnx_dir = tmp_path / "onnx"
+    onnx_dir.mkdir()
+    theirs = [onnx_dir / name for name in ("renders", "f" * 32)]
+    for folder in theirs:
+        folder.mkdir()
+        (folder / "frame.exr").write_bytes(b"someone's")
+        os.utime(folder, (0, 0))  # the oldest things there
+    monkeypatch.setattr(backends, "CACHE_ENTRIES", 1)
+    model = MatFuseModel(tiny()).eval()
+    inputs = (torch.randn(1, 12, 8, 8), torch.tensor([500]), torch.randn(1, 4, 8, 8), torch.randn(1, 3, 64))
+    with torch.no_grad():
+        first = OnnxUNet(model, cache=tmp_path)(*inputs)
+        (entry,) = [p for p in onnx_dir.iterdir() if p not in theirs]
+        (entry / "record.json").unlink()
+        os.mkfifo(entry / "record.json")
+        torch.testing.assert_close(OnnxUNet(model, cache=tmp_path)(*inputs), first)  # exported again, no hang
+        OnnxUNet(model, cache=tmp_path)(torch.randn(1, 12, 16, 16), inputs[1], torch.randn(1, 4, 16, 16), inputs[3])
+    assert all((folder / "frame.exr").read_bytes() == b"someone's" for folder in theirs)
+    assert len([p for p in onnx_dir.iterdir() if p not in theirs]) == 1  # its own oldest pruned
+
+    group = tmp_path / "group"
+    (group / "onnx").mkdir(parents=True)
+    (group / "onnx").chmod(0o775)
+    with torch.no_grad(), pytest.warns(RuntimeWarning, match="group-writable"):
+        torch.testing.assert_close(OnnxUNet(model, cache=group)(*inputs), first)
+    assert not list((group / "onnx").iterdir())
+    monkeypatch.setenv("MATFUSE_CACHE_SHARED", "1")
+    with torch.no_grad():
+        torch.testing.assert_close(OnnxUNet(model, cache=group)(*inputs), first)
+    assert len(list((group / "onnx").iterdir())) == 1
+    assert stat.S_IMODE((group / "onnx").stat().st_mode) == 0o775

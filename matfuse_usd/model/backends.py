@@ -6,7 +6,8 @@
 `onnx` exports the model's own UNet (and decoder) for each new set of input shapes and padding mode
 (a tileable request exports with circular padding). An export takes 2-4 s, more than it saves on a
 few materials, so exported graphs are kept in a cache folder ($MATFUSE_CACHE_DIR, else
-$XDG_CACHE_HOME/matfuse_usd or ~/.cache/matfuse_usd; the newest CACHE_ENTRIES are kept) under a
+$XDG_CACHE_HOME/matfuse_usd or ~/.cache/matfuse_usd; the newest CACHE_ENTRIES of its own entries
+are kept, nothing else there is touched) under a
 key of the weights, the shapes, the torch version, the code traced and the CPU (the entry keeps
 ONNX Runtime's optimisation for it): a machine pays for each once.
 benchmarks/backends.py measures every backend against eager (channels_last and torch.compile too,
@@ -20,6 +21,7 @@ import importlib.util
 import inspect
 import json
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -30,7 +32,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from ..textures import file_digest, is_stale_temp, temp_path
+from ..textures import file_digest, is_stale_temp, open_regular, temp_path
 from . import autoencoder, layers, unet
 from .devices import LARGE_UNET_PARAMETERS, cpu_identity, unet_parameters
 from .int8 import Int8Linear
@@ -201,6 +203,9 @@ class OnnxDecoder(OnnxGraphs):
 
 
 RECORD = "record.json"  # {file: sha256} of an entry's files, written by its exporter
+RECORD_LIMIT = 1 << 16  # bytes
+_KEY = re.compile(r"[0-9a-f]{32}")  # an entry's name (OnnxGraphs._entry)
+SHARED_CACHE_VARIABLE = "MATFUSE_CACHE_SHARED"  # "1": a group-writable cache is trusted as the group's
 
 
 def optimized_path(graph: Path) -> Path:
@@ -235,35 +240,61 @@ def _record(entry: Path) -> dict[str, str]:
 
 
 def _read_record(entry: Path) -> dict | None:
+    """The entry's record, where it is a regular file of a record's size (a FIFO or /dev/zero in its
+    place would block or never end)."""
     try:
-        return json.loads((entry / RECORD).read_text())
+        with open_regular(entry / RECORD) as f:
+            text = f.read(RECORD_LIMIT + 1)
+        record = json.loads(text) if len(text) <= RECORD_LIMIT else None
     except (OSError, ValueError):
         return None
+    return record if isinstance(record, dict) else None
+
+
+def _is_entry(path: Path) -> bool:
+    """Whether `path` is an entry this cache made: a real folder named by a key, whose record lists
+    exactly the files it holds. Only these are ever pruned; anything else found is left alone."""
+    if not (_KEY.fullmatch(path.name) and path.is_dir() and not path.is_symlink()):
+        return False
+    record = _read_record(path)
+    try:
+        return record is not None and set(record) == {p.name for p in path.iterdir()} - {RECORD}
+    except OSError:
+        return False
 
 
 def _private(folder: Path) -> bool:
-    """Whether the cache folder (created here if missing) is this user's and not writable by everyone
-    (a group-writable one is taken: studios share caches within a group)."""
+    """Whether graphs in the cache folder (created here if missing) may be run: a real folder (not a
+    link) of this user's that no one else may write. A graph's record is a hash anyone who can
+    write the folder can recompute, so trust rests on these permissions: a group-writable cache
+    (a studio sharing one) is used only where $MATFUSE_CACHE_SHARED is 1, trusting the group."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        info = folder.stat()
+        info = folder.lstat()
     except OSError:
         return False
-    if hasattr(os, "getuid") and info.st_uid != os.getuid():
+    if not stat.S_ISDIR(info.st_mode) or (hasattr(os, "getuid") and info.st_uid != os.getuid()):
         return False
-    return not info.st_mode & stat.S_IWOTH
+    if info.st_mode & stat.S_IWOTH:
+        return False
+    if info.st_mode & stat.S_IWGRP and os.environ.get(SHARED_CACHE_VARIABLE) != "1":
+        warnings.warn(f"{folder}: the graph cache is group-writable, so anyone in the group could plant a graph "
+                      f"in it; not used (set {SHARED_CACHE_VARIABLE}=1 to trust the group)", RuntimeWarning,
+                      stacklevel=2)
+        return False
+    return True
 
 
 def _prune(folder: Path) -> None:
     """Keep the CACHE_ENTRIES most recently used graphs; drop the half exports of killed processes."""
     try:
         children = list(folder.iterdir())
-        entries = sorted((p for p in children if not p.name.startswith(".")),
-                         key=lambda p: p.stat().st_mtime, reverse=True)
+        entries = sorted((p for p in children if _is_entry(p)), key=lambda p: p.stat().st_mtime, reverse=True)
+        stale = [p for p in children if p.name.startswith(".") and _KEY.fullmatch(p.name[1:33]) and is_stale_temp(p)]
     except OSError:
         return
-    for stale in entries[CACHE_ENTRIES:] + [p for p in children if p.name.startswith(".") and is_stale_temp(p)]:
-        shutil.rmtree(stale, ignore_errors=True)
+    for path in entries[CACHE_ENTRIES:] + stale:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 # Exporting holds the UNet two or three times over and ONNX Runtime keeps its own copy: the official
