@@ -36,10 +36,10 @@ def openjd_run(lib, out, model, shards=3):
     openjd = BIN / "openjd"
     if not openjd.exists():
         pytest.skip("openjd-cli is not installed (make setup installs it)")
-    args = [openjd, "run", TEMPLATE, "--step", "MergeReports", "--run-dependencies",
-            "-p", f"Inputs={lib}", "-p", f"OutDir={out}", "-p", f"ShardCount={shards}", "-p", f"Model={model}",
-            "-p", "DeliveryArgs=--steps 1 --resolution 32 --gltf --backend eager",
-            "-p", f"MatfuseUsd={BIN / 'matfuse-usd'}"]
+    params = {"Inputs": str(lib), "OutDir": str(out), "ShardCount": shards, "Model": str(model),
+              "DeliveryArgs": "--steps 1 --resolution 32 --gltf --backend eager", "MatfuseUsd": str(BIN / "matfuse-usd")}
+    # as inline JSON, which carries any path (KEY=VALUE pairs cannot hold a newline)
+    args = [openjd, "run", TEMPLATE, "--step", "MergeReports", "--run-dependencies", "-p", json.dumps(params)]
     return subprocess.run([str(a) for a in args], capture_output=True, text=True, cwd=REPO, timeout=900)
 
 
@@ -67,6 +67,23 @@ def test_the_openjd_job_runs_every_shard_then_merges(tmp_path, tiny_model):
     again = openjd_run(lib, out, tiny_model)
     assert again.returncode == 0, again.stdout[-3000:]
     assert {r["status"] for r in merged(out).values()} == {"SKIP"}
+
+
+def test_the_openjd_job_passes_hostile_paths_as_data(tmp_path, tiny_model):
+    """Paths with spaces, quotes, $(...), backticks, $HOME and unicode reach the command as they are:
+    nothing in them runs or expands. A newline reaches it too, and is refused in one line (USD cannot
+    write an asset path holding one)."""
+    hostile = 'a b "q" \'s\' $(touch PWNED) `touch PWNED2` ${HOME} é'
+    lib = small_library(tmp_path / f"lib {hostile}", count=1)
+    out = tmp_path / f"out {hostile}"
+    run = openjd_run(lib, out, tiny_model, shards=1)
+    assert run.returncode == 0 and "Session ended successfully" in run.stdout, run.stdout[-3000:]
+    assert sorted(merged(out)) == ["sets/s0.usda"] and (out / "sets" / "s0" / "s0.usda").is_file()
+    assert not list(tmp_path.rglob("PWNED*")) and not list(REPO.glob("PWNED*"))
+    assert not list(Path.home().glob("PWNED*"))
+    newline = openjd_run(lib, tmp_path / "out\nline", tiny_model, shards=1)
+    assert newline.returncode != 0 and "a control character (a newline, a tab)" in newline.stdout, newline.stdout[-3000:]
+    assert not (tmp_path / "out\nline").exists()
 
 
 def merge(*args):

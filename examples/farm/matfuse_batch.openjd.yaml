@@ -36,6 +36,8 @@ parameterDefinitions:
     default: matfuse-usd
     description: The matfuse-usd executable on the workers.
 steps:
+  # Every value reaches the command as an argument of its own ("$1", "$2", ...): a path is never
+  # pasted into shell text, so quotes, $(...), backticks, $HOME or newlines in it stay the path.
   - name: Shards
     parameterSpace:
       taskParameterDefinitions:
@@ -46,16 +48,17 @@ steps:
       actions:
         onRun:
           command: /bin/sh
-          args: ["{{Task.File.Run}}"]
+          args: ["{{Task.File.Run}}", "{{Param.MatfuseUsd}}", "{{Param.Inputs}}", "{{Param.OutDir}}",
+                 "{{Param.Model}}", "{{Task.Param.Shard}}", "{{Param.ShardCount}}", "{{Param.DeliveryArgs}}"]
       embeddedFiles:
         - name: Run
           type: TEXT
           data: |
-            set -e
+            set -ef  # -f: the flags in DeliveryArgs are split into words, never expanded as file patterns
             # Task Shard (1..N) runs batch shard Shard-1 of N; its report goes beside the others.
-            exec "{{Param.MatfuseUsd}}" batch "{{Param.Inputs}}" --out "{{Param.OutDir}}" \
-                --model "{{Param.Model}}" --shard "$(( {{Task.Param.Shard}} - 1 ))/{{Param.ShardCount}}" \
-                --report "{{Param.OutDir}}/.reports/shard-{{Task.Param.Shard}}.json" {{Param.DeliveryArgs}}
+            # $7 (DeliveryArgs) unquoted on purpose: split into its flags.
+            exec "$1" batch "$2" --out "$3" --model "$4" --shard "$(( $5 - 1 ))/$6" \
+                --report "$3/.reports/shard-$5.json" $7
   - name: MergeReports
     dependencies:
       - dependsOn: Shards
@@ -63,12 +66,14 @@ steps:
       actions:
         onRun:
           command: /bin/sh
-          args: ["{{Task.File.Merge}}"]
+          args: ["{{Task.File.Merge}}", "{{Param.MatfuseUsd}}", "{{Param.OutDir}}", "{{Param.ShardCount}}"]
       embeddedFiles:
         - name: Merge
           type: TEXT
           data: |
-            set -e
+            set -ef
+            matfuse_usd=$1 out=$2 count=$3
             set --
-            for i in $(seq 1 {{Param.ShardCount}}); do set -- "$@" "{{Param.OutDir}}/.reports/shard-$i.json"; done
-            exec "{{Param.MatfuseUsd}}" batch-report merge "$@" --out "{{Param.OutDir}}/report.json"
+            i=1
+            while [ "$i" -le "$count" ]; do set -- "$@" "$out/.reports/shard-$i.json"; i=$((i + 1)); done
+            exec "$matfuse_usd" batch-report merge "$@" --out "$out/report.json"

@@ -75,6 +75,10 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
         raise OutputError(f"{printable(out)}: a backslash in the output folder's path: USD reads it as a folder "
                           "separator when it resolves the output's relative paths; give a folder without one",
                           refused=True)
+    for path, what in ((out, "the output folder's path"), (source_root, "the source scene's path")):
+        if path is not None and any(ord(c) < 32 or ord(c) == 127 for c in str(path)):
+            raise OutputError(f"{printable(path)}: a control character (a newline, a tab) in {what}: USD cannot "
+                              "write an asset path holding one; rename it or give another --out", refused=True)
     writable_folder(out)
     for name in (TEXTURE_DIR, "materials"):  # the folders a run writes into must be the output's own
         inner = out / name
