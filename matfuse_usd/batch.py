@@ -30,7 +30,7 @@ from .job import JobOptions, iter_job, load_pipeline, plan_job, provenance, thum
 from .maps import MAP_NAMES
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
-from .textures import file_digest, is_stale_temp, read_maps, replacing, temp_path, write_maps
+from .textures import file_digest, is_stale_temp, open_regular, read_maps, replacing, temp_path, write_maps
 from .usd.output import check_output_dir, check_space, is_output_layer
 from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
@@ -237,7 +237,7 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
     entries = {key: cache / key[:2] / key for key in keys}
 
     def is_missing(key):
-        return options.force or entries[key].is_symlink() or not (entries[key] / "record.json").is_file()
+        return options.force or entries[key].is_symlink() or _readable_record(entries[key]) is None
 
     missing = [r for r, key in zip(requests, keys) if is_missing(key)]
     for model in dict.fromkeys(r.model for r in missing):
@@ -262,10 +262,35 @@ def _cached_materials(requests: list, keys: list[str], options: BatchOptions, so
     for request, key in zip(requests, keys):
         if key not in failed:
             with FileLock(str(entries[key]) + ".lock"):  # a --force run elsewhere may be replacing it
-                record = json.loads((entries[key] / "record.json").read_text())
+                record = _readable_record(entries[key]) or {"model": "unknown"}
                 maps = read_maps({n: entries[key] / f"map_{n}.exr" for n in MAP_NAMES})  # float32: exact
             model = record.pop("model")
             yield GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key))
+
+
+def check_cache_folder(out_root: str | os.PathLike) -> None:
+    """Refuse (before any work) a cache folder that is a link, or holds links, leading outside the
+    output root: the cache writes and replaces entries there."""
+    root = Path(out_root).resolve()
+    cache = Path(out_root) / CACHE_DIR
+    inner = [cache, *cache.iterdir()] if cache.is_dir() and not cache.is_symlink() else [cache]
+    for path in inner:
+        if path.is_symlink() and not path.resolve().is_relative_to(root):
+            raise OutputError(f"{printable(path)}: is a link to {printable(path.resolve())}, outside the output root; "
+                              "the cache would write and replace files there: remove the link or give another --out",
+                              refused=True)
+
+
+def _readable_record(entry: Path) -> dict | None:
+    """An entry's record.json where it is one (a regular file of a record's size, a JSON object
+    naming the model); None for a missing, damaged or tampered one (the entry is made again)."""
+    try:
+        with open_regular(entry / "record.json") as f:
+            text = f.read(1 << 16)
+        record = json.loads(text)
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and isinstance(record.get("model"), str) else None
 
 
 def _stage_entry(entry: Path, material) -> Path:
@@ -379,6 +404,7 @@ def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tu
     """Raises OutputError before any scene is processed when the output root or the report cannot be
     written."""
     check_output_dir(options.out_root)
+    check_cache_folder(options.out_root)
     if report_path:
         check_report_path(Path(report_path))
     scenes = [s for s in discover(inputs, options.out_root) if in_shard(s.relative, shard)]

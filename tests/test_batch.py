@@ -289,3 +289,29 @@ def test_no_cache_lock_is_held_while_the_model_runs(tmp_path, tiny_model):
     stdout, stderr = run.communicate(timeout=600)
     assert run.returncode == 0, stderr[-2000:]
     assert (entry / "record.json").is_file() and not list(entry.parent.glob(f".{key}.*.tmp"))
+
+
+def test_a_cache_linked_outside_the_root_is_refused_and_a_tampered_record_is_made_again(tmp_path, tiny_model):
+    lib = copies_of_example(tmp_path / "lib", 1, first_seed=90)
+    out = tmp_path / "out"
+    args = ["--out", out, "--model", tiny_model, "--steps", "1", "--resolution", "32", "--no-thumbnail"]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("someone's")
+    out.mkdir()
+    (out / ".cache").symlink_to(elsewhere)
+    linked = batch(lib, *args, "--force", timeout=600)
+    assert linked.returncode == 2 and "outside the output root" in linked.stderr, linked.stderr[-2000:]
+    assert [p.name for p in elsewhere.iterdir()] == ["keep.txt"]
+    (out / ".cache").unlink()
+
+    assert batch(lib, *args, timeout=600).returncode == 0
+    records = list((out / ".cache").glob("*/*/record.json"))
+    assert records
+    for record in records:
+        record.write_text("{tampered")
+    shutil.rmtree(out / "s0")  # the scene to make again, from its cache entries
+    again = batch(lib, *args, timeout=600)
+    assert again.returncode == 0 and statuses(again.stdout) == {"s0.usda": "OK"}, again.stdout + again.stderr[-2000:]
+    assert f"{len(records)} generated" in again.stdout, again.stdout  # the tampered entries made again
+    assert all(json.loads(r.read_text())["model"] for r in records)
