@@ -46,7 +46,8 @@ def _cmd_import_maps(args) -> int:
         complete_maps, tileable=not args.clamp, model=args.model or "default", seed=args.seed, steps=args.steps,
         device=args.device)
     out = import_maps(open_scene(args.scene), args.maps_dir, args.prim, args.out,
-                      tileable=not args.clamp, delivery=Delivery(texture_format=args.format), complete=complete)
+                      tileable=not args.clamp, delivery=Delivery(texture_format=args.format), complete=complete,
+                      max_pixels=args.max_image_pixels)
     for prim, material in out.materials.items():
         print(f"{prim} -> {material}")
     print(f"wrote {out.root_layer}")
@@ -138,7 +139,7 @@ def _cmd_preview(args) -> int:
 
 def _cmd_export(args) -> int:
     from .delivery.export import export_library
-    for folder in export_library(args.source, args.to):
+    for folder in export_library(args.source, args.to, args.max_image_pixels):
         print(f"wrote {folder}")
     return EXIT_OK
 

@@ -62,6 +62,8 @@ def _add_scene_commands(commands) -> None:
     p.add_argument("--model", type=_model, help="model that generates missing maps ('default': the shipped one)")
     p.add_argument("--seed", type=_int_in(0, MAX_SEED), default=0, help="seed of the generated maps")
     p.add_argument("--steps", type=_int_in(1, MAX_STEPS), help="sampling steps of the generated maps")
+    p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
+                   help=f"largest map in pixels (default {DEFAULT_MAX_IMAGE_PIXELS} = 8192^2)")
     p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps (generating)")
 
     p = commands.add_parser("generate", help="generate every requested material of a scene",
@@ -130,6 +132,8 @@ def _add_picture_commands(commands) -> None:
     p.add_argument("source", metavar="OUTPUT_SCENE_OR_MATERIAL_FOLDER",
                    help="an output scene of generate or batch, or a folder of maps")
     p.add_argument("--to", required=True, metavar="FOLDER", help="library folder; one subfolder per material")
+    p.add_argument("--max-image-pixels", type=_int_in(1), default=DEFAULT_MAX_IMAGE_PIXELS,
+                   help=f"largest map of a maps folder in pixels (default {DEFAULT_MAX_IMAGE_PIXELS} = 8192^2)")
 
 
 def _add_model_commands(commands) -> None:

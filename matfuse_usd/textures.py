@@ -78,6 +78,9 @@ class TextureError(MatfuseError):
     """A texture that cannot be read or written; the message names the file."""
 
 
+MAX_CHANNELS = 4  # channels read of an image: RGBA
+
+
 def read_image(path: str | os.PathLike, unassociated: bool = False) -> np.ndarray:
     """(H, W, C) float32; 8/16-bit files scaled to [0, 1], float files as stored. `unassociated`: the
     colour as stored beside its alpha (a PNG's), not multiplied by it as OpenImageIO does by default."""
@@ -90,7 +93,8 @@ def read_image(path: str | os.PathLike, unassociated: bool = False) -> np.ndarra
     if inp is None:
         raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
     try:
-        pixels = inp.read_image(0, 0, 0, inp.spec().nchannels, "float")
+        # at most RGBA: nothing here uses more, and an EXR of a thousand channels would not fit in memory
+        pixels = inp.read_image(0, 0, 0, min(inp.spec().nchannels, MAX_CHANNELS), "float")
         if pixels is None:
             raise TextureError(f"{path}: cannot decode the image, it is cut short or corrupt "
                                f"({_first_line(inp.geterror())})")

@@ -100,3 +100,22 @@ def test_a_photo_with_alpha_keeps_its_colour(tmp_path):
     Image.fromarray(rgba, "RGBA").save(tmp_path / "photo.png")
     np.testing.assert_allclose(read_colour_image(tmp_path / "photo.png") * 255, np.broadcast_to((200, 50, 25), (4, 4, 3)),
                                atol=0.01)
+
+
+def test_an_image_of_many_channels_is_read_as_rgba_and_map_folders_keep_the_pixel_cap(tmp_path):
+    """An EXR of hundreds of channels costs what RGBA does; import-maps and export refuse a map
+    over --max-image-pixels before decoding it."""
+    from matfuse_usd.delivery.export import export_library
+    from matfuse_usd.errors import RequestError
+    spec = oiio.ImageSpec(32, 32, 300, "half")
+    out = oiio.ImageOutput.create(str(tmp_path / "many.exr"))
+    out.open(str(tmp_path / "many.exr"), spec)
+    out.write_image(np.ones((32, 32, 300), np.float16))
+    out.close()
+    assert read_image(tmp_path / "many.exr").shape == (32, 32, 4)
+    maps = tmp_path / "maps"
+    for name in ("diffuse", "normal", "roughness", "specular"):
+        write_image(maps / f"{name}.png", np.full((40, 40, 3), 0.5, np.float32))
+    with pytest.raises(RequestError, match="40x40, above the cap of 1000 pixels"):
+        export_library(maps, tmp_path / "lib", max_pixels=1000)
+    assert not (tmp_path / "lib").exists()

@@ -29,8 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import OutputError, SceneError, printable
+from ..limits import DEFAULT_MAX_IMAGE_PIXELS
 from ..maps import MaterialMaps
 from ..textures import file_digest, find_map_files, open_regular, read_maps, temp_path, write_image
+from ..usd.attributes import check_image_file
 from ..usd.read_back import generated_materials, is_tileable
 from ..usd.scene import open_scene
 from .gltf import write_material_glb
@@ -38,12 +40,17 @@ from .mtlx import document, network, write_document
 from .texture_maps import to_directx
 
 
-def export_library(source: str | os.PathLike, folder: str | os.PathLike) -> list[Path]:
-    """Export every generated material of an output scene, or the one material of a maps folder."""
+def export_library(source: str | os.PathLike, folder: str | os.PathLike,
+                   max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> list[Path]:
+    """Export every generated material of an output scene, or the one material of a maps folder
+    (each map within `max_pixels`)."""
     source = Path(source)
     items = []  # (name, maps, tileable, provenance)
     if source.is_dir():
-        items.append((source.name, read_maps(find_map_files(source)), True, {"source": str(source.resolve())}))
+        files = find_map_files(source)
+        for file in files.values():  # within the image caps before any is decoded
+            check_image_file(str(file), max_pixels)
+        items.append((source.name, read_maps(files), True, {"source": str(source.resolve())}))
     else:
         stage = open_scene(source)  # kept alive while its prims are read
         for found in generated_materials(stage):

@@ -8,17 +8,21 @@ from pathlib import Path
 from pxr import Usd, UsdGeom, UsdShade
 
 from ..delivery import Delivery
+from ..limits import DEFAULT_MAX_IMAGE_PIXELS
 from ..maps import MAP_NAMES
 from ..request import MaterialRequest, RequestError
 from ..textures import find_map_files, open_regular, read_maps
+from .attributes import check_image_file
 from .output_folder import write_output
 from .writer import GeneratedMaterial, OutputPaths
 
 
 def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir: str | Path,
-                tileable: bool = True, delivery: Delivery = Delivery(), complete=None) -> OutputPaths:
+                tileable: bool = True, delivery: Delivery = Delivery(), complete=None,
+                max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> OutputPaths:
     """`complete(files, missing)` -> (maps, provenance), when given, makes the maps a folder lacks
-    (`generate.complete_maps`); without it every map must be there."""
+    (`generate.complete_maps`); without it every map must be there. Each map must be within
+    `max_pixels` (--max-image-pixels)."""
     prim = stage.GetPrimAtPath(prim_path)
     source = stage.GetRootLayer().realPath
     if not prim:
@@ -34,6 +38,11 @@ def import_maps(stage: Usd.Stage, maps_dir: str | Path, prim_path: str, out_dir:
         raise RequestError(f"cannot bind a material to a {prim.GetTypeName() or 'typeless prim'}",
                            file=source, prim=prim_path)
     files = find_map_files(maps_dir, all_maps=complete is None)
+    for file in files.values():  # within the image caps before any is decoded
+        try:
+            check_image_file(str(file), max_pixels)
+        except RequestError as err:
+            raise err.at(file=source, prim=prim_path) from None
     missing = [name for name in MAP_NAMES if name not in files]
     digest = hashlib.sha256()  # of the files' bytes one after another
     for file in files.values():
