@@ -399,6 +399,8 @@ def test_a_usdz_reads_its_own_packaged_request_files(tmp_path):
     ([1, 2], "expected a JSON object of model settings, got a list"),
     ({"vq": [1]}, "'vq' must be a JSON object, got a list"),
     ({"vq": {"norm_groups": 0}}, "describes a model that cannot be built (ZeroDivisionError"),
+    ({"resolution": "256"}, "'resolution' must be a whole number, got \"256\""),
+    ({"unet": {"channel_mult": [1, "2"]}}, "'unet.channel_mult' must be a list of whole numbers"),
 ])
 def test_a_broken_model_config_is_named(tmp_path, tiny_model, config, words):
     import json

@@ -151,7 +151,7 @@ class MatFuseConfig:
             if key in parts:
                 kwargs[key] = _dataclass_from(parts[key], value, key)
             else:
-                kwargs[key] = value
+                kwargs[key] = _checked(cls, key, value, key)
         return cls(**kwargs)
 
     def save(self, path: str | Path) -> None:
@@ -170,7 +170,27 @@ def _dataclass_from(kind, values: dict, key: str = ""):
     unknown = set(values) - names
     if unknown:
         raise ValueError(f"unknown {kind.__name__} keys: {', '.join(sorted(unknown))} (in '{key}')")
-    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    return kind(**{k: _checked(kind, k, v, f"{key}.{k}") for k, v in values.items()})
+
+
+_KINDS = {"int": "a whole number", "float": "a number", "bool": "true or false", "str": "a string",
+          "tuple[int, ...]": "a list of whole numbers"}
+
+
+def _checked(kind, name: str, value, where: str):
+    """`value` for the field `name` of `kind` when it has the field's type (a list becomes a tuple);
+    else ValueError naming the key, so a config file with "resolution": "256" is refused when loaded,
+    not when a request first needs the value."""
+    annotation = next(f.type for f in fields(kind) if f.name == name)
+    allowed = [part.strip() for part in str(annotation).split("|")]
+    number = lambda v, types: isinstance(v, types) and not isinstance(v, bool)  # noqa: E731
+    tests = {"int": lambda v: number(v, int), "float": lambda v: number(v, (int, float)),
+             "bool": lambda v: isinstance(v, bool), "str": lambda v: isinstance(v, str),
+             "tuple[int, ...]": lambda v: isinstance(v, (list, tuple)) and all(number(x, int) for x in v)}
+    if any(part not in tests for part in allowed) or any(tests[part](value) for part in allowed):
+        return tuple(value) if isinstance(value, list) else value
+    wanted = " or ".join(_KINDS[part] for part in allowed)
+    raise ValueError(f"'{where}' must be {wanted}, got {json.dumps(value)[:40]}")
 
 
 def from_official(config: dict) -> MatFuseConfig:
