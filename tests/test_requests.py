@@ -242,6 +242,10 @@ def test_photo_request_is_the_photos_size_unless_a_resolution_is_authored(tmp_pa
     assert box.image_mode == "embedding" and box.regenerated_maps == ("normal", "roughness", "specular")
     assert other.resolution == 128
     assert box.content_hash() != MaterialRequest(photo=str(rgba16), resolution=48).content_hash()  # the mode counts
+    # a photo above the cap with no resolution authored names the photo, not an attribute never set
+    capped = read_requests(stage, max_resolution=40)
+    box_error = next(e for e in capped.errors if e.prim == "/World/Box")
+    assert box_error.attribute == "matfuse:photo" and "48 px material, above the resolution cap 40" in str(box_error)
 
 
 @pytest.mark.parametrize("fit, side", [("crop", 32), ("mirror", 48)])
