@@ -54,7 +54,20 @@ def is_report(path: Path) -> bool:
             records = json.loads(f.read(1 << 28))
     except (OSError, ValueError):
         return False
-    return isinstance(records, list) and all(isinstance(r, dict) and {"scene", "status"} <= r.keys() for r in records)
+    return isinstance(records, list) and all(_is_record(r) for r in records)
+
+
+def _is_record(record) -> bool:
+    """A scene record as `batch --report` writes it: each known field of its type (a malformed report
+    is then named as one, not a raw TypeError in the merge)."""
+    if not (isinstance(record, dict) and isinstance(record.get("scene"), str)
+            and record.get("status") in ("OK", "SKIP", "ERR")):
+        return False
+    kinds = {"reason": str, "requests": int, "materials": int, "generated": int, "cached": int,
+             "seconds": (int, float), "errors": list, "warnings": list, "outputs": list}
+    return all(isinstance(record[k], kind) and not isinstance(record[k], bool) for k, kind in kinds.items()
+               if k in record) and all(isinstance(v, str) for k in ("errors", "warnings", "outputs")
+                                       for v in record.get(k, []))
 
 
 def check_report_path(path: Path) -> None:

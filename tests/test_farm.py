@@ -107,6 +107,11 @@ def test_merge_gates_on_failed_scenes_and_missing_shards(tmp_path, example_scene
     run = merge(one, tmp_path / "r3.json", "--out", tmp_path / "all.json")
     assert run.returncode == 1 and "r3.json: missing" in run.stdout and "1 report(s) missing" in run.stdout
 
+    malformed = tmp_path / "bad.json"  # a record whose scene is not a name
+    malformed.write_text(json.dumps([{"scene": ["a.usda"], "status": "OK"}]))
+    run = merge(one, malformed, "--out", tmp_path / "all.json")
+    assert run.returncode == 1 and "bad.json: not a batch report" in run.stdout and "Traceback" not in run.stderr
+
     before = example_scene.read_bytes()
     run = merge(one, "--out", example_scene)
     assert run.returncode == 2 and "not a batch report" in run.stderr and example_scene.read_bytes() == before
