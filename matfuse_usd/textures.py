@@ -273,6 +273,9 @@ def find_map_files(folder: str | os.PathLike, all_maps: bool = True) -> dict[str
     for name in MAP_NAMES:
         matches = sorted(p for p in folder.iterdir()
                          if p.stem.lower() == name and p.suffix.lower() in READ_EXTENSIONS)
+        if len(matches) > 1:  # which one was meant is the user's to say
+            raise TextureError(f"{folder}: {len(matches)} {name} maps ({', '.join(p.name for p in matches)}); "
+                               "keep one")
         if matches:
             _require_regular(matches[0])  # before anything reads it (a link to /dev/zero reads for ever)
             found[name] = matches[0]

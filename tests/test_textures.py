@@ -119,3 +119,11 @@ def test_an_image_of_many_channels_is_read_as_rgba_and_map_folders_keep_the_pixe
     with pytest.raises(RequestError, match="40x40, above the cap of 1000 pixels"):
         export_library(maps, tmp_path / "lib", max_pixels=1000)
     assert not (tmp_path / "lib").exists()
+
+
+def test_a_folder_with_two_files_for_one_map_is_refused_naming_them(tmp_path):
+    for name in ("diffuse", "normal", "roughness", "specular"):
+        write_image(tmp_path / f"{name}.png", np.full((8, 8, 3), 0.5, np.float32))
+    write_image(tmp_path / "diffuse.exr", np.full((8, 8, 3), 0.5, np.float32), fmt="exr")
+    with pytest.raises(TextureError, match="2 diffuse maps \\(diffuse.exr, diffuse.png\\); keep one"):
+        find_map_files(tmp_path)
