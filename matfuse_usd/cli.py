@@ -5,6 +5,7 @@ Thin commands over the package: each parses its flags and calls one function."""
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -220,6 +221,15 @@ def _refuse_early(args) -> None:
     if args.command in ("generate", "batch", "import-maps") and is_system_folder(args.out):
         raise UsageError(f"--out {printable(args.out)}: refusing to write into a system folder; give a folder "
                          "of its own")
+    if args.command == "import-maps" and not Path(args.maps_dir).is_dir():
+        raise UsageError(f"{printable(args.maps_dir)}: not a folder of material maps")
+    if args.command == "export":
+        to = Path(args.to)
+        if is_system_folder(to):
+            raise UsageError(f"--to {printable(args.to)}: refusing to write into a system folder; give a folder "
+                             "of its own")
+        if (to.exists() or to.is_symlink()) and not to.is_dir():
+            raise UsageError(f"--to {printable(args.to)}: exists and is not a folder")
 
 
 def _command(args):
@@ -235,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     Ctrl-C to the host): an interrupt at any point of a command is one line and exit 130."""
     import signal
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    for name in ("stdout", "stderr"):  # started with one closed (2>&-): what it would say is dropped, not an error
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(os.devnull, "w"))
     # Each result line as it is made, also into a file or a farm's log (Python buffers them there).
     if hasattr(sys.stdout, "reconfigure"):
         sys.stdout.reconfigure(line_buffering=True)

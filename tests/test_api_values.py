@@ -16,7 +16,7 @@ from matfuse_usd.usd.reader import read_requests, request_prims
 from matfuse_usd.usd.scene import open_scene
 from matfuse_usd.usd.output_folder import write_output
 
-from .conftest import EXAMPLES
+from .conftest import EXAMPLES, REPO
 
 ANY = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=True), st.text(max_size=20),
                 st.binary(max_size=8), st.lists(st.integers(), max_size=3),
@@ -72,3 +72,21 @@ def test_threads_reading_one_stage_get_the_same_requests():
     for thread in threads:
         thread.join()
     assert not errors and results == [expected] * 8
+
+
+def test_every_name_the_readme_shows_exists():
+    """The README's imports and the dotted names it cites (`matfuse_usd.x.y`) import as written."""
+    import importlib
+    import re
+
+    readme = (REPO / "README.md").read_text()
+    names = set(re.findall(r"`(matfuse_usd(?:\.\w+)+)`", readme))
+    for module, imported in re.findall(r"^from (matfuse_usd[\w.]*) import ([\w, ]+)$", readme, re.M):
+        names |= {f"{module}.{name.strip()}" for name in imported.split(",")}
+    assert len(names) >= 5, names
+    for name in sorted(names):
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError:
+            module, _, attribute = name.rpartition(".")
+            assert hasattr(importlib.import_module(module), attribute), name

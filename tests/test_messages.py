@@ -64,6 +64,22 @@ def test_what_the_arguments_alone_refuse_is_refused_before_any_heavy_import(tmp_
     assert not (tmp_path / "o").exists()
 
 
+def test_export_and_import_maps_refuse_bad_targets_as_usage_errors(tmp_path):
+    (tmp_path / "file").write_text("not a folder")
+    for to in ("/", "/proc", "/dev/null", tmp_path / "file"):
+        one_line(cli("export", EXAMPLES / "materials" / "bricks", "--to", to), 2, f"--to {to}")
+    one_line(cli("import-maps", tmp_path / "nope", "--scene", EXAMPLES / "scene.usda", "--prim", "/World/Floor",
+                 "--out", tmp_path / "o"), 2, "nope: not a folder of material maps")
+    assert (tmp_path / "file").read_text() == "not a folder"
+
+
+def test_generate_runs_with_stderr_closed(tmp_path, tiny_model):
+    run = subprocess.run(f"{sys.executable} -m matfuse_usd.cli generate {EXAMPLES / 'scene.usda'} --out "
+                         f"{tmp_path / 'o'} --model {tiny_model} --steps 1 --resolution 32 --no-thumbnail 2>&-",
+                         shell=True, stdout=subprocess.PIPE, text=True, cwd=REPO, timeout=300)
+    assert run.returncode == 0 and "wrote" in run.stdout, run.stdout
+
+
 def test_other_usage_errors(tmp_path):
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "0"), 2, "--jobs")
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "-3"), 2, "--jobs")
