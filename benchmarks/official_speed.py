@@ -1,24 +1,30 @@
-"""The official-size model's speed and peak memory against the official code's 50-step DDIM.
+"""The official-size model's speed and peak memory beside the official code's, measured in one run.
 
-    python benchmarks/official_speed.py [--sizes 256 512] [--runs 3] [--threads 1] [--dtype auto fp32 bf16 int8]
-                                        [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
+    python benchmarks/official_speed.py [--sizes 256 512] [--rounds 3] [--threads 1]
+        [--dtype auto fp32 bf16 int8] [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
+        [--official-steps 256:50 512:5] [--official-deps FOLDER]
 
-The `official` preset with random weights (speed and memory do not depend on the values), saved as
-a model folder and loaded from it as a converted checkpoint is, and a random CLIP the size of
-ViT-B/16 saved in a temporary folder, as the tests build a small one. Each
-(size, dtype, backend) runs in its own process so that its peak RSS is its own; one warm-up material of 1
-step (loads CLIP, allocates, and for onnx exports the UNet) precedes the timed ones. Prints the
-median whole-material time (conditioning, sampling, decode), wall and CPU, the speed-up over the
-official code and the peak RSS, against the official code's 50-step DDIM material, measured on this
-kind of machine (2-core AMD EPYC), 1 thread, random weights, alternating processes with ours:
-268 s wall and 225 s CPU at 256^2 (issue 42); 1,500 s wall at 512^2 (issue 17; no CPU time was
-taken). Targets (issue 42): >= 8x at 256^2 and at 512^2 (CPU time against CPU time where the anchor
-has one, wall against wall otherwise); peak RSS <= 2.2 GB at 256^2 and <= 3 GB at 512^2.
+Ours: the `official` preset with random weights (speed and memory do not depend on the values),
+saved as a model folder and loaded from it as a converted checkpoint is, with a random CLIP the size
+of ViT-B/16; one warm-up material of 1 step (loads CLIP, allocates, exports for onnx) precedes the
+timed one. The official code: `../shared/official-code/run_official.py` (its own random weights,
+DDIM 50, guidance 5, as its app makes a material). Each side runs in a fresh process, alternating,
+`--rounds` times; medians of CPU time, wall time and peak RSS, and the ratios. Where the official
+run is cut to fewer steps (`--official-steps 512:5`) its 50-step figures are extrapolated from its
+median step, and the output says so. The official code's imports (omegaconf, einops, kornia, ftfy,
+matplotlib; torch and transformers are ours) go in a folder of their own:
+
+    .venv/bin/python -m pip install --no-deps --target benchmarks/.official-deps omegaconf==2.3.0 \
+        antlr4-python3-runtime==4.9.3 einops kornia kornia_rs ftfy wcwidth matplotlib contourpy cycler \
+        fonttools kiwisolver pyparsing python-dateutil
+
+Targets (issue 57): >= 8x in CPU time at 256^2 and 512^2; peak RSS <= 2.2 GB at 256^2, <= 3 GB at 512^2.
 """
 
 import argparse
 import itertools
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -26,7 +32,9 @@ import tempfile
 import time
 from pathlib import Path
 
-OFFICIAL = {256: {"wall": 268.0, "cpu": 225.0}, 512: {"wall": 1500.0}}  # seconds per material
+REPO = Path(__file__).resolve().parents[1]
+OFFICIAL_RUNNER = REPO.parent / "shared" / "official-code" / "run_official.py"
+OFFICIAL_DEPS = Path(__file__).resolve().parent / ".official-deps"
 TARGET_SPEEDUP = {256: 8.0, 512: 8.0}
 TARGET_RSS_GB = {256: 2.2, 512: 3.0}
 
@@ -103,16 +111,44 @@ def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps:
             "loaded_gb": loaded, "peak_gb": peak_rss_gb(), "precision": pipe.precision, "backend": pipe.backend}
 
 
+def official(size: int, steps: int, threads: int, deps: Path) -> dict:
+    """One official material in a fresh process -> {"cpu", "wall", "peak_gb", "extrapolated"}: its
+    50-step figures, from `steps` steps plus (50 - steps) median steps where it was cut short."""
+    env = {**os.environ, "PYTHONPATH": str(deps)}
+    out = subprocess.run([sys.executable, str(OFFICIAL_RUNNER), str(size), "--steps", str(steps), "--threads",
+                          str(threads)], capture_output=True, text=True, env=env)
+    if out.returncode:
+        raise RuntimeError(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else "no output")
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    rest = 50 - steps
+    return {"cpu": r["gen_cpu_s"] + rest * r["step_cpu_median_s"], "wall": r["gen_wall_s"] + rest * r["step_median_s"],
+            "peak_gb": r["peak_rss_gb"], "extrapolated": rest > 0}
+
+
+def ours(size: int, dtype: str, backend: str, args, clip: Path, model: Path) -> dict:
+    command = [sys.executable, __file__, "--runs", "1", "--threads", str(args.threads), "--sampler", args.sampler,
+               "--steps", str(args.steps), "--feature-cache", str(args.feature_cache), "--dtype", dtype, "--child",
+               str(size), backend, str(clip), str(model)]
+    out = subprocess.run(command, capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else "no output")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
-    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--runs", type=int, default=1, help=argparse.SUPPRESS)  # a child's materials
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--backends", nargs="+", default=["eager", "onnx"])
     parser.add_argument("--sampler", default="dpmpp-2m")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--feature-cache", type=int, default=0)
-    parser.add_argument("--dtype", nargs="+", default=["fp32"], choices=("auto", "fp32", "bf16", "int8"))
+    parser.add_argument("--dtype", nargs="+", default=["auto"], choices=("auto", "fp32", "bf16", "int8"))
+    parser.add_argument("--official-steps", nargs="+", default=["256:50", "512:5"],
+                        help="SIZE:STEPS the official runs take (fewer than 50: extrapolated)")
+    parser.add_argument("--official-deps", default=str(OFFICIAL_DEPS))
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -120,37 +156,42 @@ def main():
         print(json.dumps(child(int(size), backend, args.runs, args.threads, args.sampler, args.steps, clip, model,
                                args.feature_cache, args.dtype[0])))
         return
-    print(f"official preset (random weights), {args.sampler} {args.steps} steps, {args.threads} "
-          f"thread(s), feature cache {args.feature_cache}, median of {args.runs}")
+    official_steps = {int(k): int(v) for k, v in (item.split(":") for item in args.official_steps)}
+    print(f"ours: official preset (random weights), {args.sampler} {args.steps} steps; official code: DDIM 50; "
+          f"{args.threads} thread(s), fresh processes alternating, median of {args.rounds} rounds")
     with tempfile.TemporaryDirectory() as work:
         clip, model = Path(work) / "clip", Path(work) / "official"
         build_clip(clip)
         save_random_official(model)
-        for size, dtype, backend in itertools.product(args.sizes, args.dtype, args.backends):
-            command = [sys.executable, __file__, "--runs", str(args.runs), "--threads", str(args.threads),
-                       "--sampler", args.sampler, "--steps", str(args.steps), "--feature-cache",
-                       str(args.feature_cache), "--dtype", dtype, "--child", str(size), backend, str(clip),
-                       str(model)]
-            out = subprocess.run(command, capture_output=True, text=True)
-            if out.returncode:
-                print(f"{size}^2 {dtype} {backend}: failed: {out.stderr.strip().splitlines()[-1:]}")
+        for size in args.sizes:
+            configs = list(itertools.product(args.dtype, args.backends))
+            theirs, mine = [], {c: [] for c in configs}
+            for _ in range(args.rounds):
+                for config in configs:
+                    try:
+                        mine[config].append(ours(size, *config, args, clip, model))
+                    except RuntimeError as err:
+                        print(f"{size}^2 {config}: failed: {err}")
+                try:
+                    theirs.append(official(size, official_steps.get(size, 50), args.threads, Path(args.official_deps)))
+                except RuntimeError as err:
+                    print(f"{size}^2 official code: failed: {err} (its imports: see this script's docstring)")
+            if not theirs:
                 continue
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            anchor = OFFICIAL.get(size, {})
-            kind = "cpu" if "cpu" in anchor else "wall"
-            ours = r["cpu"] if kind == "cpu" else r["seconds"]
-            speedup = anchor[kind] / ours if anchor else None
-            ratio = f", {speedup:.1f}x the official code ({kind} time)" if speedup else ""
-            met = ""
-            if size in TARGET_SPEEDUP and speedup:
-                speed_ok = speedup >= TARGET_SPEEDUP[size]
-                rss_ok = r["peak_gb"] <= TARGET_RSS_GB[size]
-                met = (f" [speed >= {TARGET_SPEEDUP[size]:.0f}x: {'met' if speed_ok else 'MISSED'}; "
-                       f"RSS <= {TARGET_RSS_GB[size]} GB: {'met' if rss_ok else 'MISSED'}]")
-            chosen = f" ({r['precision']} {r['backend']})" if "auto" in (dtype, backend) else ""
-            print(f"{size:>4}^2 {dtype} {backend:>5}{chosen}: median {r['seconds']:.1f} s wall (min {r['min']:.1f}, max "
-                  f"{r['max']:.1f}), {r['cpu']:.1f} s CPU{ratio}; peak RSS {r['peak_gb']:.2f} GB (after loading, CLIP not yet: "
-                  f"{r['loaded_gb']:.2f} GB); warm-up {r['warm_up']:.1f} s{met}")
+            med = lambda rows, key: statistics.median(r[key] for r in rows)  # noqa: E731
+            o_cpu, o_wall, o_rss = med(theirs, "cpu"), med(theirs, "wall"), med(theirs, "peak_gb")
+            note = f" (extrapolated from {official_steps.get(size)} steps)" if theirs[0]["extrapolated"] else ""
+            print(f"{size:>4}^2 official code: {o_cpu:.1f} s CPU, {o_wall:.1f} s wall{note}; peak RSS {o_rss:.2f} GB")
+            for (dtype, backend), rows in mine.items():
+                if not rows:
+                    continue
+                cpu, wall, rss = med(rows, "cpu"), med(rows, "seconds"), med(rows, "peak_gb")
+                speed_ok, rss_ok = o_cpu / cpu >= TARGET_SPEEDUP[size], rss <= TARGET_RSS_GB[size]
+                chosen = f" ({rows[0]['precision']} {rows[0]['backend']})" if "auto" in (dtype, backend) else ""
+                print(f"{size:>4}^2 ours {dtype} {backend}{chosen}: {cpu:.1f} s CPU ({o_cpu / cpu:.1f}x: "
+                      f"{'met' if speed_ok else 'MISSED'} >= {TARGET_SPEEDUP[size]:.0f}x), {wall:.1f} s wall "
+                      f"({o_wall / wall:.1f}x); peak RSS {rss:.2f} GB ({'met' if rss_ok else 'MISSED'} <= "
+                      f"{TARGET_RSS_GB[size]} GB)")
 
 
 if __name__ == "__main__":
