@@ -35,6 +35,8 @@ def one_line(run, status, *words):
     (["--max-resolution", "0"], ["--max-resolution"]),
     (["--guidance", "nan"], ["--guidance", "finite"]),
     (["--model", "tiny"], ["--model", "not a model folder"]),
+    (["--resolution", "100"], ["--resolution", "100 is not a multiple of 8 (try 96 or 104)"]),
+    (["--resolution", "4"], ["--resolution", "4 is below 8"]),
 ])
 def test_bad_generate_values_are_usage_errors(tmp_path, args, words):
     one_line(cli("generate", EXAMPLES / "scene.usda", "--out", tmp_path / "o", *args), 2, *words)
@@ -78,6 +80,13 @@ def test_generate_runs_with_stderr_closed(tmp_path, tiny_model):
                          f"{tmp_path / 'o'} --model {tiny_model} --steps 1 --resolution 32 --no-thumbnail 2>&-",
                          shell=True, stdout=subprocess.PIPE, text=True, cwd=REPO, timeout=300)
     assert run.returncode == 0 and "wrote" in run.stdout, run.stdout
+
+
+def test_version_and_the_shard_help_say_what_they_mean():
+    from matfuse_usd.version import __version__
+    run = cli("--version")
+    assert run.returncode == 0 and run.stdout.strip() == f"matfuse-usd {__version__}", run.stdout + run.stderr
+    assert "counting from 0" in cli("batch", "--help").stdout
 
 
 def test_other_usage_errors(tmp_path):
