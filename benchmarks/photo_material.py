@@ -4,7 +4,7 @@
                                         [--image-prompts MODEL]
 
 1. `--folds RUNS`: the map estimator on real-pbr folds it never saw. RUNS/fold{K}/model is the
-   estimator trained with `--hold-out K/N` (lab/train/estimator.py); each held-out material's colour
+   estimator trained with `--hold-out K/N` (N: `--fold-count`, 4) (lab/train/estimator.py); each held-out material's colour
    map is the photo, its own normal and roughness the answer (lab/evaluate_estimator.py). Baselines:
    a flat normal, the luminance-height normal at the one strength best on the fold's training
    scans, one roughness for all (the training scans' mean). Targets: median normal error <= 0.8x
@@ -49,17 +49,17 @@ def verdict(ok: bool) -> str:
     return "met" if ok else "MISSED"
 
 
-def folds(runs: Path, real: list) -> bool:
-    models = sorted(runs.glob("fold*/model"))
-    count = len(models)
+def folds(runs: Path, real: list, count: int) -> bool:
+    present = [k for k in range(count) if (runs / f"fold{k}" / "model").is_dir()]
     rows = []
-    for k, folder in enumerate(models):
+    for k in present:
+        folder = runs / f"fold{k}" / "model"
         held = set(family_folds(real, count)[k])
         report = evaluate_estimator(MapEstimator.load(folder), [m for m in real if m.name in held],
                                     [m for m in real if m.name not in held])
         rows += [dict(r, fold=k) for r in report["rows"]]
-    print(f"map estimator on {len(rows)} real-pbr materials in {count} folds (each scored by the model that never saw "
-          f"its family)\n{'material':34s} {'family':9s} normal deg: ours / flat / luminance   roughness: ours / constant")
+    print(f"map estimator on {len(rows)} real-pbr materials: folds {present} of {count} (each scored by the model "
+          f"that never saw its family)\n{'material':34s} {'family':9s} normal deg: ours / flat / luminance   roughness: ours / constant")
     for r in rows:
         print(f"  {r['material'][:32]:32s} {r['family']:9s} {r['normal']:6.2f} / {r['flat']:6.2f} / "
               f"{r['luminance']:6.2f}   {r['roughness']:.3f} / {r['constant']:.3f}")
@@ -128,6 +128,7 @@ def speed(estimator: MapEstimator, runs: int = 5) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--folds", help="folder of fold*/model estimators, each trained with its fold held out")
+    parser.add_argument("--fold-count", type=int, default=4, help="N of the folds' --hold-out K/N")
     parser.add_argument("--real-pbr", default=str(FIXTURES / "real-pbr"))
     parser.add_argument("--scans", default=str(FIXTURES / "real-materials"))
     parser.add_argument("--estimator", help="an estimator folder (default: the shipped one)")
@@ -137,7 +138,7 @@ def main() -> int:
     if estimator is None:
         print("no estimator: the package ships none and --estimator names none")
         return 1
-    ok = folds(Path(args.folds), load_real_pbr(args.real_pbr)) if args.folds else True
+    ok = folds(Path(args.folds), load_real_pbr(args.real_pbr), args.fold_count) if args.folds else True
     pipe = MatFusePipeline.from_pretrained("default", device="cpu", estimator=estimator)
     ok &= scans(Path(args.scans), pipe)
     ok &= tiling(sorted(Path(args.real_pbr).glob("*/color.png")) + sorted(Path(args.scans).glob("*/diffuse.png")),
