@@ -11,7 +11,8 @@ timed one. The official code: `../shared/official-code/run_official.py` (its own
 DDIM 50, guidance 5, as its app makes a material). Each side runs in a fresh process, alternating,
 `--rounds` times; medians of CPU time, wall time and peak RSS, and the ratios. Where the official
 run is cut to fewer steps (`--official-steps 512:5`) its 50-step figures are extrapolated from its
-median step, and the output says so. The official code's imports (omegaconf, einops, kornia, ftfy,
+median step, and the output says so (the official DDIM schedule fails at some counts, e.g. 3:
+1000 // 3 overruns its table; 2, 5 and 10 run). The official code's imports (omegaconf, einops, kornia, ftfy,
 matplotlib; torch and transformers are ours) go in a folder of their own:
 
     .venv/bin/python -m pip install --no-deps --target benchmarks/.official-deps omegaconf==2.3.0 \
