@@ -274,7 +274,7 @@ def test_export_library_from_a_metallic_directx_output(example_scene, tmp_path):
         doc = mx.createDocument()
         mx.readFromXmlFile(doc, str(folder / info["files"]["mtlx"]["name"]))
         validate(doc)
-        assert _validate_glb(folder / info["files"]["glb"])["issues"]["numErrors"] == 0
+        assert _validate_glb(folder / info["files"]["glb"]["name"])["issues"]["numErrors"] == 0
     again = export_library(out.root_layer, tmp_path / "lib")  # replaces, leaves nothing behind
     assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == sorted(f.name for f in again)
     single = export_library(EXAMPLES / "materials" / "bricks", tmp_path / "one")

@@ -179,7 +179,7 @@ def test_ctrl_c_while_the_command_line_loads_is_a_clean_exit():
     installs no handler at import (the CLI's `main` does), so a host keeps its own Ctrl-C."""
     code = ("import os, signal, sys, time; from matfuse_usd import cli; "
             "cli._cmd_requests = lambda args: (os.kill(os.getpid(), signal.SIGINT), time.sleep(30)); "
-            "sys.exit(cli.main(['requests', 'scene.usda']))")
+            f"sys.exit(cli.main(['requests', {str(EXAMPLES / 'scene.usda')!r}]))")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 130 and run.stderr == "matfuse-usd: interrupted\n", run.stderr
     host = ("import os, signal, sys, time; sys.argv = ['matfuse-usd', 'requests']; import matfuse_usd; "

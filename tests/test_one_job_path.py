@@ -99,7 +99,7 @@ def test_hooks_take_the_seed_and_resolution_cap(example_scene, tmp_path, tiny_mo
     assert floor.customData["matfuse"]["seed"] == 9
     capped = process(stage, layer_for(tmp_path, "capped.usda"), ProcessOptions(**fast, max_resolution=16))
     assert not capped.materials and capped.errors
-    assert all(e.attribute in ("matfuse:resolution", "matfuse:edit:source") and "cap of 16" in str(e)
+    assert all(e.attribute in ("matfuse:resolution", "matfuse:edit:source", "matfuse:photo") and "cap of 16" in str(e)
                for e in capped.errors), capped.errors
 
 

@@ -245,7 +245,7 @@ def test_photo_request_is_the_photos_size_unless_a_resolution_is_authored(tmp_pa
     # a photo above the cap with no resolution authored names the photo, not an attribute never set
     capped = read_requests(stage, max_resolution=40)
     box_error = next(e for e in capped.errors if e.prim == "/World/Box")
-    assert box_error.attribute == "matfuse:photo" and "48 px material, above the resolution cap 40" in str(box_error)
+    assert box_error.attribute == "matfuse:photo" and "48 px material, above the resolution cap of 40" in str(box_error)
 
 
 @pytest.mark.parametrize("fit, side", [("crop", 32), ("mirror", 48)])

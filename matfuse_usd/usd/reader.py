@@ -103,7 +103,7 @@ def read_request(prim: Usd.Prim, max_resolution: int = DEFAULT_MAX_RESOLUTION,
     photo_size = reader.photo_size(photo, photo_fit) if photo else None
     own_size = photo_size if photo_size and not reader.authored("resolution") else None
     if own_size and own_size > max_resolution:  # the user set no resolution: name the photo, not the attribute
-        raise reader.error("photo", f"the photo makes a {own_size} px material, above the resolution cap "
+        raise reader.error("photo", f"the photo makes a {own_size} px material, above the resolution cap of "
                                     f"{max_resolution} (--max-resolution); author matfuse:resolution to make it "
                                     "smaller, or raise the cap")
     request = dict(
