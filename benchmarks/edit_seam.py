@@ -22,7 +22,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from matfuse_usd.model import pipeline as pipeline_module  # noqa: E402
+from matfuse_usd.model import blending, pipeline as pipeline_module  # noqa: E402
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 from matfuse_usd.request import read_inputs  # noqa: E402
 from matfuse_usd.textures import write_image  # noqa: E402
@@ -62,10 +62,10 @@ def main() -> int:
     inputs = read_inputs(edit)
     region = pipeline_module._mask(inputs.edit_mask, edit.resolution)
     pipe = MatFusePipeline.from_pretrained(args.model, device="cpu")
-    real_offset = pipeline_module.edge_offset
+    real_offset = blending.edge_offset
     rows = {}
     for mode in ("blended", "not blended"):
-        pipeline_module.edge_offset = real_offset if mode == "blended" else (lambda g, *a: np.zeros_like(g))
+        blending.edge_offset = real_offset if mode == "blended" else (lambda g, *a: np.zeros_like(g))
         for seed in range(args.seeds):
             request = dataclasses.replace(edit, seed=seed)
             maps = pipe(request, inputs, progress=False)
@@ -76,7 +76,7 @@ def main() -> int:
                                                coarse_seam_figure(getattr(maps, n), region)) for n in edit.edit_maps]
                                              + [exact])
             write_image(f"/tmp/edit_seam_{mode.replace(' ', '_')}_{seed}.png", np.tile(maps.diffuse, (2, 2, 1)))
-    pipeline_module.edge_offset = real_offset
+    blending.edge_offset = real_offset
     print(f"{args.model}: the Pillar edit at {edit.resolution}^2, {args.seeds} seeds; seam across the mask's edge / "
           f"the kept texture's own (<= 1.2)")
     worst = 0.0

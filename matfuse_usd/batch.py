@@ -30,7 +30,7 @@ from .job import JobOptions, iter_job, load_pipeline, plan_job, provenance, thum
 from .maps import MAP_NAMES
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
-from .textures import file_digest, is_stale_temp, open_regular, read_maps, replacing, temp_path, write_maps
+from .textures import file_digest, is_stale_temp, read_json, read_maps, replacing, temp_path, write_maps
 from .usd.output import check_output_dir, check_space, is_output_layer
 from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
@@ -284,12 +284,7 @@ def check_cache_folder(out_root: str | os.PathLike) -> None:
 def _readable_record(entry: Path) -> dict | None:
     """An entry's record.json where it is one (a regular file of a record's size, a JSON object
     naming the model); None for a missing, damaged or tampered one (the entry is made again)."""
-    try:
-        with open_regular(entry / "record.json") as f:
-            text = f.read(1 << 16)
-        record = json.loads(text)
-    except (OSError, ValueError):
-        return None
+    record = read_json(entry / "record.json", 1 << 16)
     return record if isinstance(record, dict) and isinstance(record.get("model"), str) else None
 
 

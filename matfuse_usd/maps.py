@@ -132,5 +132,13 @@ class MaterialMaps:
         return linear_to_srgb(base), metallic, self.roughness.copy()
 
 
+def unit_normals(encoded: np.ndarray) -> np.ndarray:
+    """(H, W, 3) encoded normals (n * 0.5 + 0.5) as encoded unit vectors facing out of the surface."""
+    n = np.asarray(encoded, np.float32) * 2 - 1
+    n[..., 2] = np.maximum(n[..., 2], 1e-3)  # tangent-space normals face out of the surface
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    return n * 0.5 + 0.5
+
+
 def _perceived_brightness(rgb: np.ndarray) -> np.ndarray:
     return np.sqrt(0.299 * rgb[..., :1] ** 2 + 0.587 * rgb[..., 1:2] ** 2 + 0.114 * rgb[..., 2:3] ** 2)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
+import json
 import os
 import re
 import signal
@@ -209,6 +210,17 @@ def open_regular(path: str | os.PathLike):
     except BaseException:
         os.close(fd)
         raise
+
+
+def read_json(path: str | os.PathLike, limit: int = 1 << 20):
+    """The JSON value in a regular file of at most `limit` bytes; None for anything else (missing,
+    a FIFO or device, larger, not JSON): a record the tool reads back, never trusted to be one."""
+    try:
+        with open_regular(path) as f:
+            text = f.read(limit + 1)
+        return json.loads(text) if len(text) <= limit else None
+    except (OSError, ValueError):
+        return None
 
 
 def file_digest(path: str | os.PathLike) -> str:

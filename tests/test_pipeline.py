@@ -9,7 +9,8 @@ from matfuse_usd.priors.lexicon import FINISHES
 from matfuse_usd.model.estimator import EstimatorConfig, MapEstimator, estimate
 from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.photo import DIELECTRIC_SPECULAR, fit_photo, photo_diffuse
-from matfuse_usd.model.pipeline import FEATHER_PX, MatFusePipeline
+from matfuse_usd.model.blending import FEATHER_PX
+from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.request import MaterialRequest, RequestError, read_inputs
 from matfuse_usd.textures import read_image, read_maps, write_image, write_maps
@@ -376,7 +377,7 @@ def test_a_batch_without_images_never_runs_the_image_tower(pipe, monkeypatch):
 def test_a_regenerated_region_meets_the_kept_pixels_at_its_edge_and_keeps_its_colour_inside():
     """The composite of an edit: kept pixels exact; along the mask's edge the regenerated pixels take
     on the kept ones' tone (no step), deep inside they keep the colour they were made with."""
-    from matfuse_usd.model.pipeline import _composite
+    from matfuse_usd.model.blending import composite
     rng = np.random.default_rng(0)
     size = 128
     region = np.zeros((size, size), np.float32)
@@ -385,7 +386,7 @@ def test_a_regenerated_region_meets_the_kept_pixels_at_its_edge_and_keeps_its_co
     source = MaterialMaps(diffuse=flat(0.3) + rng.normal(0, 0.02, (size, size, 3)).astype(np.float32),
                           normal=flat((0.5, 0.5, 1.0)), roughness=flat(0.5)[..., :1], specular=flat(0.2))
     made = source.replace(diffuse=flat(0.7) + rng.normal(0, 0.02, (size, size, 3)).astype(np.float32))
-    out = _composite(made, source, {"diffuse": region}, tileable=False)
+    out = composite(made, source, {"diffuse": region}, tileable=False)
     kept = region < 0.5
     assert np.array_equal(out.diffuse[kept], source.diffuse[kept])
     edge_step = abs(out.diffuse[size // 2:size // 2 + 2].mean() - source.diffuse[size // 2 - 2:size // 2].mean())

@@ -31,7 +31,7 @@ from pathlib import Path
 from ..errors import OutputError, SceneError, printable
 from ..limits import DEFAULT_MAX_IMAGE_PIXELS
 from ..maps import MaterialMaps
-from ..textures import file_digest, find_map_files, open_regular, read_maps, temp_path, write_image
+from ..textures import file_digest, find_map_files, read_json, read_maps, temp_path, write_image
 from ..usd.attributes import check_image_file
 from ..usd.read_back import generated_materials, is_tileable
 from ..usd.scene import open_scene
@@ -84,12 +84,7 @@ def previous_export(path: Path) -> PreviousExport | None:
     the file still has."""
     if path.is_symlink() or not path.is_dir():
         return None
-    try:
-        with open_regular(path / RECORD_NAME) as f:
-            text = f.read(RECORD_LIMIT + 1)
-        info = json.loads(text) if len(text) <= RECORD_LIMIT else None
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
+    info = read_json(path / RECORD_NAME, RECORD_LIMIT)
     if not (isinstance(info, dict) and info.get("exporter") == "matfuse-usd" and info.get("name") == path.name
             and isinstance(info.get("files"), dict)):
         return None

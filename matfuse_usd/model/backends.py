@@ -32,7 +32,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from ..textures import file_digest, is_stale_temp, open_regular, temp_path
+from ..textures import file_digest, is_stale_temp, read_json, temp_path
 from . import autoencoder, layers, unet
 from .devices import LARGE_UNET_PARAMETERS, cpu_identity, unet_parameters
 from .int8 import Int8Linear
@@ -242,12 +242,7 @@ def _record(entry: Path) -> dict[str, str]:
 def _read_record(entry: Path) -> dict | None:
     """The entry's record, where it is a regular file of a record's size (a FIFO or /dev/zero in its
     place would block or never end)."""
-    try:
-        with open_regular(entry / RECORD) as f:
-            text = f.read(RECORD_LIMIT + 1)
-        record = json.loads(text) if len(text) <= RECORD_LIMIT else None
-    except (OSError, ValueError):
-        return None
+    record = read_json(entry / RECORD, RECORD_LIMIT)
     return record if isinstance(record, dict) else None
 
 

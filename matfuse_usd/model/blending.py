@@ -15,8 +15,36 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..maps import MaterialMaps, unit_normals
+
+FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
 EDGE_BAND_PX = 2  # kept pixels along the edge whose difference the offset matches
 FADE_SHARE = 1 / 8  # of the map's side: how far into the region the offset fades out (32 px at 256^2)
+
+
+def composite(generated: MaterialMaps, source: MaterialMaps, regenerated: dict[str, np.ndarray],
+              tileable: bool) -> MaterialMaps:
+    """An edit's maps: kept maps and pixels the source's exactly; regenerated pixels take on the
+    offset that meets the kept ones along the mask's edge (`edge_offset`) and ramp in over
+    FEATHER_PX inside their region's border, so no seam shows. `regenerated`: {map: (H, W), 1 =
+    regenerated} of the maps sampled."""
+    out = {}
+    for name, src in source.items():
+        if name not in regenerated:
+            out[name] = src
+            continue
+        region = regenerated[name]
+        inside = cv2.distanceTransform((region > 0).astype(np.uint8), cv2.DIST_L2, 5)
+        alpha = np.clip(inside / FEATHER_PX, 0.0, 1.0)[..., None].astype(np.float32)
+        made = getattr(generated, name)
+        if region.all():  # the whole map: no border to ramp in from
+            alpha = np.ones_like(alpha)
+        else:
+            made = made + edge_offset(made, src, region, tileable) * (region[..., None] > 0)
+            if name == "normal":  # unit vectors again (the kept ones are the source's as they are)
+                made = unit_normals(made)
+        out[name] = src * (1 - alpha) + made * alpha
+    return MaterialMaps(**out)
 
 
 def edge_offset(generated: np.ndarray, source: np.ndarray, region: np.ndarray, wrap: bool) -> np.ndarray:

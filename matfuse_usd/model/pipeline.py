@@ -18,14 +18,14 @@ import torch
 import torch.nn.functional as F
 
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
-from ..maps import MAP_NAMES, MaterialMaps
+from ..maps import MAP_NAMES, MaterialMaps, unit_normals
 from ..priors import IMPLIED_PALETTE_STRENGTH, apply_reading, implied_palette, read_prompt
 from ..request import MaterialRequest, RequestInputs
 from . import checkpoint, photo
 from .backends import decoder_backend, resolve_backend, unet_backend
 from .checkpoint import DEFAULT_MODEL
 from .config import PRESETS
-from .blending import edge_offset
+from .blending import composite
 from .estimator import MapEstimator, shipped_estimator
 from .devices import cpu_has_bf16, model_dtype, resolve_device, resolve_dtype, unet_parameters
 from .feature_cache import CachedUNet
@@ -37,7 +37,6 @@ from .windows import WindowedUNet
 
 TORCH_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16,
                 "int8": torch.float32}  # int8: the UNet's linear layers in int8 (model/int8.py), the rest fp32
-FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border
 VQ_TILE = 1024  # map pixels; larger maps are encoded and decoded in tiles (model/tiled_vq.py)
 
 
@@ -237,7 +236,7 @@ class MatFusePipeline:
             if r.reading is not None:  # the measured F0, diffuse and finish the prompt's words name
                 maps = apply_reading(maps, r.reading)
             if source is not None:
-                maps = _composite(maps, source, mask, tileable)
+                maps = composite(maps, source, mask, tileable)
             out.append(maps)
         return out
 
@@ -387,36 +386,4 @@ def _mask(img: np.ndarray, size: int) -> np.ndarray:
 
 
 def _normalise_normals(maps: MaterialMaps) -> MaterialMaps:
-    return maps.replace(normal=_unit_normals(maps.normal))
-
-
-def _unit_normals(encoded: np.ndarray) -> np.ndarray:
-    """(H, W, 3) encoded normals (n * 0.5 + 0.5) as encoded unit vectors facing out of the surface."""
-    n = encoded * 2 - 1
-    n[..., 2] = np.maximum(n[..., 2], 1e-3)  # tangent-space normals face out of the surface
-    n /= np.linalg.norm(n, axis=2, keepdims=True)
-    return n * 0.5 + 0.5
-
-
-def _composite(generated: MaterialMaps, source: MaterialMaps, regenerated: dict[str, np.ndarray],
-               tileable: bool) -> MaterialMaps:
-    """Kept maps and pixels are the source's exactly; regenerated pixels take on the offset that
-    meets the kept ones along the mask's edge (model/blending.py) and ramp in over FEATHER_PX
-    inside their region's border, so no seam shows."""
-    out = {}
-    for name, src in source.items():
-        if name not in regenerated:
-            out[name] = src
-            continue
-        region = regenerated[name]
-        inside = cv2.distanceTransform((region > 0).astype(np.uint8), cv2.DIST_L2, 5)
-        alpha = np.clip(inside / FEATHER_PX, 0.0, 1.0)[..., None].astype(np.float32)
-        made = getattr(generated, name)
-        if region.all():  # the whole map: no border to ramp in from
-            alpha = np.ones_like(alpha)
-        else:
-            made = made + edge_offset(made, src, region, tileable) * (region[..., None] > 0)
-            if name == "normal":  # unit vectors again (the kept ones are the source's as they are)
-                made = _unit_normals(made)
-        out[name] = src * (1 - alpha) + made * alpha
-    return MaterialMaps(**out)
+    return maps.replace(normal=unit_normals(maps.normal))
