@@ -1,3 +1,4 @@
+import json
 import os
 import shutil
 from pathlib import Path
@@ -50,3 +51,13 @@ def uneven_tiny_config(embed_dim=(4, 3, 2, 1)):
     config["vq"]["embed_dim"] = list(embed_dim)
     config["unet"].update(in_channels=latent + config["conditions"]["sketch_channels"], out_channels=latent)
     return MatFuseConfig.from_dict(config)
+
+
+def real_subset(folder, families=("brick", "fabric")):
+    """A real-pbr folder of the scans of a few families (their manifest entries, their files)."""
+    entries = [e for e in json.loads((FIXTURES / "real-pbr" / "manifest.json").read_text()) if e["family"] in families]
+    folder.mkdir()
+    for e in entries:
+        shutil.copytree(FIXTURES / "real-pbr" / e["folder"], folder / e["folder"])
+    (folder / "manifest.json").write_text(json.dumps(entries))
+    return folder

@@ -11,7 +11,7 @@ from matfuse_usd.lab.data.real_pbr import family_folds, load_real_pbr, sample_cr
 from matfuse_usd.lab.train.estimator import main as train
 from matfuse_usd.model.estimator import EstimatorConfig, MapEstimator
 
-from .conftest import FIXTURES
+from .conftest import FIXTURES, real_subset
 
 REAL_PBR = FIXTURES / "real-pbr"
 
@@ -48,16 +48,6 @@ def test_crops_hold_every_map_at_the_crop_size_with_unit_normals():
     family = {m.name: m.family for m in materials}
     assert all(len({family[n] for n in f} & {family[n] for n in g}) == 0  # whole families to a fold
                for i, f in enumerate(folds) for g in folds[i + 1:])
-
-
-def real_subset(folder, families=("brick", "fabric")):
-    """A real-pbr folder of the scans of a few families (their manifest entries, their files)."""
-    entries = [e for e in json.loads((REAL_PBR / "manifest.json").read_text()) if e["family"] in families]
-    folder.mkdir()
-    for e in entries:
-        shutil.copytree(REAL_PBR / e["folder"], folder / e["folder"])
-    (folder / "manifest.json").write_text(json.dumps(entries))
-    return folder
 
 
 def test_a_tiny_run_trains_resumes_and_writes_a_model_that_loads(tmp_path):

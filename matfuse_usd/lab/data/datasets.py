@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +30,11 @@ class DatasetError(MatfuseError):
     pass
 
 
-def augment(item: dict, rng: np.random.Generator, crop: int | None, flip: bool = True) -> dict:
+def augment(item: dict, rng: np.random.Generator, crop: int | None, flip: bool = True,
+            keys: tuple[str, ...] = ("maps", "sketch", "image")) -> dict:
     """Random crop (all images alike) and flips; horizontal flip negates normal x, vertical negates y."""
     maps = item["maps"]
     size = maps.shape[-1]
-    keys = ("maps", "sketch", "image")
     if crop and crop < size:
         y, x = (int(v) for v in rng.integers(0, size - crop + 1, 2))
         item = {**item, **{k: item[k][..., y:y + crop, x:x + crop] for k in keys}}
@@ -176,3 +177,77 @@ def _matsynth_maps(folder: Path) -> MaterialMaps:
     specular = linear_to_srgb(0.04 * (1 - metallic) + base * metallic)
     return MaterialMaps(diffuse=diffuse, normal=find("normal")[..., :3], roughness=find("roughness")[..., :1],
                         specular=specular)
+
+
+class RealPBRDataset(Dataset):
+    """Real scans (fixtures/real-pbr) in the specular workflow, `length` items over `materials` in
+    turn: each a `size`^2 crop spanning `size` to `zoom` x `size` scan pixels (several scales),
+    turned and mirrored with its normals, drawn anew each epoch (`set_epoch`). `crop` and `flip` as
+    the other datasets' (a further random crop of the item; flips are already drawn). `conditions`
+    False: items hold the maps (and caption) alone, for a VQ, which reads nothing else (the palette's
+    clustering is most of an item's cost)."""
+
+    def __init__(self, materials, length: int | None = None, size: int = 256, zoom: float = 2.0,
+                 crop: int | None = None, seed: int = 0, conditions: bool = True):
+        from .real_pbr import real_caption
+        self.materials, self.size, self.zoom, self.crop, self.seed, self.epoch = materials, size, zoom, crop, seed, 0
+        self.conditions = conditions
+        self.length = length or len(materials)
+        self.captions = [real_caption(m) for m in materials]
+
+    def set_epoch(self, epoch: int):
+        self.epoch = epoch
+
+    def __len__(self):
+        return self.length
+
+    def load(self, index):
+        """The item of epoch 0 (what an LDM run encodes once)."""
+        return RealPBRDataset.__getitem__(self, index, epoch=0)
+
+    def __getitem__(self, index, epoch: int | None = None):
+        from ...render.svbrdf import render, sample_lighting
+        from .real_pbr import sample_crop, specular_workflow
+        rng = np.random.default_rng([self.seed, self.epoch if epoch is None else epoch, index, 7])
+        which = index % len(self.materials)
+        cut = sample_crop(self.materials[which], rng, self.size, self.zoom, exposure=False)
+        maps = specular_workflow(cut["color"], cut["normal"], cut["roughness"], cut["metalness"])
+        if not self.conditions:
+            item = {"maps": torch.from_numpy(maps.to_packed()), "caption": self.captions[which]}
+            return augment(item, rng, self.crop, flip=False, keys=("maps",))
+        light, view, power = sample_lighting(1, torch.Generator().manual_seed(int(rng.integers(2**31))))
+        image = render(torch.from_numpy(maps.to_packed())[None], light, view, power, ambient=0.05)[0]
+        item = _item(maps, self.captions[which], extract_palette(maps.diffuse),
+                     extract_sketch(image.permute(1, 2, 0).numpy()), image.permute(1, 2, 0).numpy())
+        item["family"] = self.materials[which].family
+        return augment(item, rng, self.crop, flip=False)
+
+
+class MixedDataset(Dataset):
+    """`first` and `second` interleaved so that `share` of the items come from `second`, each part
+    indexed round-robin: long enough to hold every item of both at least once. Epochs pass to both."""
+
+    def __init__(self, first, second, share: float):
+        if not 0 < share < 1:
+            raise DatasetError(f"a mixed dataset's share is between 0 and 1 (both parts), not {share}")
+        self.first, self.second, self.share = first, second, share
+        self.length = max(round(len(first) / (1 - share)), math.ceil(len(second) / share))
+
+    def set_epoch(self, epoch: int):
+        for part in (self.first, self.second):
+            part.set_epoch(epoch)
+
+    def __len__(self):
+        return self.length
+
+    def load(self, index):
+        return self._part(index, "load")
+
+    def __getitem__(self, index):
+        return self._part(index, "__getitem__")
+
+    def _part(self, index, how: str):
+        # item i comes from `second` when floor((i + 1) * share) steps up: the share spread evenly
+        if int((index + 1) * self.share) > int(index * self.share):
+            return getattr(self.second, how)(int(index * self.share) % len(self.second))
+        return getattr(self.first, how)((index - int((index + 1) * self.share)) % len(self.first))

@@ -22,7 +22,7 @@ from .variants import apply_variants, variant_rng
 
 FAMILY_NAMES = tuple(FAMILIES)
 # Colour words for captions, matched in Lab to the albedo's dominant colour.
-_COLOUR_WORDS = {
+COLOUR_WORDS = {
     "white": (0.92, 0.92, 0.9), "light grey": (0.7, 0.7, 0.7), "grey": (0.5, 0.5, 0.5),
     "dark grey": (0.25, 0.25, 0.26), "black": (0.07, 0.07, 0.07), "red": (0.65, 0.15, 0.12),
     "brown": (0.42, 0.26, 0.15), "beige": (0.8, 0.72, 0.58), "orange": (0.85, 0.45, 0.15),
@@ -126,7 +126,7 @@ def caption_parts(caption: str) -> tuple[list[str], str, str]:
     """A procedural caption -> (its adjectives, its colour word or metal, its noun):
     "crushed rough red velvet" -> (["crushed", "rough"], "red", "velvet")."""
     words = caption.split()
-    slot_words = sorted([*_COLOUR_WORDS, *METALS_F0], key=len, reverse=True)  # "light grey" before "grey"
+    slot_words = sorted([*COLOUR_WORDS, *METALS_F0], key=len, reverse=True)  # "light grey" before "grey"
     for i in range(len(words)):
         for colour in slot_words:
             n = len(colour.split())
@@ -166,8 +166,8 @@ _NOUN_SYNONYMS = {
 
 
 def colour_word(rgb) -> str:
-    names = list(_COLOUR_WORDS)
-    lab = rgb2lab(np.asarray([list(_COLOUR_WORDS.values())], np.float32))[0]
+    names = list(COLOUR_WORDS)
+    lab = rgb2lab(np.asarray([list(COLOUR_WORDS.values())], np.float32))[0]
     d = deltaE_cie76(lab, rgb2lab(np.asarray(rgb, np.float32)[None, None])[0])
     return names[int(np.argmin(d))]
 

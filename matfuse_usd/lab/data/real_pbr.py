@@ -9,13 +9,14 @@ turned to match, and its colour given another exposure and white balance (in lin
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ...maps import linear_to_srgb, srgb_to_linear
+from ...maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
 from ...textures import read_image
 
 
@@ -93,10 +94,11 @@ def turn(maps: dict[str, np.ndarray], quarter_turns: int, flip: bool) -> dict[st
 
 
 def sample_crop(material: RealMaterial, rng: np.random.Generator, size: int = 128,
-                zoom: float = 1.5) -> dict[str, np.ndarray]:
+                zoom: float = 1.5, exposure: bool = True) -> dict[str, np.ndarray]:
     """One augmented `size`^2 crop: {"color", "normal", "roughness", "metalness", "height", "has_height"}.
     Its side spans `size` to `zoom` x `size` scan pixels: photos are estimated at their own
-    resolution, so most crops are near the scan's scale, a few shrunk (a coarser photo)."""
+    resolution, so most crops are near the scan's scale, a few shrunk (a coarser photo). `exposure`:
+    the colour under another exposure and white balance (a photo's; not for albedo targets)."""
     side = material.color.shape[0]
     crop = int(rng.integers(size, min(side, int(size * zoom)) + 1)) if side > size else side
     y, x = (int(v) for v in rng.integers(0, side - crop + 1, size=2))
@@ -110,7 +112,48 @@ def sample_crop(material: RealMaterial, rng: np.random.Generator, size: int = 12
         maps["normal"] /= np.maximum(np.linalg.norm(maps["normal"], axis=2, keepdims=True), 1e-6)
         # the slopes stay the surface's: a wider crop resampled down keeps its normals, not its height steps
     maps = turn(maps, int(rng.integers(4)), bool(rng.integers(2)))
-    linear = srgb_to_linear(maps["color"]) * rng.uniform(0.6, 1.6) * rng.uniform(0.85, 1.15, size=3)
-    maps["color"] = linear_to_srgb(linear)
+    if exposure:
+        linear = srgb_to_linear(maps["color"]) * rng.uniform(0.6, 1.6) * rng.uniform(0.85, 1.15, size=3)
+        maps["color"] = linear_to_srgb(linear)
     maps["has_height"] = np.float32(material.height is not None)
     return maps
+
+
+def specular_workflow(color: np.ndarray, normal: np.ndarray, roughness: np.ndarray,
+                      metalness: np.ndarray) -> MaterialMaps:
+    """Scan maps -> the package's specular workflow, mixed in linear light: diffuse = albedo (1 - m),
+    specular = lerp(0.04, albedo, m). `normal` holds unit vectors; the others are (H, W, C) in [0, 1]."""
+    albedo = srgb_to_linear(color)
+    diffuse = linear_to_srgb(albedo * (1 - metalness))
+    specular = linear_to_srgb(DIELECTRIC_F0 * (1 - metalness) + albedo * metalness)
+    return MaterialMaps(diffuse=np.clip(diffuse, 0, 1), normal=np.clip(normal * 0.5 + 0.5, 0, 1),
+                        roughness=np.clip(roughness, 0, 1), specular=np.clip(specular, 0, 1))
+
+
+def name_words(name: str) -> list[str]:
+    """A scan's name as words: "WoodFloor012_herringbone_parquet" -> ["wood", "floor", "herringbone",
+    "parquet"]; catalogue numbers and one-letter suffixes dropped."""
+    spaced = re.sub(r"(?<=[a-z])(?=[A-Z])|[_\-\d]+", " ", name)
+    return [w.lower() for w in spaced.split() if len(w) > 1]
+
+
+def real_caption(material: RealMaterial) -> str:
+    """A caption in the procedural captions' order (words, colour, noun): the scan's name words, its
+    colour word (procedural.colour_word of its base colour, as procedural captions name theirs) where
+    the name has none, its family last; then the Physically Based database's name for what the
+    caption reads as, where that names a measured material and the caption does not already."""
+    from ...priors.lexicon import MODIFIERS
+    from ...priors.reading import read_prompt
+    from .procedural import colour_word
+    family = material.family
+    words = [w for w in dict.fromkeys(name_words(material.name.split("__")[-1]))
+             if w.rstrip("s") != family.rstrip("s")]
+    # a colour as the prompt reader reads one ("cream", "red"; "grass" and "sand" are materials) or a shade
+    measured = read_prompt(" ".join([*words, family])).material  # before a colour word joins ("steel grey")
+    if not any(w in MODIFIERS or read_prompt(w).colours for w in words):
+        words.append(colour_word(material.color.reshape(-1, 3).mean(axis=0)))
+    caption = " ".join([*words, family])
+    name = re.sub(r"\s*\(.*\)", "", measured.name).lower() if measured is not None else ""
+    if measured is not None and measured.measured and name not in caption:
+        caption += f", {name}"
+    return caption

@@ -40,7 +40,7 @@ EXCLUDED = {"wet": {"grass", "moss"},
 # Families whose colour is a dye, glaze or paint: any hue is plausible.
 DYED = {"square_tiles", "hex_tiles", "glazed_ceramic", "woven_fabric", "velvet", "carpet", "leather",
         "plaster_concrete", "terrazzo"}
-# Target colours for dyed families (sRGB), the caption's colour words (procedural._COLOUR_WORDS).
+# Target colours for dyed families (sRGB), the caption's colour words (procedural.COLOUR_WORDS).
 HUES = {"red": (0.65, 0.15, 0.12), "orange": (0.85, 0.45, 0.15), "yellow": (0.85, 0.78, 0.25),
         "green": (0.25, 0.5, 0.25), "teal": (0.15, 0.5, 0.5), "blue": (0.2, 0.35, 0.65),
         "purple": (0.45, 0.25, 0.55), "pink": (0.9, 0.55, 0.65), "brown": (0.42, 0.26, 0.15),

@@ -26,6 +26,21 @@ def _seeds(text: str) -> str:
     return text
 
 
+def _fold(text: str) -> str:
+    parse_fold(text)
+    return text
+
+
+def parse_fold(text: str) -> tuple[int, int] | None:
+    """'1/4' -> (1, 4): fold 1 of 4 held out (None for '')."""
+    if not text:
+        return None
+    k, slash, n = text.partition("/")
+    if not (slash and k.isdigit() and n.isdigit() and int(n) >= 2 and int(k) < int(n)):
+        raise UsageError(f"{text!r} is not K/N, fold K of N held out (0 <= K < N, N >= 2), e.g. 0/4")
+    return int(k), int(n)
+
+
 def _densities(text: str) -> str:
     if text and not all(d.strip().isdigit() and int(d) >= 2 for d in text.split(",")):
         raise UsageError(f"{text!r} is not a list of whole texel densities >= 2, e.g. 2,4,8")
@@ -65,6 +80,11 @@ class TrainConfig:
     size: int = option(256, "procedural map size")
     variants: bool = option(False, "procedural materials may take an adjective (wet, mossy, cracked, ...), a hue "
                                    "and more relief, named in their captions")
+    real: str = option("", "also train on the real scans of this folder (fixtures/real-pbr's layout), in the "
+                           "specular workflow, 256 px crops at 1-2x their scale, turned and mirrored")
+    real_share: float = option(0.5, "with --real: the share of the training items that are real crops")
+    hold_out: str = option("", "with --real: 'K/N' leaves out fold K of N (whole families, "
+                              "real_pbr.family_folds) for judging the run", parse=_fold)
     steps: int = option(1000, "total steps (a resumed run continues to it)")
     batch: int = option(8, "batch size per process")
     lr: float = option(2e-4, "peak learning rate")
@@ -95,6 +115,11 @@ class TrainConfig:
             raise UsageError(f"cooldown_minutes must be between 0 and minutes ({self.minutes:g}; it counts down "
                              f"the --minutes budget), not {self.cooldown_minutes:g}")
         _seeds(self.train_seeds)
+        if not 0 < self.real_share < 1:
+            raise UsageError(f"real_share is a share of the items, between 0 and 1 (exclusive), not {self.real_share}")
+        if self.hold_out and not self.real:
+            raise UsageError("hold_out leaves out a fold of --real: give the real folder too")
+        parse_fold(self.hold_out)
 
     @classmethod
     def from_namespace(cls, namespace) -> "TrainConfig":

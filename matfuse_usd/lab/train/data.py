@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
-import torch
+import os
+from pathlib import Path
 
-from ..data.datasets import FolderDataset, ProceduralDataset
+import torch
+from torch.utils.data import DataLoader
+
+from ...errors import UsageError
+from ..data.datasets import FolderDataset, MixedDataset, ProceduralDataset, RealPBRDataset
+from .config import parse_fold
 
 
 def parse_seeds(text: str) -> range:
@@ -13,10 +19,57 @@ def parse_seeds(text: str) -> range:
     return range(int(start), int(stop))
 
 
-def build_dataset(cfg, crop: int | None):
+def build_dataset(cfg, crop: int | None, conditions: bool = True):
+    """The run's training items; `conditions` False: a VQ's, which reads the maps alone (see collate_maps)."""
     if cfg.data == "procedural":
-        return ProceduralDataset(parse_seeds(cfg.train_seeds), size=cfg.size, crop=crop, variants=cfg.variants)
-    return FolderDataset(cfg.data, layout=cfg.layout, crop=crop)
+        data = ProceduralDataset(parse_seeds(cfg.train_seeds), size=cfg.size, crop=crop, variants=cfg.variants)
+    else:
+        data = FolderDataset(cfg.data, layout=cfg.layout, crop=crop)
+    if not cfg.real:
+        return data
+    real = real_materials(cfg.real, cfg.hold_out)
+    length = max(round(len(data) * cfg.real_share / (1 - cfg.real_share)), len(real))
+    return MixedDataset(data, RealPBRDataset(real, length, size=cfg.size, crop=crop, seed=cfg.seed,
+                                                     conditions=conditions), cfg.real_share)
+
+
+def real_materials(folder: str, holdout: str = ""):
+    """The scans of `folder` less the held-out fold of `holdout` ('K/N')."""
+    from ..data.real_pbr import family_folds, load_real_pbr
+    if not (Path(folder) / "manifest.json").is_file():
+        raise UsageError(f"--real {folder}: no manifest.json there (a folder laid out as fixtures/real-pbr)")
+    materials = load_real_pbr(folder)
+    if holdout:
+        k, n = parse_fold(holdout)
+        left_out = set(family_folds(materials, n)[k])
+        materials = [m for m in materials if m.name not in left_out]
+    return materials
+
+
+def loader_workers() -> int:
+    """Processes that make the training items while this one trains: all cores but one, at most 8."""
+    return max(0, min(8, len(os.sched_getaffinity(0)) - 1))
+
+
+def materials(dataset, workers: int):
+    """dataset.load(0), dataset.load(1), ... in order, made by `workers` processes (0: by this one)."""
+    if workers == 0:
+        yield from (dataset.load(i) for i in range(len(dataset)))
+        return
+    # batch_size=None hands each index to collate_fn in a worker, so load(i) runs there.
+    for item in DataLoader(range(len(dataset)), batch_size=None, num_workers=workers, collate_fn=dataset.load):
+        # Copies in this process's memory: a worker's tensor keeps a shared-memory file open while it lives.
+        yield {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in item.items()}
+
+
+def fill_caches(dataset, workers: int) -> None:
+    """Generate a procedural dataset's materials once, `workers` processes at a time, before the loader's
+    own workers fork (each then starts with them instead of generating its own copy)."""
+    parts = [dataset.first, dataset.second] if isinstance(dataset, MixedDataset) else [dataset]
+    for part in parts:
+        if isinstance(part, ProceduralDataset) and part._cache is not None:
+            for i, item in enumerate(materials(part, workers)):
+                part._cache[i] = item
 
 
 def mix_maps(maps: torch.Tensor, probability: float, gen: torch.Generator) -> torch.Tensor:
@@ -28,6 +81,10 @@ def mix_maps(maps: torch.Tensor, probability: float, gen: torch.Generator) -> to
     mixed = torch.rand(b, generator=gen) < probability
     source = torch.where(mixed, torch.randint(b, (4, b), generator=gen), torch.arange(b))  # (4, B)
     return torch.cat([maps[source[i].to(maps.device), 3 * i:3 * i + 3] for i in range(4)], 1)
+
+
+def collate_maps(items: list[dict]) -> dict:
+    return {"maps": torch.stack([item["maps"] for item in items])}
 
 
 def collate(items: list[dict]) -> dict:

@@ -33,7 +33,7 @@ from ...errors import UsageError
 from .config import LDMTrainConfig, parse_densities, parse_family_weights
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
-from .data import build_dataset, parse_seeds
+from .data import build_dataset, loader_workers, materials, parse_seeds
 from ..data.datasets import ProceduralCropsDataset
 from ..data.procedural import WORDINGS, caption_wordings
 
@@ -80,22 +80,6 @@ def vq_fingerprint(vq_state: dict) -> str:
         # + 0.0 turns -0.0 into 0.0: an EMA of frozen weights flips the sign of zeros, not the VQ.
         digest.update((tensor.detach().float().cpu() + 0.0).numpy().tobytes())
     return digest.hexdigest()[:16]
-
-
-def loader_workers() -> int:
-    """Processes that generate the materials while this one encodes: all but one core, at most 8."""
-    return max(0, min(8, len(os.sched_getaffinity(0)) - 1))
-
-
-def materials(dataset, workers: int):
-    """dataset.load(0), dataset.load(1), ... in order, made by `workers` processes (0: by this one)."""
-    if workers == 0:
-        yield from (dataset.load(i) for i in range(len(dataset)))
-        return
-    # batch_size=None hands each index to collate_fn in a worker, so load(i) runs there.
-    for item in DataLoader(range(len(dataset)), batch_size=None, num_workers=workers, collate_fn=dataset.load):
-        # Copies in this process's memory: a worker's tensor keeps a shared-memory file open while it lives.
-        yield {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in item.items()}
 
 
 @torch.no_grad()

@@ -30,7 +30,7 @@ from ...model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
-from .data import build_dataset, collate, mix_maps
+from .data import build_dataset, collate_maps, fill_caches, loader_workers, mix_maps
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
@@ -93,10 +93,13 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     disc_ddp = DDP(disc) if env.world > 1 else disc
     perceptual = VGGPerceptual(cfg.perceptual_weights).to(env.device) if cfg.perceptual_weights else None
 
-    dataset = build_dataset(cfg, crop=cfg.crop)
+    dataset = build_dataset(cfg, crop=cfg.crop, conditions=False)
+    workers = loader_workers()
+    fill_caches(dataset, workers)
     sampler = DistributedSampler(dataset, env.world, env.rank, seed=cfg.seed) if env.world > 1 else None
+    # Workers fork anew each epoch (not persistent), so they see its set_epoch and the filled caches.
     loader = DataLoader(dataset, batch_size=cfg.batch, sampler=sampler, shuffle=sampler is None,
-                        drop_last=True, collate_fn=collate, num_workers=0,
+                        drop_last=True, collate_fn=collate_maps, num_workers=workers,
                         generator=torch.Generator().manual_seed(cfg.seed + step))
     losses = LossLog(run, enabled=env.main, start_step=step)
     render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
