@@ -6,8 +6,9 @@ than a CIE76 distance in Lab, keep the most frequent five. Sketches are Canny ed
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+
+from .imaging_libraries import cv2
 
 PALETTE_SIZE = 5
 

@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 
+from .imaging_libraries import oiio
 from .errors import MatfuseError
 from .maps import MAP_NAMES, MaterialMaps, linear_to_srgb
 

@@ -24,18 +24,33 @@ def test_import_contracts_are_kept():
     assert run.stdout.count("KEPT") == 4 and "BROKEN" not in run.stdout
 
 
-def test_importing_the_package_changes_nothing_in_the_process():
-    """No signal handler, no environment variable, no stderr redirect at import, for the
-    package and the modules a host uses (the renderer sets OpenGL's platform when it loads)."""
-    code = ("import os, signal, sys; import OpenImageIO, cv2, pxr.Usd; "  # libraries that set variables of their own
-            "before = (signal.getsignal(signal.SIGINT), dict(os.environ), os.fstat(2).st_ino); "
-            "sys.argv = ['matfuse-usd']; "
-            "import matfuse_usd, matfuse_usd.hooks, matfuse_usd.job, matfuse_usd.batch, matfuse_usd.cli; "
-            "after = (signal.getsignal(signal.SIGINT), dict(os.environ), os.fstat(2).st_ino); "
-            "print('same' if before == after else f'changed: {set(after[1].items()) ^ set(before[1].items())}')")
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
-    assert run.stdout.strip() == "same", run.stdout + run.stderr
+SNAPSHOT = """
+import logging, os, signal
+def snapshot():
+    handlers = {s: signal.getsignal(s) for s in signal.valid_signals() if s not in (signal.SIGKILL, signal.SIGSTOP)}
+    loggers = {name: list(getattr(logger, "handlers", [])) for name, logger in logging.Logger.manager.loggerDict.items()}
+    return {"environment": dict(os.environ), "signal handlers": handlers, "open files": sorted(os.listdir("/proc/self/fd")),
+            "root logger": (list(logging.root.handlers), logging.root.level),
+            "loggers with handlers": {name: h for name, h in loggers.items() if h}}
+"""
 
+
+def test_importing_the_package_and_its_hooks_changes_nothing_a_host_sees():
+    """A DCC imports the hooks and the Pyblish plug-ins into its own process: its environment (which
+    every process it launches inherits), signal handlers, open files and logging stay as they were.
+    The snapshot is taken before anything third-party is imported, so a library's own changes count."""
+    plugins = sorted((REPO / "pipeline_hooks" / "pyblish").glob("*.py"))
+    code = SNAPSHOT + (
+        "import runpy, sys; before = snapshot(); sys.argv = ['matfuse-usd']\n"
+        "import matfuse_usd, matfuse_usd.hooks, matfuse_usd.job, matfuse_usd.batch, matfuse_usd.cli\n"
+        f"for plugin in {[str(p) for p in plugins]!r}: runpy.run_path(plugin)\n"
+        "import pipeline_hooks.pre_publish\n"
+        "after = snapshot()\n"
+        "changed = {k: (before[k], after[k]) for k in before if before[k] != after[k]}\n"
+        "print('same' if not changed else f'changed: {changed}')")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.stdout.strip() == "same", run.stdout[-3000:] + run.stderr[-3000:]
+    assert len(plugins) == 4
 
 
 def test_the_preview_sets_up_opengl_when_it_first_renders_not_at_import():

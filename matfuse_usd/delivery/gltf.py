@@ -15,10 +15,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pygltflib as gl
 
+from ..imaging_libraries import cv2
 from ..maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
 from ..preview.geometry import stage_meshes
 from ..textures import replacing

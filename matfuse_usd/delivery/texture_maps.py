@@ -3,9 +3,9 @@ normal convention. numpy arrays in, numpy arrays out; writing them is `textures.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from ..imaging_libraries import cv2
 from ..maps import MaterialMaps
 from . import Delivery
 

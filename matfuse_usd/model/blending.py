@@ -12,9 +12,9 @@ where not), a close stand-in for the Laplace membrane that costs a few image pyr
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from ..imaging_libraries import cv2
 from ..maps import MaterialMaps, unit_normals
 
 FEATHER_PX = 8  # width of the blend ramp inside an edit mask's border

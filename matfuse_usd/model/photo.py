@@ -13,9 +13,9 @@ registered with it. Those maps come one of two ways:
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from ..imaging_libraries import cv2
 from ..maps import MaterialMaps
 from .estimator import MapEstimator, estimate
 from .quilting import make_seamless

@@ -12,11 +12,11 @@ import warnings
 from itertools import groupby
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..imaging_libraries import cv2
 from ..palette_sketch import binarize_sketch, extract_palette, extract_sketch, pad_palette
 from ..maps import MAP_NAMES, MaterialMaps, unit_normals
 from ..priors import IMPLIED_PALETTE_STRENGTH, apply_reading, implied_palette, read_prompt

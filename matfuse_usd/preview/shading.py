@@ -11,10 +11,10 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from pxr import Sdf, Usd, UsdShade
 
+from ..imaging_libraries import cv2
 from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
 from ..textures import TextureError, read_image
 
@@ -245,7 +245,7 @@ def _input_value(shader: UsdShade.Shader, name: str, default):
 
 
 def _is_8bit(path: str) -> bool:
-    import OpenImageIO as oiio
+    from ..imaging_libraries import oiio
     inp = oiio.ImageInput.open(path)
     if inp is None:
         return True

@@ -129,7 +129,7 @@ def implied_palette(reading: PromptReading) -> tuple[tuple[float, float, float],
     plan = palette_plan(reading)
     if not plan:
         return ()
-    import cv2  # CIE Lab as scikit-image has it (within 0.1 dE), without scipy's 0.5 s import in a generate
+    from ..imaging_libraries import cv2  # CIE Lab as scikit-image has it (within 0.1 dE), without scipy's 0.5 s import in a generate
 
     out = []
     for srgb, modifiers, offset in plan:
