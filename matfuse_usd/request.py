@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import math
 import numbers
@@ -118,6 +119,9 @@ class MaterialRequest:
             fail("matfuse:photo", "a photo material cannot also edit another material (matfuse:edit:maps)")
         if self.sampler not in SAMPLERS:
             fail("matfuse:sampler", f"unknown sampler {self.sampler!r} (expected {', '.join(SAMPLERS)})")
+        if self.sampler == "unipc" and importlib.util.find_spec("diffusers") is None:
+            fail("matfuse:sampler", "unipc runs on diffusers, which is not installed (pip install "
+                                    "'matfuse-usd[official]'); ddim and dpmpp-2m need nothing more")
         if self.sampler == "ddim" and self.steps >= MAX_STEPS:  # its spacing's +1 needs one timestep spare
             fail("matfuse:steps", f"{self.steps}: DDIM runs at most {MAX_STEPS - 1} steps")
         if not _is_sequence(self.edit_maps):

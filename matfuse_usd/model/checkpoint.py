@@ -7,6 +7,7 @@ becomes an inert placeholder that records its arguments and is never called.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import pickle
 from pathlib import Path
@@ -387,6 +388,9 @@ def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
 
 def convert_official_checkpoint(ckpt: str | os.PathLike, config: MatFuseConfig, out_dir: str | os.PathLike,
                                 use_ema: bool = True) -> Path:
+    if importlib.util.find_spec("diffusers") is None:
+        raise CheckpointError(f"{ckpt}: converting an official checkpoint takes diffusers' LDM converter, which is "
+                              "not installed (pip install 'matfuse-usd[official]')")
     converted = convert_official(read_checkpoint(ckpt), config, use_ema)
     with torch.device("meta"):  # check keys and shapes before allocating a full-size model
         check_keys(MatFuseModel(config).state_dict(), converted, str(ckpt))
