@@ -1,8 +1,7 @@
 """`matfuse-usd batch`: many scenes, on one machine or a farm, never the same work twice.
 
-Generated maps are cached under OUT_ROOT/.cache by a content hash of (request, model weights,
-sampler settings, package version); a scene whose output already records the same hashes is
-skipped. Every file is written under a temporary name and renamed, cache entries are complete
+Generated maps are cached under OUT_ROOT/.cache (cache.py); a scene whose output already records
+the same cache keys is skipped. Every file is written under a temporary name and renamed, cache entries are complete
 folders renamed into place under a file lock, so processes can share OUT_ROOT and a killed run
 leaves nothing partial: the next run picks up where it stopped.
 """
@@ -11,9 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import os
-import shutil
 import sys
 import time
 from collections import Counter
@@ -22,23 +19,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-from filelock import FileLock
-
+from .cache import CACHE_DIR, cache_key, cached_materials, check_cache_folder
 from .delivery import Delivery
 from .errors import MatfuseError, OutputError, RequestError, printable
-from .job import JobOptions, iter_job, load_pipeline, plan_job, provenance, thumbnail_for_output
-from .maps import MAP_NAMES
+from .job import JobOptions, plan_job, thumbnail_for_output
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
-from .textures import file_digest, is_stale_temp, read_json, read_maps, replacing, temp_path, write_maps
+from .textures import is_stale_temp, replacing
 from .usd.output import check_output_dir, check_space, is_output_layer
 from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
-from .usd.writer import GeneratedMaterial, needed_bytes
-from .version import __version__
+from .usd.writer import needed_bytes
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
-CACHE_DIR = ".cache"
 
 
 @dataclass(frozen=True)
@@ -117,46 +110,6 @@ def output_dir(out_root: str | Path, scene_out: str) -> Path:
 
 
 # --- one scene ------------------------------------------------------------------------------
-_PIPELINES: dict = {}  # per process: each model loaded once
-_WEIGHT_HASHES: dict = {}
-
-
-def weights_hash(model: str) -> str:
-    from .model.pipeline import DEFAULT_MODEL  # torch only when a batch runs
-    folder = DEFAULT_MODEL if model == "default" else Path(model)
-    weights = folder / "model.safetensors"
-    key = str(weights)
-    if key not in _WEIGHT_HASHES:
-        try:
-            _WEIGHT_HASHES[key] = file_digest(weights)
-        except OSError as err:
-            raise RequestError(f"cannot read the model's weights {printable(weights)}: {err.strerror}",
-                               attribute="matfuse:model") from None
-    return _WEIGHT_HASHES[key]
-
-
-def estimator_hash() -> str:
-    from .model.estimator import SHIPPED, WEIGHTS_NAME  # torch only when a batch runs
-    weights = SHIPPED / WEIGHTS_NAME
-    if str(weights) not in _WEIGHT_HASHES:
-        _WEIGHT_HASHES[str(weights)] = file_digest(weights) if weights.is_file() else "none"
-    return _WEIGHT_HASHES[str(weights)]
-
-
-def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") -> str:
-    """What decides a material's maps (not the backend or device: they differ by float rounding)."""
-    parts = {"request": request.content_hash(), "weights": weights_hash(model), "steps": request.steps,
-             "sampler": request.sampler, "guidance": request.guidance_scale, "version": __version__}
-    if request.is_photo:  # a photo's maps are the shipped estimator's where it has one
-        parts["estimator"] = estimator_hash()
-    if feature_cache > 1:  # caching changes the maps; without it, keys stay those of earlier runs
-        parts["featureCache"] = feature_cache
-    if dtype != "fp32":  # so does a lower precision
-        parts["dtype"] = dtype
-    blob = json.dumps(parts, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()
-
-
 def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
     """One scene of a batch: planned, skipped when up to date, its materials made (from the cache
     where it has them) and written as they come, then its thumbnail and usdz."""
@@ -200,7 +153,7 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     try:
         with contextlib.ExitStack() as stack:
             writer = None  # opened with the first material: a scene whose requests all fail gets no folder
-            for item in _cached_materials(plan.requests, keys, options, plan.source, counts):
+            for item in cached_materials(plan.requests, keys, options, plan.source, counts):
                 if isinstance(item, RequestError):
                     report.errors.append(str(item))
                     continue
@@ -219,94 +172,6 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     _picture_and_package(output, options, report)
     status = "ERR" if report.errors else "OK"
     return _done(report, status, f"{len(report.errors)} failed: {report.errors[0]}" if report.errors else "", start)
-
-
-def _cached_materials(requests: list, keys: list[str], options: BatchOptions, source: str, counts: dict):
-    """Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
-    RequestError; the missing ones are generated into it first, each alone, and counted in
-    counts["generated"]. A cache entry is a folder holding the maps as float32 EXR (exactly the
-    model's output, whatever the delivery's format) and record.json (the model and how it ran),
-    renamed into place complete.
-
-    Locks are held alone and briefly, never while the model runs or the caller writes: an entry
-    is made and written beside its place without one, then renamed into place under its lock
-    unless another process put it there meanwhile (the first one in is kept and both use it), and
-    read under it. Two processes that need the same missing entry at the same moment may both make
-    it; that costs one model run, where waiting on the maker's lock held every other process back."""
-    cache = Path(options.out_root) / CACHE_DIR
-    entries = {key: cache / key[:2] / key for key in keys}
-
-    def is_missing(key):
-        return options.force or entries[key].is_symlink() or _readable_record(entries[key]) is None
-
-    missing = [r for r, key in zip(requests, keys) if is_missing(key)]
-    for model in dict.fromkeys(r.model for r in missing):
-        with contextlib.suppress(Exception):  # a model that cannot load fails its requests below
-            load_pipeline(model, options, _PIPELINES, text=any(r.prompt for r in missing if r.model == model))
-    failed, made = set(), set()
-    for request, key in zip(requests, keys):
-        if key in made or key in failed or not is_missing(key):  # made by another process, maybe meanwhile
-            continue
-        for item in iter_job([request], options, _PIPELINES, source=source):
-            if isinstance(item, RequestError):
-                failed.add(key)
-                yield item
-                continue
-            staged = _stage_entry(entries[key], item)  # its maps are not kept
-            with FileLock(str(entries[key]) + ".lock"):
-                if is_missing(key):
-                    _put_entry(staged, entries[key])
-            shutil.rmtree(staged, ignore_errors=True)  # what is left of it when another process was first
-            made.add(key)
-            counts["generated"] += 1
-    for request, key in zip(requests, keys):
-        if key not in failed:
-            with FileLock(str(entries[key]) + ".lock"):  # a --force run elsewhere may be replacing it
-                record = _readable_record(entries[key]) or {"model": "unknown"}
-                maps = read_maps({n: entries[key] / f"map_{n}.exr" for n in MAP_NAMES})  # float32: exact
-            model = record.pop("model")
-            yield GeneratedMaterial(request, maps, provenance(request, model, **record, cacheKey=key))
-
-
-def check_cache_folder(out_root: str | os.PathLike) -> None:
-    """Refuse (before any work) a cache folder that is a link, or holds links, leading outside the
-    output root: the cache writes and replaces entries there."""
-    root = Path(out_root).resolve()
-    cache = Path(out_root) / CACHE_DIR
-    inner = [cache, *cache.iterdir()] if cache.is_dir() and not cache.is_symlink() else [cache]
-    for path in inner:
-        if path.is_symlink() and not path.resolve().is_relative_to(root):
-            raise OutputError(f"{printable(path)}: is a link to {printable(path.resolve())}, outside the output root; "
-                              "the cache would write and replace files there: remove the link or give another --out",
-                              refused=True)
-
-
-def _readable_record(entry: Path) -> dict | None:
-    """An entry's record.json where it is one (a regular file of a record's size, a JSON object
-    naming the model); None for a missing, damaged or tampered one (the entry is made again)."""
-    record = read_json(entry / "record.json", 1 << 16)
-    return record if isinstance(record, dict) and isinstance(record.get("model"), str) else None
-
-
-def _stage_entry(entry: Path, material) -> Path:
-    """The entry written complete under a temporary name beside `entry` (this process's) -> its path."""
-    for stale in entry.parent.glob(f".{entry.name}.*.tmp"):  # a killed writer's half entry
-        if is_stale_temp(stale):
-            shutil.rmtree(stale, ignore_errors=True)
-    record = {name: material.provenance[name] for name in ("model", "backend", "dtype", "featureCache")
-              if name in material.provenance}
-    tmp = temp_path(entry)
-    write_maps(material.maps, tmp, "map", fmt="exr32")
-    (tmp / "record.json").write_text(json.dumps(record, sort_keys=True) + "\n")
-    return tmp
-
-
-def _put_entry(staged: Path, entry: Path) -> None:
-    """`staged` renamed to `entry`, replacing what is there (under the entry's lock)."""
-    if entry.is_symlink() or entry.is_file():  # not an entry this cache wrote: only in the way
-        entry.unlink()
-    shutil.rmtree(entry, ignore_errors=True)
-    os.replace(staged, entry)
 
 
 def _picture_and_package(output, options: BatchOptions, report: SceneReport) -> None:

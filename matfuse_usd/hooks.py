@@ -13,6 +13,7 @@ LOP) decides where opinions go.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,20 +69,27 @@ class ProcessResult:
 
 def validate(stage: Usd.Stage) -> list[str]:
     """One line per problem: invalid requests (missing files, bad values) and missing edit sources."""
+    return [str(e) for e in problems(stage)]
+
+
+def problems(stage: Usd.Stage) -> list[RequestError]:
+    """`validate`'s problems as errors: each names its prim (`.prim`) and attribute (`.attribute`)."""
     require_stage(stage, "validate")
     scan = read_requests(stage)
-    problems = [str(e) for e in scan.errors]
+    found = list(scan.errors)
     for request in scan.requests:
         for name, path in request.edit_source_maps.items():
             if not Path(path).is_file():
-                problems.append(str(RequestError(f"{name} texture missing: {path}", prim=request.prim_path,
-                                                 attribute="matfuse:edit:source")))
-    return problems
+                found.append(RequestError(f"{name} texture missing: {path}", prim=request.prim_path,
+                                          attribute="matfuse:edit:source"))
+    return found
 
 
 def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
-            pipelines: dict | None = None) -> ProcessResult:
-    """Raises OutputError when the texture folder's filesystem lacks the room (before generating)."""
+            pipelines: dict | None = None, prims: Iterable[str] | None = None) -> ProcessResult:
+    """The materials of the stage's requests (of the request prims `prims` names, when given: a
+    publish's selected instances) into `layer`. Raises OutputError when the texture folder's
+    filesystem lacks the room (before generating)."""
 
     require_stage(stage, "process")
     if not isinstance(layer, Sdf.Layer):
@@ -90,6 +98,10 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None =
     if not isinstance(options, ProcessOptions):
         raise ArgumentError(f"process: `options` must be a ProcessOptions, not {type(options).__name__}")
     plan = plan_job(stage, options)
+    if prims is not None:
+        chosen = {str(p) for p in prims}
+        plan.requests = [r for r in plan.requests if r.prim_path in chosen]
+        plan.errors = [e for e in plan.errors if e.prim in chosen]
     result = ProcessResult(errors=plan.errors, warnings=plan.warnings)
     texture_dir, prefix = _texture_location(layer, options)
     if plan.requests:

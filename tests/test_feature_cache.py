@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from matfuse_usd.batch import cache_key
+from matfuse_usd.cache import cache_key
 from matfuse_usd.model.config import small, tiny
 from matfuse_usd.model.feature_cache import CachedUNet
 from matfuse_usd.model.matfuse import MatFuseModel

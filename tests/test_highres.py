@@ -8,7 +8,7 @@ import pytest
 import torch
 from pxr import Usd, UsdShade
 
-from matfuse_usd.batch import cache_key
+from matfuse_usd.cache import cache_key
 
 from matfuse_usd.model.config import tiny
 from matfuse_usd.model.highres import resize_maps, structure_size

@@ -9,7 +9,7 @@ import pytest
 import pyblish.util
 from pxr import Sdf, Usd, UsdMedia, UsdShade
 
-from matfuse_usd.hooks import ProcessOptions, process, validate
+from matfuse_usd.hooks import ProcessOptions, problems, process, validate
 
 from .conftest import EXAMPLES, REPO
 
@@ -104,9 +104,38 @@ def test_pyblish_fails_on_a_bad_request_with_the_validator_message(example_scene
                                                                "int matfuse:seed = 1\n        int matfuse:resolution = 100"))
     context = publish(example_scene, tmp_path / "publish", tiny_model)
     failed = [r for r in context.data["results"] if r["error"]]
-    assert failed and failed[0]["plugin"].__name__ == "ValidateMatFuseRequests"
-    assert "matfuse:resolution" in str(failed[0]["error"])
+    assert len(failed) == 1 and failed[0]["plugin"].__name__ == "ValidateMatFuseRequests"
+    bad = failed[0]["instance"]  # the one instance whose request is bad, named by its prim
+    assert str(failed[0]["error"]).startswith(f"{bad.name}: invalid MatFuse request: matfuse:resolution")
+    assert [p["attribute"] for p in bad.data["matfuseProblems"]] == ["matfuse:resolution"]
+    assert all(not i.data["matfuseProblems"] for i in context if i is not bad)
     assert not (tmp_path / "publish" / "scene.materials.usda").exists()  # nothing extracted after a failed validation
+
+
+def test_pyblish_deselected_instances_are_neither_validated_nor_made(example_scene, tmp_path, tiny_model):
+    """A request an artist unticks (its instance's "publish" off) is skipped: its bad value does not
+    stop the publish, and only the selected requests get materials, each recorded on its instance."""
+    example_scene.write_text(example_scene.read_text().replace("int matfuse:seed = 1",
+                                                               "int matfuse:seed = 1\n        int matfuse:resolution = 100"))
+    pyblish.api.deregister_all_paths()
+    pyblish.api.register_plugin_path(str(PLUGINS))
+    context = pyblish.api.Context()
+    context.data.update(currentFile=str(example_scene), stagingDir=str(tmp_path / "publish"),
+                        matfuseOptions={"model": str(tiny_model), "steps": 2})
+    pyblish.util.collect(context)
+    bad = [i for i in context if any(e.prim == i.name for e in problems(context.data["matfuseStage"]))]
+    assert len(bad) == 1
+    kept = [i for i in context if i is not bad[0]][:2]
+    for instance in context:
+        instance.data["publish"] = instance in kept
+    pyblish.util.validate(context)
+    pyblish.util.extract(context)
+    pyblish.util.integrate(context)
+    assert not [r["error"] for r in context.data["results"] if r["error"]]
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "publish" / "scene.materials.usda"))
+    made = {str(p.path) for p in layer.GetPrimAtPath("/World/Looks").nameChildren}
+    assert made == {i.data["matfuseMaterial"] for i in kept} and len(made) == 2
+    assert all("matfuseMaterial" not in i.data for i in context if i not in kept)
 
 
 def test_process_delivers_as_the_pipeline_asks(example_scene, tmp_path, tiny_model):

@@ -1,4 +1,5 @@
-"""Collects the scene's MatFuse request prims: one instance per request (invalid ones too)."""
+"""Collects the scene's MatFuse request prims: one instance per request prim (invalid ones too), of
+family "matfuseRequest", named by its prim path. Deselect an instance and its material is not made."""
 
 import pyblish.api
 
@@ -6,6 +7,7 @@ import pyblish.api
 class CollectMatFuseRequests(pyblish.api.ContextPlugin):
     order = pyblish.api.CollectorOrder
     label = "MatFuse requests"
+    hosts = ["*"]  # any host whose Python has USD (pxr): Maya, Houdini, usdview, a farm's or a shell's
 
     def process(self, context):
         from matfuse_usd.usd.reader import request_prims
@@ -17,5 +19,6 @@ class CollectMatFuseRequests(pyblish.api.ContextPlugin):
         stage = open_scene(scene)
         context.data["matfuseStage"] = stage
         for prim in request_prims(stage):  # the prims `matfuse-usd requests` lists, instance proxies too
-            instance = context.create_instance(str(prim.GetPath()), family="matfuseRequest")
-            instance.data["primPath"] = str(prim.GetPath())
+            path = str(prim.GetPath())
+            instance = context.create_instance(path, family="matfuseRequest", families=["matfuseRequest"])
+            instance.data.update(primPath=path, label=path, publish=True)

@@ -1,4 +1,5 @@
-"""Generates the materials into a layer of their own in the staging folder.
+"""Generates the selected requests' materials into a layer of their own in the staging folder, all in
+one job (they batch on the model); each instance records its material (instance.data["matfuseMaterial"]).
 
 context.data: "stagingDir" (default: a 'publish' folder beside the scene), "matfuseOptions" (a dict of
 matfuse_usd.hooks.ProcessOptions fields, e.g. {"model": "/models/matfuse", "steps": 50,
@@ -13,21 +14,32 @@ import pyblish.api
 class ExtractMatFuseMaterials(pyblish.api.ContextPlugin):
     order = pyblish.api.ExtractorOrder
     label = "MatFuse materials layer"
+    families = ["matfuseRequest"]  # runs where the publish holds a selected request instance
+    hosts = ["*"]
 
     def process(self, context):
         from pxr import Sdf
 
         from matfuse_usd.hooks import ProcessOptions, process
 
+        selected = {i.data["primPath"]: i for i in context
+                    if i.data.get("family") == "matfuseRequest" and i.data.get("publish", True)}
         stage = context.data["matfuseStage"]
         staging = Path(context.data.get("stagingDir") or Path(context.data["currentFile"]).parent / "publish")
         staging.mkdir(parents=True, exist_ok=True)
         path = staging / f"{Path(context.data['currentFile']).stem}.materials.usda"
         layer = Sdf.Layer.CreateNew(str(path)) if not path.exists() else Sdf.Layer.FindOrOpen(str(path))
         options = ProcessOptions(**{**context.data.get("matfuseOptions", {}), "thumbnail": False})
-        result = process(stage, layer, options)
+        result = process(stage, layer, options, prims=selected)
+        for prim, material in result.materials.items():
+            selected[prim].data["matfuseMaterial"] = material
+        for error in result.errors:
+            if error.prim in selected:
+                selected[error.prim].data.setdefault("matfuseProblems", []).append(
+                    {"prim": error.prim, "attribute": error.attribute, "message": error.reason})
         if result.errors:
-            raise RuntimeError("MatFuse generation failed:\n" + "\n".join(map(str, result.errors)))
+            raise RuntimeError(f"MatFuse generation failed for {', '.join(sorted({e.prim for e in result.errors}))}: "
+                               + "; ".join(map(str, result.errors)))
         layer.Save()
         context.data["matfuseLayer"] = str(path)
         context.data["matfuseResult"] = result

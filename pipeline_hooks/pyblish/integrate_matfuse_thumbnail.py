@@ -7,6 +7,8 @@ import pyblish.api
 class IntegrateMatFuseThumbnail(pyblish.api.ContextPlugin):
     order = pyblish.api.IntegratorOrder
     label = "MatFuse thumbnail"
+    families = ["matfuseRequest"]
+    hosts = ["*"]
 
     def process(self, context):
         from pxr import Sdf

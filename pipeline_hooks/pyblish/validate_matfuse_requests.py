@@ -1,15 +1,24 @@
-"""Fails the publish with every request problem (missing files, bad values), one line each."""
+"""Fails each request instance whose request has problems (missing files, bad values), naming its prim
+and attributes; instance.data["matfuseProblems"] holds them as data ({"prim", "attribute", "message"})."""
 
 import pyblish.api
 
 
-class ValidateMatFuseRequests(pyblish.api.ContextPlugin):
+class ValidateMatFuseRequests(pyblish.api.InstancePlugin):
     order = pyblish.api.ValidatorOrder
-    label = "MatFuse requests are valid"
+    label = "MatFuse request is valid"
+    families = ["matfuseRequest"]
+    hosts = ["*"]
 
-    def process(self, context):
-        from matfuse_usd.hooks import validate
+    def process(self, instance):
+        from matfuse_usd.hooks import problems
 
-        problems = validate(context.data["matfuseStage"])
-        if problems:
-            raise ValueError("invalid MatFuse requests:\n" + "\n".join(problems))
+        context = instance.context
+        if "matfuseProblems" not in context.data:  # read the stage's requests once for every instance
+            context.data["matfuseProblems"] = problems(context.data["matfuseStage"])
+        mine = [e for e in context.data["matfuseProblems"] if e.prim == instance.data["primPath"]]
+        instance.data["matfuseProblems"] = [{"prim": e.prim, "attribute": e.attribute, "message": e.reason}
+                                            for e in mine]
+        if mine:
+            raise ValueError(f"{instance.data['primPath']}: invalid MatFuse request: "
+                             + "; ".join(f"{e.attribute}: {e.reason}" if e.attribute else e.reason for e in mine))
