@@ -13,11 +13,11 @@ from pathlib import Path
 
 import torch
 
-from matfuse_usd.lab.data.procedural import generate_crops
+from matfuse_lab.data.procedural import generate_crops
 from matfuse_usd.model.config import MatFuseConfig
 from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.lab.train.common import load_state
+from matfuse_lab.train.common import load_state
 
 HELD_OUT_SEED = 1_000_000
 TIMESTEPS = (50, 150, 300, 500, 800)

@@ -110,7 +110,7 @@ def child(args) -> None:
     import numpy as np
     import torch
 
-    from matfuse_usd.lab.evaluate import family_prompt
+    from matfuse_lab.evaluate import family_prompt
     from matfuse_usd.model import highres
     from matfuse_usd.model.pipeline import MatFusePipeline
     from matfuse_usd.model.tiling import seam_ratio
@@ -145,7 +145,7 @@ def child(args) -> None:
 
     import cv2
 
-    from matfuse_usd.lab.data.procedural import procedural_maps
+    from matfuse_lab.data.procedural import procedural_maps
     size, native = args.size, pipe.model.config.resolution
     preview = pipe(MaterialRequest(prompt=request.prompt, seed=args.seed, resolution=native), progress=False)
     f = size // native

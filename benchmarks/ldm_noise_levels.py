@@ -18,11 +18,11 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.lab.evaluate import held_out_materials, palette_delta_e, palette_requests
+from matfuse_lab.evaluate import held_out_materials, palette_delta_e, palette_requests
 from matfuse_usd.model.config import MatFuseConfig
 from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from matfuse_usd.model.pipeline import MatFusePipeline
-from matfuse_usd.lab.train.common import load_state
+from matfuse_lab.train.common import load_state
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--model", default="default", help="a model folder or a `train ldm` run folder (its EMA)")

@@ -1,6 +1,6 @@
 """Palette adherence against the guidance scale: mean CIE76 delta E (Hungarian matching) between
 each requested palette and the palette of the generated diffuse, on the 12 held-out palettes and
-seeds that `matfuse-usd eval` uses (25 DDIM steps), one line per guidance scale.
+seeds that `python -m matfuse_lab eval` uses (25 DDIM steps), one line per guidance scale.
 
     python benchmarks/palette_guidance.py [--model default|FOLDER] [--guidance 3 5 7.5 10]
 """
@@ -9,7 +9,7 @@ import argparse
 
 import numpy as np
 
-from matfuse_usd.lab.evaluate import held_out_materials, palette_delta_e, palette_requests
+from matfuse_lab.evaluate import held_out_materials, palette_delta_e, palette_requests
 from matfuse_usd.model.pipeline import MatFusePipeline
 
 parser = argparse.ArgumentParser()

@@ -31,10 +31,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.photo_tiling import border_ratio  # noqa: E402
-from matfuse_usd.lab.data.real_pbr import family_folds, load_real_pbr  # noqa: E402
-from matfuse_usd.lab.evaluate import _at_size, held_out_materials, real_materials, real_sketch  # noqa: E402
-from matfuse_usd.lab.evaluate_estimator import evaluate_estimator  # noqa: E402
-from matfuse_usd.lab.evaluate_reference import (fit_luminance_strength, image_prompt_figures,  # noqa: E402
+from matfuse_lab.data.real_pbr import family_folds, load_real_pbr  # noqa: E402
+from matfuse_lab.evaluate import at_size, held_out_materials, real_materials, real_sketch  # noqa: E402
+from matfuse_lab.evaluate_estimator import evaluate_estimator  # noqa: E402
+from matfuse_lab.evaluate_reference import (fit_luminance_strength, image_prompt_figures,  # noqa: E402
                                                photo_figures)
 from matfuse_usd.model.estimator import MapEstimator, shipped_estimator  # noqa: E402
 from matfuse_usd.model.photo import estimated_maps  # noqa: E402
@@ -147,7 +147,7 @@ def main() -> int:
     if args.image_prompts:
         image_pipe = MatFusePipeline.from_pretrained(args.image_prompts, device="cpu")
         folders = real_materials(args.scans)
-        materials = [_at_size(read_maps(f), image_pipe.model.config.resolution) for f in folders]
+        materials = [at_size(read_maps(f), image_pipe.model.config.resolution) for f in folders]
         image = image_prompt_figures(image_pipe, materials, [real_sketch(f, m) for f, m in zip(folders, materials)])
         print(f"image prompt palette dE (full / embedding / none) {image['palette_delta_e_full']:.1f} / "
               f"{image['palette_delta_e_embedding']:.1f} / {image['palette_delta_e_unconditional']:.1f}; edge F1 "

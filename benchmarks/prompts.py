@@ -1,5 +1,5 @@
-"""Prompts as artists type them: family, colour word, metal, adjective (matfuse_usd/lab/evaluate_prompts.py)
-and measured materials (matfuse_usd/lab/evaluate_measured.py), with the prompt's priors off and on.
+"""Prompts as artists type them: family, colour word, metal, adjective (matfuse_lab/evaluate_prompts.py)
+and measured materials (matfuse_lab/evaluate_measured.py), with the prompt's priors off and on.
 
     python benchmarks/prompts.py [MODEL ...] [--seeds 2] [--priors off on] [--json OUT]
 
@@ -18,9 +18,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from matfuse_usd.lab.evaluate import FamilyClassifier  # noqa: E402
-from matfuse_usd.lab.evaluate_measured import MAX_DELTA_E, evaluate_measured  # noqa: E402
-from matfuse_usd.lab.evaluate_prompts import evaluate_prompts  # noqa: E402
+from matfuse_lab.evaluate import FamilyClassifier  # noqa: E402
+from matfuse_lab.evaluate_measured import MAX_DELTA_E, evaluate_measured  # noqa: E402
+from matfuse_lab.evaluate_prompts import evaluate_prompts  # noqa: E402
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 
 TARGETS = {"family": 0.75, "colour": 0.85, "metal": 0.85, "measured": 0.85}

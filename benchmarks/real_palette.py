@@ -1,5 +1,5 @@
 """Why a VQ's real palette figure moves: per real material, the palette delta E of the VQ round
-trip (what `matfuse-usd eval --real` reports as palette_delta_e_vq_round_trip), the diffuse's mean
+trip (what `python -m matfuse_lab eval --real` reports as palette_delta_e_vq_round_trip), the diffuse's mean
 Lab colour and its lightness and chroma spread before and after the round trip, and the two
 extracted palettes in Lab. A palette figure can change while the mean colour holds: the greedy
 10-delta-E clustering of `extract_palette` puts its clusters elsewhere when the lightness spread
@@ -13,7 +13,7 @@ from skimage.color import rgb2lab
 from vq_arguments import parse_vq_arguments
 
 from matfuse_usd.palette_sketch import extract_palette
-from matfuse_usd.lab.evaluate import _at_size, _round_trip, palette_delta_e, real_materials
+from matfuse_lab.evaluate import at_size, round_trip, palette_delta_e, real_materials
 from matfuse_usd.textures import read_maps
 
 args, vq = parse_vq_arguments(__doc__.splitlines()[0])
@@ -30,8 +30,8 @@ def as_lab(palette: np.ndarray) -> str:
 
 
 for folder in real_materials(args.real):
-    truth = _at_size(read_maps(folder), 256)  # the eval's size for the shipped configs
-    decoded = _round_trip(vq, truth)
+    truth = at_size(read_maps(folder), 256)  # the eval's size for the shipped configs
+    decoded = round_trip(vq, truth)
     palette = extract_palette(truth.diffuse)
     print(f"{folder.name}: round trip palette delta E {palette_delta_e(palette, decoded.diffuse):.1f}")
     print(f"  truth    {spread(rgb2lab(np.clip(truth.diffuse, 0, 1)))}")

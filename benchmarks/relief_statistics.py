@@ -19,8 +19,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from matfuse_usd.lab.data.procedural import FAMILY_NAMES, procedural_maps  # noqa: E402
-from matfuse_usd.lab.evaluate import _at_size, real_materials  # noqa: E402
+from matfuse_lab.data.procedural import FAMILY_NAMES, procedural_maps  # noqa: E402
+from matfuse_lab.evaluate import at_size, real_materials  # noqa: E402
 from matfuse_usd.textures import read_maps  # noqa: E402
 
 OCTAVES = [(2, 4), (4, 8), (8, 16), (16, 32), (32, 64), (64, 128)]
@@ -59,7 +59,7 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=4 * len(FAMILY_NAMES))
     args = parser.parse_args()
     print(f"gradient energy per octave (cycles per 256 px): {', '.join(f'{lo}-{hi}' for lo, hi in OCTAVES)}")
-    real = [_at_size(read_maps(f), 256) for f in real_materials(args.real)]
+    real = [at_size(read_maps(f), 256) for f in real_materials(args.real)]
     for folder, m in zip(real_materials(args.real), real):
         describe(f"scan {folder.name}", [m])
     describe("scans, all", real)

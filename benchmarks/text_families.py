@@ -1,7 +1,7 @@
 """Text adherence per family: which family prompts the model draws, and what it draws instead.
 
 For each model and guidance scale given, generates `--seeds` samples per family prompt (seeds 100..,
-as `matfuse-usd eval`, which takes 2) with 25 DDIM steps, classifies them with the eval's family
+as `python -m matfuse_lab eval`, which takes 2) with 25 DDIM steps, classifies them with the eval's family
 classifier, and prints the overall accuracy, each family's hits, and the family a missed prompt's
 samples were most often taken for. Beside each family: the classifier's hits on VQ round trips of as
 many held-out materials of that family (about the most a prompt can score through this VQ).
@@ -19,8 +19,8 @@ from collections import Counter
 import numpy as np
 import torch
 
-from matfuse_usd.lab.data.procedural import FAMILY_NAMES, generate
-from matfuse_usd.lab.evaluate import HELD_OUT_SEED, FamilyClassifier, _round_trip, family_prompt
+from matfuse_lab.data.procedural import FAMILY_NAMES, generate
+from matfuse_lab.evaluate import HELD_OUT_SEED, FamilyClassifier, round_trip, family_prompt
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
@@ -39,7 +39,7 @@ for model in args.models:
     held_out = [[generate(HELD_OUT_SEED + 95_000 + f * 100 + k, size, family=family) for k in range(args.seeds)]
                 for f, family in enumerate(FAMILY_NAMES)]  # (families, seeds)
     with torch.no_grad():
-        ceiling = np.array([[classifier.predict(_round_trip(pipe.model.vq, s.maps)) == f for s in row]
+        ceiling = np.array([[classifier.predict(round_trip(pipe.model.vq, s.maps)) == f for s in row]
                             for f, row in enumerate(held_out)])  # (families, seeds)
     prompts = [[family_prompt(family) if args.prompts == "noun" else s.caption for s in row]
                for family, row in zip(FAMILY_NAMES, held_out)]

@@ -5,8 +5,8 @@ import argparse
 
 import torch
 
-from matfuse_usd.lab.train.common import read_config
-from matfuse_usd.lab.train.ldm import load_vq_model
+from matfuse_lab.train.common import read_config
+from matfuse_lab.train.ldm import load_vq_model
 
 
 def parse_vq_arguments(description: str):

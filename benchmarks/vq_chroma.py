@@ -1,7 +1,7 @@
 """How much of a diffuse map's colour a model's VQ keeps, and whether the codebooks or the
 encoder/decoder lose it: mean Lab chroma and diffuse RMSE of the truth, of the decoded quantised
 latent and of the decoded unquantised latent, the palette delta E of the quantised round trip (what
-`matfuse-usd eval` reports as palette_delta_e_vq_round_trip, on its first 12 materials), and codes
+`python -m matfuse_lab eval` reports as palette_delta_e_vq_round_trip, on its first 12 materials), and codes
 used per map, on held-out materials; then the eval's VQ table (per-map round-trip RMSE beside the
 trivial floor), so that a `train vq` run can be compared with a shipped model before it has an LDM.
 
@@ -14,11 +14,11 @@ import numpy as np
 import torch
 from skimage.color import rgb2lab
 
-from matfuse_usd.lab.evaluate import evaluate_vq, held_out_materials, palette_delta_e
+from matfuse_lab.evaluate import evaluate_vq, held_out_materials, palette_delta_e
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
 from matfuse_usd.model.pipeline import DEFAULT_MODEL
 from matfuse_usd.model.vq import MultiEncoderVQ
-from matfuse_usd.lab.train.common import read_vq
+from matfuse_lab.train.common import read_vq
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--vq", default="default", help="a model folder or a `train vq` run folder")

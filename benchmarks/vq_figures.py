@@ -10,7 +10,7 @@ import json
 
 from vq_arguments import parse_vq_arguments
 
-from matfuse_usd.lab.evaluate import evaluate_vq, real_materials, vq_figures
+from matfuse_lab.evaluate import evaluate_vq, real_materials, vq_figures
 from matfuse_usd.textures import find_map_files, read_maps
 
 args, vq = parse_vq_arguments(__doc__)

@@ -17,11 +17,11 @@ import cv2
 import numpy as np
 import torch
 
-from matfuse_usd.lab.data.real_pbr import family_folds, load_real_pbr, specular_workflow
-from matfuse_usd.lab.evaluate import MAP_NAMES, _round_trip, rmse
-from matfuse_usd.lab.train.common import read_config
-from matfuse_usd.lab.train.config import parse_fold
-from matfuse_usd.lab.train.ldm import load_vq_model
+from matfuse_lab.data.real_pbr import family_folds, load_real_pbr, specular_workflow
+from matfuse_lab.evaluate import MAP_NAMES, round_trip, rmse
+from matfuse_lab.train.common import read_config
+from matfuse_lab.train.config import parse_fold
+from matfuse_lab.train.ldm import load_vq_model
 from matfuse_usd.maps import MaterialMaps
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -60,7 +60,7 @@ for path in args.vqs:
     errors = {m: [] for m in MAP_NAMES}
     floors = {m: [] for m in MAP_NAMES}
     for maps in targets:
-        recon = _round_trip(vq, maps)
+        recon = round_trip(vq, maps)
         for m in MAP_NAMES:
             x = getattr(maps, m)
             errors[m].append(rmse(x, getattr(recon, m)))

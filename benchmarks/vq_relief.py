@@ -14,8 +14,8 @@ held-out procedural materials: what the training data teaches.
 import numpy as np
 from vq_arguments import parse_vq_arguments
 
-from matfuse_usd.lab.data.procedural import generate
-from matfuse_usd.lab.evaluate import HELD_OUT_SEED, _round_trip, real_materials
+from matfuse_lab.data.procedural import generate
+from matfuse_lab.evaluate import HELD_OUT_SEED, round_trip, real_materials
 from matfuse_usd.textures import find_map_files, read_maps
 
 
@@ -48,9 +48,9 @@ own, alone = [], []
 for folder in real_materials(args.real):
     maps = read_maps(find_map_files(folder))
     truth = height(maps.normal)
-    own.append(corr(truth, height(_round_trip(vq, maps).normal)))
+    own.append(corr(truth, height(round_trip(vq, maps).normal)))
     only_normal = maps.replace(diffuse=flat(maps.diffuse), roughness=flat(maps.roughness))
-    alone.append(corr(truth, height(_round_trip(vq, only_normal).normal)))
+    alone.append(corr(truth, height(round_trip(vq, only_normal).normal)))
     print(f"{folder.name:20s} relief r: own maps {own[-1]:+.3f}, diffuse and roughness flat {alone[-1]:+.3f}; "
           f"true height vs brightness r {corr(truth, maps.diffuse.mean(-1)):+.3f}")
 print(f"mean relief r: own maps {np.mean(own):+.3f}, diffuse and roughness flat {np.mean(alone):+.3f}")

@@ -80,7 +80,7 @@ def reference_image() -> np.ndarray:
 
 def photo_image() -> np.ndarray:
     """A stand-in for a photo of cobblestones: a procedural material lit by a lamp, lighting baked in."""
-    from matfuse_usd.lab.data.procedural import generate
+    from matfuse_lab.data.procedural import generate
     return generate(21, SIZE, family="cobblestones", renders=1).renders[0]
 
 

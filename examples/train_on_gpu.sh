@@ -10,7 +10,7 @@
 # The learning rate decays linearly to zero over the last COOLDOWN minutes (default: 30 % of MINUTES;
 # every shipped round since step 13 gained from ending on a cool-down).
 #
-# The recipe is the shipped model's (docs/training.md, step 9) at a GPU's batch size: v-prediction,
+# The recipe is the shipped model's (matfuse_lab/notes/training.md, step 9) at a GPU's batch size: v-prediction,
 # wrap-around padding, bf16 autocast; the latent scale stays the shipped model's (`--scale-factor auto`
 # keeps the --init model's scale when it shares the VQ). SEEDS defaults to 0:4000 procedural
 # materials (held-out evaluation seeds start at 1,000,000).
@@ -20,7 +20,7 @@ minutes=${2:-8}
 seeds=${3:-0:4000}
 device=${DEVICE:-cuda}  # DEVICE=cpu checks the command anywhere (slowly)
 cooldown=${COOLDOWN:-$(awk "BEGIN { print $minutes * 0.3 }")}
-python -m matfuse_usd.cli train ldm --device "$device" --bf16 \
+python -m matfuse_lab train ldm --device "$device" --bf16 \
     --vq matfuse_usd/weights/default --init matfuse_usd/weights/default \
     --out "$out/run" --model-out "$out/model" --fp16-weights --minutes "$minutes" --cooldown-minutes "$cooldown" \
     --train-seeds "$seeds" --flip-copies --steps 1000000 --batch 64 --lr 2e-4 --warmup 100 \

@@ -43,7 +43,7 @@ common=(--device "$device" --config "$config" --train-seeds "$seeds" --size "$si
 
 vq_minutes=$(share "$(awk "BEGIN { print $minutes * ${VQ_SHARE:-0.35} }")")
 if [ ! -f "$out/vq/.done" ]; then
-    python -m matfuse_usd.cli train vq --out "$out/vq" --init "$init" --train all "${common[@]}" \
+    python -m matfuse_lab train vq --out "$out/vq" --init "$init" --train all "${common[@]}" \
         --minutes "$vq_minutes" --cooldown-minutes "$(awk "BEGIN { print $vq_minutes * 0.3 }")" \
         --batch "${VQ_BATCH:-64}" --crop "${VQ_CROP:-128}" --lr 2e-4 --disc-start 1000000000 \
         --restart-every 50 --colour-weight 2 --mix-maps 0.5
@@ -51,7 +51,7 @@ if [ ! -f "$out/vq/.done" ]; then
 fi
 
 ldm_minutes=$(share "$(awk "BEGIN { print $(left) - ${RESERVE:-1} }")")
-python -m matfuse_usd.cli train ldm --vq "$out/vq" --init "$init" --out "$out/ldm" --model-out "$out/model" \
+python -m matfuse_lab train ldm --vq "$out/vq" --init "$init" --out "$out/ldm" --model-out "$out/model" \
     "${common[@]}" --fp16-weights --minutes "$ldm_minutes" \
     --cooldown-minutes "$(awk "BEGIN { print $ldm_minutes * 0.3 }")" --flip-copies --batch "${LDM_BATCH:-64}" \
     --lr 2e-4 --prediction v_prediction --tileable --ema 0.999

@@ -13,7 +13,6 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from filelock import FileLock
 
@@ -23,9 +22,6 @@ from .maps import MAP_NAMES
 from .textures import file_digest, is_stale_temp, read_json, read_maps, temp_path, write_maps
 from .usd.writer import GeneratedMaterial
 from .version import __version__
-
-if TYPE_CHECKING:
-    from .batch import BatchOptions
 
 CACHE_DIR = ".cache"
 _PIPELINES: dict = {}  # per process: each model loaded once
@@ -69,8 +65,8 @@ def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") 
 
 
 
-def cached_materials(requests: list, keys: list[str], options: "BatchOptions", source: str, counts: dict):
-    """Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
+def cached_materials(requests: list, keys: list[str], options, source: str, counts: dict):
+    """`options`: the batch's (batch.BatchOptions: the job's and its out_root and force). Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
     RequestError; the missing ones are generated into it first, all in one job so that they batch on
     the UNet as `generate`'s do (one per key: requests that hash alike are made once), and counted
     in counts["generated"].

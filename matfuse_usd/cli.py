@@ -145,20 +145,6 @@ def _cmd_export(args) -> int:
     return EXIT_OK
 
 
-def _cmd_eval(args) -> int:
-    import json
-
-    from .lab.evaluate import evaluate
-    if args.real_only and not args.real:
-        raise UsageError("--real-only needs --real FOLDER")
-    _check_device(args.device)
-    report = evaluate(args.model, out=args.out, vq_count=args.vq_samples, count=args.samples, steps=args.steps,
-                      device=args.device, sampler=args.sampler, backend=args.backend,
-                      feature_cache=args.feature_cache, dtype=args.dtype, real=args.real, real_only=args.real_only)
-    print(json.dumps(report, indent=2))
-    return EXIT_OK
-
-
 def _cmd_batch(args) -> int:
     import dataclasses
 
@@ -194,21 +180,6 @@ def _cmd_convert_checkpoint(args) -> int:
     return EXIT_OK
 
 
-def _cmd_train(args) -> int:
-    from .lab.train.config import LDMTrainConfig, VQTrainConfig
-    try:
-        config = (VQTrainConfig if args.stage == "vq" else LDMTrainConfig).from_namespace(args)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-    if args.stage == "vq":
-        from .lab.train.vq import train_vq
-        train_vq(config)
-    else:
-        from .lab.train.ldm import train_ldm
-        train_ldm(config)
-    return EXIT_OK
-
-
 def _refuse_early(args) -> None:
     """What the arguments alone refuse, answered before USD, torch or a model loads: a source scene
     that is not there, an output folder that is a system folder (exit 2). A batch's missing input is
@@ -236,8 +207,8 @@ def _command(args):
     """The function that runs the parsed command (looked up when called, so that it can be replaced)."""
     return {"requests": _cmd_requests, "import-maps": _cmd_import_maps, "generate": _cmd_generate,
             "batch": _cmd_batch, "batch-report": _cmd_batch_report, "thumbnail": _cmd_thumbnail,
-            "preview": _cmd_preview, "export": _cmd_export, "eval": _cmd_eval,
-            "convert-checkpoint": _cmd_convert_checkpoint, "train": _cmd_train}[args.command]
+            "preview": _cmd_preview, "export": _cmd_export,
+            "convert-checkpoint": _cmd_convert_checkpoint}[args.command]
 
 
 def main(argv: list[str] | None = None) -> int:

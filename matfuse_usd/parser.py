@@ -9,14 +9,14 @@ from . import checks
 from .version import __version__
 from .delivery.arguments import add_delivery_arguments
 from .options import JobOptions
-from .limits import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_SEED, MAX_STEPS, SAMPLERS
+from .limits import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_SEED, MAX_STEPS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 DESCRIPTION = ("matfuse-usd: generated PBR materials for USD scenes (MatFuse). Exit 0 ok, 1 some request failed, "
                "2 usage error.")
 
 
-class _Parser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
     """Usage errors as one line (the full usage is one --help away), exit 2."""
 
     def error(self, message: str):
@@ -24,7 +24,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="matfuse-usd", description=DESCRIPTION)
+    parser = OneLineParser(prog="matfuse-usd", description=DESCRIPTION)
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=f"matfuse-usd {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -137,22 +137,7 @@ def _add_picture_commands(commands) -> None:
 
 
 def _add_model_commands(commands) -> None:
-    """eval, convert-checkpoint, train: models."""
-    p = commands.add_parser("eval", help="evaluate a model on held-out procedural materials",
-                            description="Evaluate a model: VQ round trip, palette, sketch and text control on held-out "
-                                        "procedural materials, and optionally on a folder of real ones; prints JSON.")
-    p.add_argument("--model", default="default", help="'default' or a model folder")
-    p.add_argument("--out", help="write the report as JSON here")
-    p.add_argument("--vq-samples", type=int, default=32, help="held-out materials for the VQ round trip")
-    p.add_argument("--samples", type=int, default=12, help="generated samples per conditional test")
-    p.add_argument("--steps", type=_int_in(1, MAX_STEPS), default=25, help="sampling steps for the generated samples")
-    p.add_argument("--sampler", choices=SAMPLERS, default="ddim", help="sampler of the generated samples (default ddim, the paper's)")
-    p.add_argument("--device", type=_device, default="auto", help="auto, cpu, cuda, cuda:N or mps")
-    p.add_argument("--real", metavar="FOLDER",
-                   help="also evaluate a folder of real materials (official layout: one folder per material)")
-    p.add_argument("--real-only", action="store_true", help="with --real: skip the procedural figures")
-    _add_job_options(p, ("backend", "feature_cache", "dtype"))
-
+    """convert-checkpoint: models (training and evaluation are the lab's: `python -m matfuse_lab`)."""
     p = commands.add_parser("convert-checkpoint", help="convert an official MatFuse checkpoint to a model folder",
                             description="Convert an official MatFuse Lightning checkpoint into a model folder "
                                         "(config.json + model.safetensors); no pickled code is run.")
@@ -160,18 +145,17 @@ def _add_model_commands(commands) -> None:
     p.add_argument("--config", help="the official model config (YAML or JSON); default: the official preset")
     p.add_argument("--out", required=True, help="model folder to write (config.json + model.safetensors)")
     p.add_argument("--raw-weights", action="store_true", help="use the raw UNet weights, not the EMA ones")
-    _add_train_parser(commands)
 
 
 def _add_generation(parser, thumbnail_size: int) -> None:
     """A flag per JobOptions field (generate and batch take the same), and the thumbnail's."""
-    _add_job_options(parser)
+    add_job_options(parser)
     parser.add_argument("--no-thumbnail", action="store_true", help="skip the scene thumbnail")
     parser.add_argument("--thumbnail-size", type=_int_in(16, 4096), default=thumbnail_size,
                         help=f"thumbnail size in pixels (default {thumbnail_size})")
 
 
-def _add_job_options(parser, names: tuple[str, ...] | None = None) -> None:
+def add_job_options(parser, names: tuple[str, ...] | None = None) -> None:
     """The flag of each JobOptions field (of those `names`), with its default, help and check."""
     for f in fields(JobOptions):
         if names is not None and f.name not in names:
@@ -208,15 +192,3 @@ def _shard(text: str) -> tuple[int, int]:
     if n < 1 or not 0 <= i < n:
         raise argparse.ArgumentTypeError(f"--shard {text}: need 0 <= I < N")
     return i, n
-
-
-def _add_train_parser(commands) -> None:
-    from .lab.train.config import LDMTrainConfig, VQTrainConfig, add_arguments  # the lab, kept apart
-    p = commands.add_parser("train", help="train the VQ-GAN or the diffusion model (torchrun-ready)",
-                            description="Train a model folder: the VQ-GAN first, then the diffusion UNet on its latents. "
-                                        "Runs under torchrun on several GPUs; resumes from OUT/state.pt.")
-    stages = p.add_subparsers(dest="stage", required=True, metavar="STAGE")
-    for stage, text, config in (("vq", "the multi-encoder VQ-GAN", VQTrainConfig),
-                                ("ldm", "the conditioned latent diffusion UNet", LDMTrainConfig)):
-        add_arguments(stages.add_parser(stage, help=f"train {text}; resumes from OUT/state.pt",
-                                         description=f"Train {text}; resumes from OUT/state.pt."), config)

@@ -133,6 +133,8 @@ def test_every_command_has_a_description_and_every_flag_a_help_line_without_figu
             elif re.search(r"\d(\.\d+)?x\b|\bms\b|\d s\b|~\d", action.help or ""):
                 problems.append(f"{name} {action.option_strings}: a measurement in its help: {action.help}")
     walk(build_parser(), "matfuse-usd")
+    from matfuse_lab.cli import build_parser as lab_parser
+    walk(lab_parser(), "python -m matfuse_lab")
     assert not problems, problems
 
 

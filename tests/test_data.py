@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from matfuse_usd.lab.data.datasets import DatasetError, FolderDataset, ProceduralDataset, augment
-from matfuse_usd.lab.data.families import DIELECTRIC_SPECULAR
-from matfuse_usd.lab.data.procedural import FAMILY_NAMES, generate, short_captions, write_sample
-from matfuse_usd.lab.evaluate import family_prompt
+from matfuse_lab.data.datasets import DatasetError, FolderDataset, ProceduralDataset, augment
+from matfuse_lab.data.families import DIELECTRIC_SPECULAR
+from matfuse_lab.data.procedural import FAMILY_NAMES, generate, short_captions, write_sample
+from matfuse_lab.evaluate import family_prompt
 from matfuse_usd.model.tiling import seam_ratio
 from matfuse_usd.render.svbrdf import render, sample_lighting
 from matfuse_usd.textures import write_image
@@ -64,7 +64,7 @@ def test_specular_is_dielectric_except_on_metals():
 def test_roughness_follows_the_height():
     """Cavities (below their neighbourhood) are rougher than crests, in every family with relief."""
     from scipy.ndimage import uniform_filter
-    from matfuse_usd.lab.data.procedural import procedural_maps
+    from matfuse_lab.data.procedural import procedural_maps
     for family in ("bricks", "leather", "carpet", "asphalt", "sand"):
         maps, height, surface, _ = procedural_maps(5, 128, family)
         cavity = uniform_filter(height, 5, mode="wrap") - height
@@ -186,8 +186,8 @@ def test_renderer_is_differentiable():
 
 
 def test_variants_do_what_their_caption_says_and_keep_the_family_layout():
-    from matfuse_usd.lab.data.families import FAMILIES
-    from matfuse_usd.lab.data.variants import VARIANTS, apply_variants, variant_rng
+    from matfuse_lab.data.families import FAMILIES
+    from matfuse_lab.data.variants import VARIANTS, apply_variants, variant_rng
     rng = np.random.default_rng(3)
     base = FAMILIES["cobblestones"](rng, 64)
     wet = VARIANTS["wet"](np.random.default_rng(0), base, 64)
@@ -207,8 +207,8 @@ def test_variants_do_what_their_caption_says_and_keep_the_family_layout():
 
 
 def test_bare_metals_carry_their_published_f0_and_are_named_by_their_metal():
-    from matfuse_usd.lab.data.families.surface import METALS_F0
-    from matfuse_usd.lab.data.procedural import caption_wordings
+    from matfuse_lab.data.families.surface import METALS_F0
+    from matfuse_lab.data.procedural import caption_wordings
     from matfuse_usd.maps import srgb_to_linear
     seen = {}
     for seed in range(400, 440):

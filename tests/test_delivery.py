@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pxr import Usd, UsdGeom, UsdShade
 
-from matfuse_usd.lab.data.procedural import procedural_maps
+from matfuse_lab.data.procedural import procedural_maps
 from matfuse_usd.delivery import Delivery
 from matfuse_usd.delivery.texture_maps import resized, to_directx
 from matfuse_usd.errors import OutputError

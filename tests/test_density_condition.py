@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from matfuse_usd.lab.data.datasets import ProceduralCropsDataset
-from matfuse_usd.lab.data.procedural import procedural_maps
+from matfuse_lab.data.datasets import ProceduralCropsDataset
+from matfuse_lab.data.procedural import procedural_maps
 from matfuse_usd.model.backends import OnnxUNet
 from matfuse_usd.model.checkpoint import from_pretrained
 from matfuse_usd.model.config import tiny
 from matfuse_usd.model.highres import add_detail
 from matfuse_usd.model.matfuse import MatFuseModel
 from matfuse_usd.model.sampling import Conditioning
-from matfuse_usd.lab.train.common import load_state
+from matfuse_lab.train.common import load_state
 
 from .conftest import REPO
 from .test_train import COMMON
@@ -92,7 +92,7 @@ def test_crops_are_windows_of_the_material_rendered_larger():
 
 def test_ldm_trains_with_density_crops_and_resumes(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    train = [sys.executable, "-m", "matfuse_usd.cli", "train"]
+    train = [sys.executable, "-m", "matfuse_lab", "train"]
     vq_run, ldm_run, model_dir = tmp_path / "vq", tmp_path / "ldm", tmp_path / "model"
     subprocess.run([*train, "vq", "--out", str(vq_run), "--steps", "1", "--crop", "32", *COMMON],
                    check=True, capture_output=True, env=env)

@@ -7,8 +7,8 @@ import shutil
 import numpy as np
 import torch
 
-from matfuse_usd.lab.data.real_pbr import family_folds, load_real_pbr, sample_crop, turn
-from matfuse_usd.lab.train.estimator import main as train
+from matfuse_lab.data.real_pbr import family_folds, load_real_pbr, sample_crop, turn
+from matfuse_lab.train.estimator import main as train
 from matfuse_usd.model.estimator import EstimatorConfig, MapEstimator
 
 from .conftest import FIXTURES, real_subset

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from matfuse_usd.lab.data.procedural import FAMILY_NAMES, generate
-from matfuse_usd.lab.evaluate import FamilyClassifier, _blur_maps, edge_f1, palette_delta_e
+from matfuse_lab.data.procedural import FAMILY_NAMES, generate
+from matfuse_lab.evaluate import FamilyClassifier, blur_maps, edge_f1, palette_delta_e
 
 pytestmark = pytest.mark.end_to_end  # not in `make test-quick`
 
@@ -29,14 +29,14 @@ def test_family_classifier_recognises_held_out_families_sharp_and_blurred():
     classifier = FamilyClassifier(train_per_family=6, size=96)
     held = [generate(7_000_000 + k, 96, family=family) for k, family in enumerate(FAMILY_NAMES)]
     for sigma in (0, 2):  # an autoencoder's output is a blurred input, at best
-        accuracy = np.mean([classifier.predict(_blur_maps(h.maps, sigma)) == FAMILY_NAMES.index(h.family) for h in held])
+        accuracy = np.mean([classifier.predict(blur_maps(h.maps, sigma)) == FAMILY_NAMES.index(h.family) for h in held])
         assert accuracy >= 0.7, sigma  # chance is 1/11
 
 
 def test_generation_figures_come_out_of_a_tiny_model():
     """The whole generation evaluation, on a random tiny model: every figure a finite number in range
     (the palettes it requests are numpy values, as the held-out materials give them)."""
-    from matfuse_usd.lab.evaluate import evaluate_generation
+    from matfuse_lab.evaluate import evaluate_generation
     from matfuse_usd.model.pipeline import MatFusePipeline
     pipe = MatFusePipeline.from_pretrained("tiny", device="cpu")
     report = evaluate_generation(pipe, count=2, steps=1, size=64, per_family=1, sampler="dpmpp-2m")
@@ -54,7 +54,7 @@ def test_eval_real_on_the_shared_real_materials(tiny_model, tmp_path):
     import sys
 
     from .conftest import FIXTURES, REPO
-    out = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "eval", "--model", tiny_model, "--real",
+    out = subprocess.run([sys.executable, "-m", "matfuse_lab", "eval", "--model", tiny_model, "--real",
                           FIXTURES / "real-materials", "--real-only", "--steps", "1", "--sampler", "dpmpp-2m",
                           "--out", tmp_path / "eval.json"], capture_output=True, text=True, cwd=REPO)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -72,6 +72,6 @@ def test_eval_real_on_the_shared_real_materials(tiny_model, tmp_path):
         assert figures["diffuse_kept_exactly"] and figures["normal_angular_error_flat"] > 0
         assert all(np.isfinite(v) for k, v in figures.items() if k != "diffuse_kept_exactly")
     assert set(real["image_prompt"]) >= {"palette_delta_e_full", "palette_delta_e_embedding", "sketch_edge_f1_full"}
-    refused = subprocess.run([sys.executable, "-m", "matfuse_usd.cli", "eval", "--real-only"],
+    refused = subprocess.run([sys.executable, "-m", "matfuse_lab", "eval", "--real-only"],
                              capture_output=True, text=True, cwd=REPO)
     assert refused.returncode == 2 and "--real-only needs --real" in refused.stderr

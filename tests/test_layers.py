@@ -60,7 +60,7 @@ def test_the_preview_sets_up_opengl_when_it_first_renders_not_at_import():
             "before = dict(os.environ); "
             "import matfuse_usd.preview.thumbnail as t, matfuse_usd.preview.sheet; "
             "print(dict(os.environ) == before, 'OpenGL' in sys.modules, 'pyrender' in sys.modules); "
-            "t._renderer(16); print(os.environ.get('PYOPENGL_PLATFORM'), 'OpenGL' in sys.modules)")
+            "t.offscreen_renderer(16); print(os.environ.get('PYOPENGL_PLATFORM'), 'OpenGL' in sys.modules)")
     env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120, env=env)
     assert run.stdout.split() == ["True", "False", "False", "osmesa", "True"], run.stdout + run.stderr

@@ -7,8 +7,8 @@ import torch
 
 from matfuse_usd.model.config import PRESETS
 from matfuse_usd.model.matfuse import MatFuseModel
-from matfuse_usd.lab.train.ldm import loss_weights
-from matfuse_usd.lab.train.losses import colour_l1, per_map_l1
+from matfuse_lab.train.ldm import loss_weights
+from matfuse_lab.train.losses import colour_l1, per_map_l1
 
 
 def test_colour_l1_sees_block_colours_not_detail():

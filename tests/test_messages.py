@@ -92,7 +92,9 @@ def test_version_and_the_shard_help_say_what_they_mean():
 def test_other_usage_errors(tmp_path):
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "0"), 2, "--jobs")
     one_line(cli("batch", EXAMPLES / "scene.usda", "--out", tmp_path / "o", "--jobs", "-3"), 2, "--jobs")
-    one_line(cli("train", "vq", "--out", tmp_path / "t", "--train-seeds", "abc"), 2, "--train-seeds", "START:STOP")
+    lab = subprocess.run([sys.executable, "-m", "matfuse_lab", "train", "vq", "--out", str(tmp_path / "t"),
+                          "--train-seeds", "abc"], capture_output=True, text=True, cwd=REPO)
+    one_line(lab, 2, "--train-seeds", "START:STOP")
 
 
 def test_checkpoint_and_config_errors_name_the_file(tmp_path):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from matfuse_usd.lab.data.datasets import DatasetError, MixedDataset, ProceduralDataset, RealPBRDataset
-from matfuse_usd.lab.data.real_pbr import family_folds, load_real_pbr, real_caption, specular_workflow
-from matfuse_usd.lab.train.config import VQTrainConfig
-from matfuse_usd.lab.train.data import build_dataset
+from matfuse_lab.data.datasets import DatasetError, MixedDataset, ProceduralDataset, RealPBRDataset
+from matfuse_lab.data.real_pbr import family_folds, load_real_pbr, real_caption, specular_workflow
+from matfuse_lab.train.config import VQTrainConfig
+from matfuse_lab.train.data import build_dataset
 from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
 
 from .conftest import FIXTURES, REPO, real_subset

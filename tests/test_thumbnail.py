@@ -215,7 +215,7 @@ def test_turntable_and_paged_contact_sheets(example_scene, tmp_path):
     from PIL import Image
 
     from matfuse_usd.preview.sheet import CELL, LABEL, contact_sheet
-    from matfuse_usd.lab.data.procedural import procedural_maps
+    from matfuse_lab.data.procedural import procedural_maps
     from matfuse_usd.preview.thumbnail import write_turntable
     from matfuse_usd.usd.reader import read_requests
     from matfuse_usd.usd.scene import open_scene

@@ -65,7 +65,7 @@ def test_commitment_forms():
 def test_eight_groups_keep_a_colour_shift_through_the_encoder():
     """With 32 groups on 32 channels (an instance norm) a new encoder nearly erases a colour shift of
     the diffuse map before the latent; with the preset's 8 groups the shift survives."""
-    from matfuse_usd.lab.data.procedural import generate
+    from matfuse_lab.data.procedural import generate
 
     def colour_signal(groups):
         torch.manual_seed(0)

@@ -23,7 +23,6 @@ import json
 import os
 import re
 import shutil
-import stat
 import tempfile
 import warnings
 from pathlib import Path
@@ -34,6 +33,7 @@ from torch import nn
 
 from ..textures import file_digest, is_stale_temp, read_json, temp_path
 from . import autoencoder, layers, unet
+from .cache_folder import cache_dir, is_private
 from .devices import LARGE_UNET_PARAMETERS, cpu_identity, unet_parameters
 from .int8 import Int8Linear
 from .matfuse import MatFuseModel
@@ -98,12 +98,6 @@ def _session(path: Path, count: int, optimized: bool = False) -> Callable[..., t
     return run
 
 
-def cache_dir() -> Path:
-    if os.environ.get("MATFUSE_CACHE_DIR"):
-        return Path(os.environ["MATFUSE_CACHE_DIR"])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "matfuse_usd"
-
-
 class OnnxGraphs:
     """`function(module, *inputs)` in ONNX Runtime: one graph `name` exported per input shapes and
     padding mode of `part` (the modules whose weights the graph holds), kept in the cache folder
@@ -126,7 +120,7 @@ class OnnxGraphs:
         return self.sessions[key](*inputs).to(inputs[0].device)
 
     def _load_or_export(self, inputs: tuple, key: tuple) -> Callable:
-        if not _private(self.cache):  # a graph planted by another user would run here: not read
+        if not is_private(self.cache):  # a graph planted by another user would run here: not read
             return self._scratch_export(inputs)
         entry = self._entry(key)
         graph = entry / f"{self.name}.onnx"
@@ -205,7 +199,6 @@ class OnnxDecoder(OnnxGraphs):
 RECORD = "record.json"  # {file: sha256} of an entry's files, written by its exporter
 RECORD_LIMIT = 1 << 16  # bytes
 _KEY = re.compile(r"[0-9a-f]{32}")  # an entry's name (OnnxGraphs._entry)
-SHARED_CACHE_VARIABLE = "MATFUSE_CACHE_SHARED"  # "1": a group-writable cache is trusted as the group's
 
 
 def optimized_path(graph: Path) -> Path:
@@ -256,28 +249,6 @@ def _is_entry(path: Path) -> bool:
         return record is not None and set(record) == {p.name for p in path.iterdir()} - {RECORD}
     except OSError:
         return False
-
-
-def _private(folder: Path) -> bool:
-    """Whether graphs in the cache folder (created here if missing) may be run: a real folder (not a
-    link) of this user's that no one else may write. A graph's record is a hash anyone who can
-    write the folder can recompute, so trust rests on these permissions: a group-writable cache
-    (a studio sharing one) is used only where $MATFUSE_CACHE_SHARED is 1, trusting the group."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        info = folder.lstat()
-    except OSError:
-        return False
-    if not stat.S_ISDIR(info.st_mode) or (hasattr(os, "getuid") and info.st_uid != os.getuid()):
-        return False
-    if info.st_mode & stat.S_IWOTH:
-        return False
-    if info.st_mode & stat.S_IWGRP and os.environ.get(SHARED_CACHE_VARIABLE) != "1":
-        warnings.warn(f"{folder}: the graph cache is group-writable, so anyone in the group could plant a graph "
-                      f"in it; not used (set {SHARED_CACHE_VARIABLE}=1 to trust the group)", RuntimeWarning,
-                      stacklevel=2)
-        return False
-    return True
 
 
 def _prune(folder: Path) -> None:

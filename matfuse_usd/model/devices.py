@@ -12,6 +12,8 @@ import json
 import time
 from pathlib import Path
 
+from .cache_folder import cache_dir, is_private
+
 DTYPES = ("auto", "fp32", "bf16", "fp16", "int8")  # int8: the UNet's linear layers (model/int8.py)
 PROBE_NAME = "dtype_probe.json"  # in the cache folder: {machine key: probe record}
 BF16_MIN_SPEEDUP = 1.2  # what bf16 must win by, as a backend must (backends.py)
@@ -69,11 +71,10 @@ def probe_bf16() -> dict:
     import torch
 
     from ..textures import replacing
-    from .backends import _private, cache_dir
 
     key = hashlib.sha256(f"{cpu_identity()}|{torch.__version__}|{torch.get_num_threads()}".encode())
     key, path = key.hexdigest()[:16], cache_dir() / PROBE_NAME
-    private = _private(path.parent)  # a planted record would only slow a job: still, own ones only
+    private = is_private(path.parent)  # a planted record would only slow a job: still, own ones only
     kept = _read_json(path) if private else {}
     if isinstance(kept.get(key), dict) and {"fp32_ms", "bf16_ms", "bf16"} <= kept[key].keys():
         return kept[key]

@@ -20,7 +20,7 @@ from ..usd.read_back import generated_materials
 from ..usd.scene import open_scene
 from .gl import pyrender
 from .shading import Surface, Texture, TextureCache, surface_for
-from .thumbnail import _look_at, _material, _renderer
+from .thumbnail import look_at, offscreen_renderer, pyrender_material
 
 CELL = 160
 RENDER_SIZE = 2 * CELL  # maps are downsampled to this before the flat render and the sphere
@@ -67,13 +67,13 @@ def _sphere(maps: MaterialMaps, material: UsdShade.Material | None) -> np.ndarra
                   axis=1)  # the texture repeats twice around the equator
     prim = pyrender.Primitive(positions=v.astype(np.float32), normals=mesh.vertex_normals.astype(np.float32),
                               texcoord_0=uv.astype(np.float32), indices=mesh.faces.astype(np.uint32),
-                              material=_material(surface), mode=4)
+                              material=pyrender_material(surface), mode=4)
     scene = pyrender.Scene(bg_color=(0.22, 0.23, 0.25, 1.0), ambient_light=(0.15, 0.15, 0.15))
     scene.add(pyrender.Mesh([prim]))
     eye = np.array([0.0, 0.4, 3.2])
-    scene.add(pyrender.PerspectiveCamera(yfov=np.radians(40), aspectRatio=1.0), pose=_look_at(eye, np.zeros(3)))
-    scene.add(pyrender.DirectionalLight(intensity=3.5), pose=_look_at(np.array([-2.0, 2.5, 2.0]), np.zeros(3)))
-    color, _ = _renderer(CELL).render(scene)
+    scene.add(pyrender.PerspectiveCamera(yfov=np.radians(40), aspectRatio=1.0), pose=look_at(eye, np.zeros(3)))
+    scene.add(pyrender.DirectionalLight(intensity=3.5), pose=look_at(np.array([-2.0, 2.5, 2.0]), np.zeros(3)))
+    color, _ = offscreen_renderer(CELL).render(scene)
     return color.astype(np.float32) / 255
 
 

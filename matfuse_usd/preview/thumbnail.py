@@ -124,7 +124,7 @@ class _Exposures:
         self.scene.ambient_light = self.ambient * scale
         for material, radiance in self.emissive:
             material.emissiveFactor = np.sqrt(radiance * scale)
-        colour, depth = _renderer(size).render(self.scene, flags=pyrender.RenderFlags.SHADOWS_DIRECTIONAL)
+        colour, depth = offscreen_renderer(size).render(self.scene, flags=pyrender.RenderFlags.SHADOWS_DIRECTIONAL)
         return colour, depth > 0
 
     def meter(self, size: int) -> float:
@@ -148,7 +148,7 @@ class _Exposures:
 _RENDERERS: dict[int, pyrender.OffscreenRenderer] = {}
 
 
-def _renderer(size: int) -> pyrender.OffscreenRenderer:
+def offscreen_renderer(size: int) -> pyrender.OffscreenRenderer:
     """One GL context per size, kept while one scene renders (metering, brackets, views): creating
     one costs more than a frame (~0.1 s)."""
     if size not in _RENDERERS:
@@ -173,7 +173,7 @@ def _texture(texels: np.ndarray, wrap) -> pyrender.Texture:
     return pyrender.Texture(source=texels, source_channels="RGB" if texels.shape[2] == 3 else "RGBA", sampler=sampler)
 
 
-def _material(surface: Surface) -> pyrender.MetallicRoughnessMaterial:
+def pyrender_material(surface: Surface) -> pyrender.MetallicRoughnessMaterial:
     opacity = surface.opacity
     see_through = isinstance(opacity, Texture) or opacity < 0.999
     # pyrender blends but has no alpha test: a cut-out (opacityThreshold) is blended with its
@@ -254,7 +254,7 @@ def _add_mesh(scene: pyrender.Scene, mesh: DrawMesh) -> None:
         attrs["texcoord_0"] = mesh.uvs[used]
     if mesh.colors is not None:
         attrs["color_0"] = mesh.colors[used][:, :3]
-    primitive = pyrender.Primitive(material=_material(surface), mode=4,  # GL_TRIANGLES
+    primitive = pyrender.Primitive(material=pyrender_material(surface), mode=4,  # GL_TRIANGLES
                                    poses=np.stack(mesh.poses) if len(mesh.poses) > 1 else None, **attrs)
     pose = mesh.poses[0] if len(mesh.poses) == 1 else np.eye(4)
     scene.add(pyrender.Mesh([primitive]), pose=pose)
@@ -291,10 +291,10 @@ def _camera(stage: Usd.Stage, camera_path: str | None, lo, hi, azimuth: float = 
     distance = radius / np.sin(yfov / 2) * 1.05
     eye = centre + direction * distance
     return (pyrender.PerspectiveCamera(yfov=yfov, znear=distance / 100, zfar=distance + radius * 4, aspectRatio=1.0),
-            _look_at(eye, centre), 0.0)
+            look_at(eye, centre), 0.0)
 
 
-def _look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+def look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     forward = (eye - target) / np.linalg.norm(eye - target)  # the camera looks down -Z
     right = np.cross(up, forward)
     right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-6 else np.array([1.0, 0, 0])

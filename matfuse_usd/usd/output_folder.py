@@ -31,7 +31,7 @@ from ..errors import OutputError
 from ..textures import WRITE_FORMATS, TextureError, sync_dir, temp_path, write_image
 from .output import LOCK_NAME, TEXTURE_DIR, check_output_dir, check_space, collect_garbage, source_files, space_error
 from .scene import require_stage
-from .writer import (GeneratedMaterial, MaterialNames, OutputPaths, PlacedMaterial, _export_atomic, _root_layer,
+from .writer import (GeneratedMaterial, MaterialNames, OutputPaths, PlacedMaterial, export_atomic, root_layer,
                      author_layer, delivery_record, materials_document, needed_bytes, output_paths)
 
 
@@ -129,11 +129,11 @@ class OutputWriter:
             try:
                 placed = self.textures.place(self.stage, order)
                 layer, textures, materials = author_layer(self.stage, placed, f"./{TEXTURE_DIR}", self.delivery)
-                materials_path = _export_atomic(layer, materials_name, content_named=True)
-                root = _root_layer([f"./{materials_path.name}", str(self.source)], self.stage,
+                materials_path = export_atomic(layer, materials_name, content_named=True)
+                root = root_layer([f"./{materials_path.name}", str(self.source)], self.stage,
                                    {"materialsLayer": materials_path.name, "delivery": self.delivery.signature(),
                                     **(extra_layer_data or {})})
-                _export_atomic(root, root_path)  # the switch: from here on the output is this run's
+                export_atomic(root, root_path)  # the switch: from here on the output is this run's
                 extras = _write_extras(root_path, layer, self.delivery, self.textures.materials(order), materials)
             except Exception as err:
                 collect_garbage(self.out, keep)  # this run's files: the previous output is left as it was

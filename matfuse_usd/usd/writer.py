@@ -136,7 +136,7 @@ def author_layer(stage: Usd.Stage, placed: list[PlacedMaterial], texture_prefix:
     """An anonymous layer holding the materials and bindings (`over`s) for `stage`, from textures
     already on disk -> (layer, texture files, {request prim: material path})."""
     materials_layer = Sdf.Layer.CreateAnonymous(".usda")
-    authoring = Usd.Stage.Open(_root_layer([materials_layer.identifier, stage.GetRootLayer().identifier], stage))
+    authoring = Usd.Stage.Open(root_layer([materials_layer.identifier, stage.GetRootLayer().identifier], stage))
     authoring.SetEditTarget(authoring.GetEditTargetForLocalLayer(materials_layer))
     looks = MaterialNames(stage).looks
     if not authoring.GetPrimAtPath(looks) and any(p.request.target == "geometry" for p in placed):
@@ -158,7 +158,7 @@ def author_layer(stage: Usd.Stage, placed: list[PlacedMaterial], texture_prefix:
     return materials_layer, textures, materials
 
 
-def _root_layer(sublayers: list[str], source_stage: Usd.Stage, extra: dict | None = None) -> Sdf.Layer:
+def root_layer(sublayers: list[str], source_stage: Usd.Stage, extra: dict | None = None) -> Sdf.Layer:
     """An anonymous layer with the source's stage metadata and the given sublayers."""
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.subLayerPaths = sublayers
@@ -304,7 +304,7 @@ def _identifier(text: str) -> str:
     return text if not text[0].isdigit() else f"_{text}"
 
 
-def _export_atomic(layer: Sdf.Layer, path: Path, content_named: bool = False) -> Path:
+def export_atomic(layer: Sdf.Layer, path: Path, content_named: bool = False) -> Path:
     """Export under a temporary name, flush, read back, rename; with `content_named` the name gets
     the content's hash (`scene.materials.1a2b3c4d.usda`). Returns the final path."""
     path.parent.mkdir(parents=True, exist_ok=True)

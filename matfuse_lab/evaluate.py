@@ -1,4 +1,4 @@
-"""`matfuse-usd eval`: the shipped model's figures on held-out procedural materials.
+"""`python -m matfuse_lab eval`: the shipped model's figures on held-out procedural materials.
 
 - VQ round trip: per-map RMSE (in [0, 1] units) beside three references on the same inputs:
   each image's mean colour (the trivial floor), and a 1 px and a 2 px Gaussian blur; render RMSE.
@@ -31,14 +31,15 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from skimage.color import deltaE_cie76, rgb2lab
 
-from ..palette_sketch import extract_palette, extract_sketch
+from matfuse_usd.palette_sketch import extract_palette, extract_sketch
 from .data.families import FAMILIES
 from .data.procedural import FAMILY_NAMES, generate
 from .evaluate_prompts import evaluate_prompts
+from .metrics import at_size, blur, blur_maps, edge_f1, palette_delta_e, preview_render, rmse, round_trip  # noqa: F401 (also the benchmarks')
 from .evaluate_reference import fit_luminance_strength, image_prompt_figures, photo_figures
-from ..maps import MAP_NAMES, MaterialMaps
-from ..render.svbrdf import preview_lighting, render
-from ..request import MaterialRequest, read_inputs
+from matfuse_usd.maps import MAP_NAMES, MaterialMaps
+from matfuse_usd.render.svbrdf import preview_lighting, render
+from matfuse_usd.request import MaterialRequest, read_inputs
 
 HELD_OUT_SEED = 1_000_000  # training uses seeds far below this
 GENERATION_SEED = HELD_OUT_SEED + 10_000  # the materials whose palettes and sketches the generation figures request
@@ -54,34 +55,6 @@ def palette_requests(samples, **settings) -> list[MaterialRequest]:
     return [MaterialRequest(palette=tuple(map(tuple, s.palette)), seed=i, **settings) for i, s in enumerate(samples)]
 
 
-def rmse(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
-
-
-def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian blur with wrap-around borders (the maps tile), via scipy."""
-    from scipy.ndimage import gaussian_filter
-    return gaussian_filter(img, sigma=(sigma, sigma, 0), mode="wrap")
-
-
-def _blur_maps(maps: MaterialMaps, sigma: float) -> MaterialMaps:
-    if sigma == 0:
-        return maps
-    return MaterialMaps(**{name: _blur(getattr(maps, name), sigma) for name in MAP_NAMES})
-
-
-def _render(maps: MaterialMaps) -> np.ndarray:
-    light, view, power = preview_lighting()
-    return render(torch.from_numpy(maps.to_packed())[None], light, view, power, ambient=0.05)[0].permute(1, 2, 0).numpy()
-
-
-@torch.no_grad()
-def _round_trip(vq, maps: MaterialMaps) -> MaterialMaps:
-    param = next(vq.parameters())
-    packed = torch.from_numpy(maps.to_packed())[None].to(param)
-    return MaterialMaps.from_packed(vq(packed)[0][0].clamp(-1, 1).float().cpu())
-
-
 @torch.no_grad()
 def evaluate_vq(vq, count: int = 32, size: int = 256, seed: int = HELD_OUT_SEED) -> dict:
     return vq_figures(vq, (generate(s, size).maps for s in range(seed, seed + count)))
@@ -93,39 +66,17 @@ def vq_figures(vq, materials) -> dict:
     rows = {name: {"vq": [], "mean_colour": [], "blur_1px": [], "blur_2px": []} for name in MAP_NAMES}
     renders = []
     for maps in materials:
-        recon = _round_trip(vq, maps)
+        recon = round_trip(vq, maps)
         for name in MAP_NAMES:
             x, y = getattr(maps, name), getattr(recon, name)
             rows[name]["vq"].append(rmse(x, y))
             rows[name]["mean_colour"].append(rmse(x, x.mean(axis=(0, 1), keepdims=True)))
-            rows[name]["blur_1px"].append(rmse(x, _blur(x, 1.0)))
-            rows[name]["blur_2px"].append(rmse(x, _blur(x, 2.0)))
-        renders.append(rmse(_render(maps), _render(recon)))
+            rows[name]["blur_1px"].append(rmse(x, blur(x, 1.0)))
+            rows[name]["blur_2px"].append(rmse(x, blur(x, 2.0)))
+        renders.append(rmse(preview_render(maps), preview_render(recon)))
     out = {name: {k: float(np.mean(v)) for k, v in r.items()} for name, r in rows.items()}
     out["render"] = float(np.mean(renders))
     return out
-
-
-def palette_delta_e(target: np.ndarray, image: np.ndarray) -> float:
-    """Mean CIE76 delta E between `target` colours and the image's extracted palette (Hungarian matching)."""
-    found = extract_palette(image, colours=len(target))
-    if len(found) < len(target):
-        found = found[np.arange(len(target)) % len(found)]
-    cost = deltaE_cie76(rgb2lab(np.asarray(target, np.float32)[:, None])[:, None, 0],
-                        rgb2lab(found[None].astype(np.float32))[0][None])
-    r, c = linear_sum_assignment(cost)
-    return float(cost[r, c].mean())
-
-
-def edge_f1(sketch: np.ndarray, edges: np.ndarray, tolerance: int = 2) -> float:
-    """F1 of edge pixels, a match being within `tolerance` px."""
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tolerance + 1, 2 * tolerance + 1))
-    s, e = sketch > 0.5, edges > 0.5
-    if not s.any() or not e.any():
-        return 0.0
-    precision = (e & cv2.dilate(s.astype(np.uint8), kernel).astype(bool)).sum() / e.sum()
-    recall = (s & cv2.dilate(e.astype(np.uint8), kernel).astype(bool)).sum() / s.sum()
-    return float(2 * precision * recall / max(precision + recall, 1e-9))
 
 
 class FamilyClassifier:
@@ -145,7 +96,7 @@ class FamilyClassifier:
             for k in range(train_per_family):
                 maps = generate(seed + f * 1000 + k, size, family=family).maps
                 for sigma in blur_sigmas:
-                    x.append(self.features(_blur_maps(maps, sigma)))
+                    x.append(self.features(blur_maps(maps, sigma)))
                     y.append(f)
         self.model = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000, C=0.5)).fit(x, y)
 
@@ -187,10 +138,10 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     palette = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, pal_out)]
     palette_unc = [palette_delta_e(s.palette, m.diffuse) for s, m in zip(samples, unc_out)]
     palette_truth = [palette_delta_e(s.palette, s.maps.diffuse) for s in samples]
-    palette_vq = [palette_delta_e(s.palette, _round_trip(pipe.model.vq, s.maps).diffuse) for s in samples]
+    palette_vq = [palette_delta_e(s.palette, round_trip(pipe.model.vq, s.maps).diffuse) for s in samples]
 
     import tempfile
-    from ..textures import write_image
+    from matfuse_usd.textures import write_image
     with tempfile.TemporaryDirectory() as tmp:
         sk_req = []
         for i, s in enumerate(samples):
@@ -198,9 +149,9 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
             write_image(path, s.sketch)
             sk_req.append(MaterialRequest(sketch=str(path), seed=i, **base))
         sk_out = run(sk_req)
-    sketch = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, sk_out)]
-    sketch_unc = [edge_f1(s.sketch, extract_sketch(_render(m))) for s, m in zip(samples, unc_out)]
-    sketch_truth = [edge_f1(s.sketch, extract_sketch(_render(s.maps))) for s in samples]
+    sketch = [edge_f1(s.sketch, extract_sketch(preview_render(m))) for s, m in zip(samples, sk_out)]
+    sketch_unc = [edge_f1(s.sketch, extract_sketch(preview_render(m))) for s, m in zip(samples, unc_out)]
+    sketch_truth = [edge_f1(s.sketch, extract_sketch(preview_render(s.maps))) for s in samples]
 
     classifier = classifier or FamilyClassifier(size=size)
     text_req, labels = [], []
@@ -217,7 +168,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
     held_labels = [FAMILY_NAMES.index(h.family) for h in held]
     classifier_acc = float(np.mean([classifier.predict(h.maps) == y for h, y in zip(held, held_labels)]))
     # About the most a diffusion model can score through this VQ: the classifier on its round trips.
-    round_trips = [_round_trip(pipe.model.vq, h.maps) for h in held]
+    round_trips = [round_trip(pipe.model.vq, h.maps) for h in held]
     classifier_vq_acc = float(np.mean([classifier.predict(m) == y for m, y in zip(round_trips, held_labels)]))
     return {"palette_delta_e": float(np.mean(palette)), "palette_delta_e_unconditional": float(np.mean(palette_unc)),
             "palette_delta_e_ground_truth": float(np.mean(palette_truth)),
@@ -232,7 +183,7 @@ def evaluate_generation(pipe, count: int = 12, steps: int = 25, guidance: float 
 
 def real_materials(folder: str | Path) -> list[Path]:
     """The material folders under `folder` (or `folder` itself): those holding the four maps."""
-    from ..textures import TextureError, find_map_files
+    from matfuse_usd.textures import TextureError, find_map_files
     folder = Path(folder)
     found = []
     for candidate in [folder, *sorted(p for p in folder.iterdir() if p.is_dir())] if folder.is_dir() else []:
@@ -249,10 +200,10 @@ def real_materials(folder: str | Path) -> list[Path]:
 def real_sketch(folder: Path, maps: MaterialMaps) -> np.ndarray:
     """The sketch condition of a real material, (H, W) in {0, 1} at its maps' size: the folder's own
     sketch.png, else the edges of its render."""
-    from ..textures import read_image
+    from matfuse_usd.textures import read_image
     own = folder / "sketch.png"
     if not own.is_file():
-        return (extract_sketch(_render(maps)) > 0.5).astype(np.float32)
+        return (extract_sketch(preview_render(maps)) > 0.5).astype(np.float32)
     height, width = maps.resolution
     sketch = cv2.resize(read_image(own)[..., 0], (width, height), interpolation=cv2.INTER_NEAREST)
     return (sketch > 0.5).astype(np.float32)
@@ -262,10 +213,10 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
     """The VQ, palette and sketch figures on real materials (see the module's docstring)."""
     import tempfile
 
-    from ..textures import read_maps, write_image
+    from matfuse_usd.textures import read_maps, write_image
     folders = real_materials(folder)
     size = pipe.model.config.resolution
-    materials = [_at_size(read_maps(f), size) for f in folders]
+    materials = [at_size(read_maps(f), size) for f in folders]
     report = {"materials": [f.name for f in folders], "size": size,
               "vq": vq_figures(pipe.model.vq.cpu().float(), materials)}
     pipe.model.to(pipe.device)
@@ -284,11 +235,11 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
     figures = {
         "palette_delta_e": [palette_delta_e(p, g.diffuse) for p, g in zip(palettes, by_palette)],
         "palette_delta_e_unconditional": [palette_delta_e(p, g.diffuse) for p, g in zip(palettes, unconditional)],
-        "palette_delta_e_vq_round_trip": [palette_delta_e(p, _round_trip(pipe.model.vq, m).diffuse)
+        "palette_delta_e_vq_round_trip": [palette_delta_e(p, round_trip(pipe.model.vq, m).diffuse)
                                           for p, m in zip(palettes, materials)],
-        "sketch_edge_f1": [edge_f1(k, extract_sketch(_render(g))) for k, g in zip(sketches, by_sketch)],
-        "sketch_edge_f1_unconditional": [edge_f1(k, extract_sketch(_render(g))) for k, g in zip(sketches, unconditional)],
-        "sketch_edge_f1_ground_truth": [edge_f1(k, extract_sketch(_render(m))) for k, m in zip(sketches, materials)],
+        "sketch_edge_f1": [edge_f1(k, extract_sketch(preview_render(g))) for k, g in zip(sketches, by_sketch)],
+        "sketch_edge_f1_unconditional": [edge_f1(k, extract_sketch(preview_render(g))) for k, g in zip(sketches, unconditional)],
+        "sketch_edge_f1_ground_truth": [edge_f1(k, extract_sketch(preview_render(m))) for k, m in zip(sketches, materials)],
     }
     report["generation"] = {k: float(np.mean(v)) for k, v in figures.items()}
     report["generation"].update(steps=steps, sampler=sampler, guidance=guidance)
@@ -300,21 +251,13 @@ def evaluate_real(pipe, folder: str | Path, steps: int = 25, guidance: float = 5
     return report
 
 
-def _at_size(maps: MaterialMaps, size: int) -> MaterialMaps:
-    if maps.resolution == (size, size):
-        return maps
-    interpolation = cv2.INTER_AREA if max(maps.resolution) > size else cv2.INTER_CUBIC
-    return maps.replace(**{name: cv2.resize(image, (size, size), interpolation=interpolation)
-                           for name, image in maps.items()})
-
-
 def evaluate(model_folder: str, out: str | Path | None = None, vq_count: int = 32, count: int = 12,
              steps: int = 25, device: str = "auto", sampler: str = "ddim", backend: str = "auto",
              feature_cache: int = 0, dtype: str = "fp32", real: str | Path | None = None,
              real_only: bool = False) -> dict:
     """The procedural figures, and with `real` those of a folder of real materials (`real_only`:
     those alone)."""
-    from ..model.pipeline import MatFusePipeline
+    from matfuse_usd.model.pipeline import MatFusePipeline
     pipe = MatFusePipeline.from_pretrained(model_folder, device=device, backend=backend, feature_cache=feature_cache,
                                            dtype=dtype)
     report = {"model": str(model_folder)}

@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
-from ...textures import read_image
+from matfuse_usd.maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
+from matfuse_usd.textures import read_image
 
 
 @dataclass
@@ -142,8 +142,8 @@ def real_caption(material: RealMaterial) -> str:
     colour word (procedural.colour_word of its base colour, as procedural captions name theirs) where
     the name has none, its family last; then the Physically Based database's name for what the
     caption reads as, where that names a measured material and the caption does not already."""
-    from ...priors.lexicon import MODIFIERS
-    from ...priors.reading import read_prompt
+    from matfuse_usd.priors.lexicon import MODIFIERS
+    from matfuse_usd.priors.reading import read_prompt
     from .procedural import colour_word
     family = material.family
     words = [w for w in dict.fromkeys(name_words(material.name.split("__")[-1]))

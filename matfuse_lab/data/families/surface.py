@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ....maps import linear_to_srgb
+from matfuse_usd.maps import linear_to_srgb
 from ..noise import fbm
 
 # Real dielectrics (stone, wood, plastics, fabric) reflect about 4 % at normal incidence: F0 0.04,

@@ -11,10 +11,10 @@ import torch
 from scipy.ndimage import uniform_filter
 from skimage.color import deltaE_cie76, rgb2lab
 
-from ...palette_sketch import extract_palette, extract_sketch, pad_palette
-from ...maps import MaterialMaps
-from ...render.svbrdf import render, sample_lighting
-from ...textures import write_image
+from matfuse_usd.palette_sketch import extract_palette, extract_sketch, pad_palette
+from matfuse_usd.maps import MaterialMaps
+from matfuse_usd.render.svbrdf import render, sample_lighting
+from matfuse_usd.textures import write_image
 from .families import FAMILIES
 from .families.surface import METALS_F0
 from .noise import fbm, height_to_normal

@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..model.estimator import MapEstimator
-from .evaluate_reference import STRENGTHS, angular_error, luminance_normal, rmse
+from matfuse_usd.model.estimator import MapEstimator
+from .evaluate_reference import STRENGTHS, angular_error, luminance_normal
+from .metrics import rmse
 
 
 @torch.no_grad()

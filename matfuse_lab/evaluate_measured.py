@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 from skimage.color import rgb2lab
 
-from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
-from ..priors.lexicon import database
-from ..request import MaterialRequest
+from matfuse_usd.maps import MaterialMaps, linear_to_srgb, srgb_to_linear
+from matfuse_usd.priors.lexicon import database
+from matfuse_usd.request import MaterialRequest
 
 MAX_DELTA_E = 20.0
 METAL_DIFFUSE, METAL_SPECULAR = 0.05, 0.3  # mean linear luminance

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ...render.svbrdf import render, sample_lighting
+from matfuse_usd.render.svbrdf import render, sample_lighting
 
 
 def per_map_l1(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

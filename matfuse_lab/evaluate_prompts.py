@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 from skimage.color import rgb2lab
 
-from ..palette_sketch import extract_sketch
+from matfuse_usd.palette_sketch import extract_sketch
 from .data.procedural import FAMILY_NAMES
-from ..maps import MaterialMaps
-from ..request import MaterialRequest
+from matfuse_usd.maps import MaterialMaps
+from matfuse_usd.request import MaterialRequest
 
 # Lab regions of the colour words: (L range, chroma range, hue range in degrees (may wrap past 360)).
 COLOUR_REGIONS = {

@@ -44,7 +44,7 @@ def setup_distributed(device: str = "auto") -> Dist:
 
 def read_config(path: str | Path):
     """The MatFuseConfig of a run folder (its state.pt) or a model folder."""
-    from ...model.config import MatFuseConfig
+    from matfuse_usd.model.config import MatFuseConfig
     path = Path(path)
     if (path / "state.pt").is_file():
         return MatFuseConfig.from_dict(load_state(path / "state.pt")["config"])
@@ -53,8 +53,8 @@ def read_config(path: str | Path):
 
 def read_vq(path: str | Path):
     """(VQConfig, VQ state dict) of a VQ run folder (its state.pt) or a model folder."""
-    from ...model.checkpoint import from_pretrained
-    from ...model.config import MatFuseConfig
+    from matfuse_usd.model.checkpoint import from_pretrained
+    from matfuse_usd.model.config import MatFuseConfig
     path = Path(path)
     if (path / "state.pt").is_file():
         state = load_state(path / "state.pt")

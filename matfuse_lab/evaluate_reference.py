@@ -19,9 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..palette_sketch import extract_palette, extract_sketch
-from ..maps import MaterialMaps
-from ..request import MaterialRequest, read_inputs
+from matfuse_usd.palette_sketch import extract_palette, extract_sketch
+from matfuse_usd.maps import MaterialMaps
+from matfuse_usd.request import MaterialRequest, read_inputs
+
+from .metrics import at_size, edge_f1, palette_delta_e, preview_render, rmse, round_trip
 
 HEIGHT_BLUR = 2.0  # px at 256^2: the luminance-height baseline's blur (sigma)
 STRENGTHS = (0.5, 1, 2, 4, 8, 16, 32)  # the baseline's Sobel strengths tried on procedural materials
@@ -33,10 +35,6 @@ def angular_error(normal: np.ndarray, truth: np.ndarray) -> float:
     a /= np.linalg.norm(a, axis=2, keepdims=True)
     b /= np.linalg.norm(b, axis=2, keepdims=True)
     return float(np.degrees(np.arccos(np.clip((a * b).sum(axis=2), -1, 1))).mean())
-
-
-def rmse(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
 
 
 def luminance_normal(diffuse: np.ndarray, strength: float, blur: float = HEIGHT_BLUR) -> np.ndarray:
@@ -65,26 +63,25 @@ def photo_figures(pipe, materials: list[MaterialMaps], strength: float, seeds: i
                   **settings) -> list[dict]:
     """Per material: the photo material's normal angular error and roughness RMSE (mean over
     `seeds`) beside the baselines'. `size`: the maps' size (default the material's own)."""
-    from .evaluate import _at_size, _round_trip
-    from ..textures import write_image
+    from matfuse_usd.textures import write_image
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, m in enumerate(materials):
-            m = _at_size(m, size) if size else m
+            m = at_size(m, size) if size else m
             path = write_image(Path(tmp) / f"photo_{i}.png", m.diffuse, fmt="png16")
             requests = [MaterialRequest(photo=str(path), resolution=m.resolution[0], tileable=False, seed=s,
                                         **settings) for s in range(seeds)]
             made = pipe(requests, [read_inputs(r) for r in requests], progress=False)
             flat = np.broadcast_to(np.float32([0.5, 0.5, 1.0]), m.normal.shape)
-            round_trip = _round_trip(pipe.model.vq, m)  # what the VQ alone gives back of the scan: a ceiling
+            vq_made = round_trip(pipe.model.vq, m)  # what the VQ alone gives back of the scan: a ceiling
             out.append({
                 "normal_angular_error": float(np.mean([angular_error(g.normal, m.normal) for g in made])),
                 "normal_angular_error_flat": angular_error(flat, m.normal),
                 "normal_angular_error_luminance": angular_error(luminance_normal(m.diffuse, strength), m.normal),
-                "normal_angular_error_vq_round_trip": angular_error(round_trip.normal, m.normal),
+                "normal_angular_error_vq_round_trip": angular_error(vq_made.normal, m.normal),
                 "roughness_rmse": float(np.mean([rmse(g.roughness, m.roughness) for g in made])),
                 "roughness_rmse_constant": rmse(np.full_like(m.roughness, m.roughness.mean()), m.roughness),
-                "roughness_rmse_vq_round_trip": rmse(round_trip.roughness, m.roughness),
+                "roughness_rmse_vq_round_trip": rmse(vq_made.roughness, m.roughness),
                 "diffuse_kept_exactly": bool(all(np.abs(g.diffuse - m.diffuse).max() < 1 / 65535 for g in made)),
             })
     return out
@@ -98,12 +95,11 @@ def photo_route_figures(pipe, materials: list[MaterialMaps], size: int, seeds: i
     material, against the real material resampled to `size`."""
     import time
 
-    from .evaluate import _at_size
-    from ..textures import write_image
+    from matfuse_usd.textures import write_image
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, m in enumerate(materials):
-            big = _at_size(m, size)
+            big = at_size(m, size)
             path = write_image(Path(tmp) / f"photo_{i}.png", big.diffuse, fmt="png16")
             row: dict[str, list[float]] = {}
             for name, full_size in (("full", True), ("native", False)):
@@ -127,8 +123,7 @@ def image_prompt_figures(pipe, materials: list[MaterialMaps], sketches: list[np.
                          **settings) -> dict:
     """Mean over materials and seeds: palette delta E of the result against the reference's palette,
     and edge F1 of its render against the reference's sketch, for each image mode and without image."""
-    from .evaluate import _render, edge_f1, palette_delta_e
-    from ..textures import write_image
+    from matfuse_usd.textures import write_image
     size = materials[0].resolution[0]
     figures: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -143,6 +138,6 @@ def image_prompt_figures(pipe, materials: list[MaterialMaps], sketches: list[np.
                 made = pipe(requests, [read_inputs(r) for r in requests], progress=False)
                 figures.setdefault(f"palette_delta_e_{name}", []).extend(palette_delta_e(palette, g.diffuse)
                                                                           for g in made)
-                figures.setdefault(f"sketch_edge_f1_{name}", []).extend(edge_f1(sketch, extract_sketch(_render(g)))
+                figures.setdefault(f"sketch_edge_f1_{name}", []).extend(edge_f1(sketch, extract_sketch(preview_render(g)))
                                                                          for g in made)
     return {k: float(np.mean(v)) for k, v in figures.items()}

@@ -1,6 +1,6 @@
 """Train the photo -> maps estimator (model/estimator.py) on real scans, resumably.
 
-    python -m matfuse_usd.lab.train.estimator --real ../shared/fixtures/real-pbr --out runs/estimator \
+    python -m matfuse_lab.train.estimator --real ../shared/fixtures/real-pbr --out runs/estimator \
         [--hold-out 0/4] [--steps 6000] [--minutes 60]
 
 `--hold-out K/N` leaves fold K of N out (whole families, lab/data/real_pbr.py: family_folds) and
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ...model.estimator import EstimatorConfig, MapEstimator
+from matfuse_usd.model.estimator import EstimatorConfig, MapEstimator
 from ..data.real_pbr import family_folds, load_real_pbr, procedural_material, sample_crop
 from .common import LossLog, load_state, save_state
 

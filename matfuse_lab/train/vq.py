@@ -1,4 +1,4 @@
-"""`matfuse-usd train vq`: the multi-encoder VQ-GAN.
+"""`python -m matfuse_lab train vq`: the multi-encoder VQ-GAN.
 
 `--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`).
 
@@ -24,9 +24,9 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DataLoader, DistributedSampler
 
-from ...errors import UsageError
-from ...model.config import MatFuseConfig, VQConfig
-from ...model.vq import MultiEncoderVQ
+from matfuse_usd.errors import UsageError
+from matfuse_usd.model.config import MatFuseConfig, VQConfig
+from matfuse_usd.model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
@@ -189,7 +189,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
 
 def _write_model(vq: MultiEncoderVQ, cfg: VQTrainConfig) -> None:
     """The --init model folder with this run's VQ (valid because only the decoder trained)."""
-    from ...model.checkpoint import from_pretrained, save_pretrained
+    from matfuse_usd.model.checkpoint import from_pretrained, save_pretrained
     model = from_pretrained(cfg.init)
     model.vq.load_state_dict(vq.state_dict())
     save_pretrained(model, cfg.model_out, dtype=torch.float16 if cfg.fp16_weights else None)
@@ -214,7 +214,7 @@ def _restart_dead_codes(vq: MultiEncoderVQ, maps: torch.Tensor, usage: torch.Ten
 
 
 def load_model_config(name_or_path: str) -> MatFuseConfig:
-    from ...model.config import PRESETS
+    from matfuse_usd.model.config import PRESETS
     if name_or_path in PRESETS:
         return PRESETS[name_or_path]()
     return MatFuseConfig.load(name_or_path)

@@ -1,4 +1,4 @@
-"""`matfuse-usd train ldm`: the conditioned latent diffusion model on a frozen VQ.
+"""`python -m matfuse_lab train ldm`: the conditioned latent diffusion model on a frozen VQ.
 
 Latents, text features, sketches, palettes and image prompts are computed once and cached in
 RUN/latents.pt. Condition dropout as the paper: per sample 10 % drop all, 10 % keep all, else
@@ -25,11 +25,11 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DataLoader
 
-from ...model.checkpoint import from_pretrained, save_pretrained
-from ...model.config import MatFuseConfig
-from ...model.matfuse import MatFuseModel, circular_padding
+from matfuse_usd.model.checkpoint import from_pretrained, save_pretrained
+from matfuse_usd.model.config import MatFuseConfig
+from matfuse_usd.model.matfuse import MatFuseModel, circular_padding
 from .vq import load_model_config
-from ...errors import UsageError
+from matfuse_usd.errors import UsageError
 from .config import LDMTrainConfig, parse_densities, parse_family_weights
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)

@@ -17,10 +17,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ...errors import MatfuseError
-from ...palette_sketch import extract_palette, extract_sketch, pad_palette
-from ...maps import MaterialMaps, linear_to_srgb, srgb_to_linear
-from ...textures import READ_EXTENSIONS, TextureError, read_image, read_maps
+from matfuse_usd.errors import MatfuseError
+from matfuse_usd.palette_sketch import extract_palette, extract_sketch, pad_palette
+from matfuse_usd.maps import MaterialMaps, linear_to_srgb, srgb_to_linear
+from matfuse_usd.textures import READ_EXTENSIONS, TextureError, read_image, read_maps
 from . import procedural
 
 log = logging.getLogger(__name__)
@@ -206,7 +206,7 @@ class RealPBRDataset(Dataset):
         return RealPBRDataset.__getitem__(self, index, epoch=0)
 
     def __getitem__(self, index, epoch: int | None = None):
-        from ...render.svbrdf import render, sample_lighting
+        from matfuse_usd.render.svbrdf import render, sample_lighting
         from .real_pbr import sample_crop, specular_workflow
         rng = np.random.default_rng([self.seed, self.epoch if epoch is None else epoch, index, 7])
         which = index % len(self.materials)

@@ -1,6 +1,6 @@
 """What a training run is told: `VQTrainConfig` and `LDMTrainConfig`.
 
-The command line is built from these fields (`matfuse-usd train vq|ldm --help` lists them with the
+The command line is built from these fields (`python -m matfuse_lab train vq|ldm --help` lists them with the
 help below), so the Python API and the CLI take the same settings by the same names:
 
     train_vq(VQTrainConfig(out="runs/vq", steps=20000, crop=128))
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from ...checks import argparse_type
-from ...errors import UsageError
+from matfuse_usd.checks import argparse_type
+from matfuse_usd.errors import UsageError
 
 
 def option(default, help: str, **meta):
@@ -81,7 +81,7 @@ class TrainConfig:
     variants: bool = option(False, "procedural materials may take an adjective (wet, mossy, cracked, ...), a hue "
                                    "and more relief, named in their captions")
     real: str = option("", "also train on the real scans of this folder (fixtures/real-pbr's layout), in the "
-                           "specular workflow, 256 px crops at 1-2x their scale, turned and mirrored")
+                           "specular workflow, cropped at several scales, turned and mirrored")
     real_share: float = option(0.5, "with --real: the share of the training items that are real crops")
     hold_out: str = option("", "with --real: 'K/N' leaves out fold K of N (whole families, "
                               "real_pbr.family_folds) for judging the run", parse=_fold)

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader
 
-from ...errors import UsageError
+from matfuse_usd.errors import UsageError
 from ..data.datasets import FolderDataset, MixedDataset, ProceduralDataset, RealPBRDataset
 from .config import parse_fold
 

@@ -1,10 +1,10 @@
-"""Writes docs/eval.json for a newly shipped model: the figures of one
-`matfuse-usd eval --model M --out NEW.json --real ../shared/fixtures/real-materials` run on both sets
+"""Writes matfuse_lab/notes/eval.json for a newly shipped model: the figures of one
+`python -m matfuse_lab eval --model M --out NEW.json --real ../shared/fixtures/real-materials` run on both sets
 (held-out procedural and real), beside the figures of the model it replaces (the current top-level
 ones, moved under `previous_model`), and for each model whether issue 19's targets are met.
 
-    python docs/compose_eval.py NEW.json "previous (step N, git REV: what changed)"
-    python docs/compose_eval.py                  # recomputes the targets of the current file
+    python matfuse_lab/notes/compose_eval.py NEW.json "previous (step N, git REV: what changed)"
+    python matfuse_lab/notes/compose_eval.py                  # recomputes the targets of the current file
 """
 
 import json
