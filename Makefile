@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt setup.cfg pyproject.toml
+$(STAMP): requirements.txt setup.cfg pyproject.toml Makefile
 	@# OSMesa for the thumbnails; Slurm for the farm tests (a one-node test cluster).
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v sbatch >/dev/null; then \
 		apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libosmesa6 \
@@ -21,6 +21,8 @@ $(STAMP): requirements.txt setup.cfg pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	@# The lab (matfuse_lab/) is not installed with the plug-in: this checkout's .venv finds it here.
+	$(BIN)/python -c "import site, pathlib; pathlib.Path(site.getsitepackages()[0], 'matfuse-lab-checkout.pth').write_text('$(CURDIR)\n')"
 	@# Khronos' glTF-Validator for the tests (npm's registry); without npm those tests say so and skip.
 	@if command -v npm >/dev/null; then \
 		npm install --silent --no-audit --no-fund --prefix $(VENV)/node gltf-validator@2.0.0-dev.3.10; \
