@@ -9,12 +9,12 @@ import argparse
 import json
 import signal
 import sys
-import traceback
 
 from matfuse_usd import checks
-from matfuse_usd.errors import MatfuseError, UsageError, printable
+from matfuse_usd.cli import error_exit
+from matfuse_usd.errors import UsageError
 from matfuse_usd.limits import MAX_STEPS, SAMPLERS
-from matfuse_usd.parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, OneLineParser, add_job_options
+from matfuse_usd.parser import EXIT_OK, OneLineParser, add_job_options
 
 from .train.config import LDMTrainConfig, VQTrainConfig, add_arguments
 
@@ -87,14 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("matfuse-lab: interrupted", file=sys.stderr)
         return 130
-    except Exception as err:  # one line per error; the traceback only when asked for
-        if args.debug:
-            traceback.print_exc()
-        if isinstance(err, MatfuseError):
-            print(f"matfuse-lab: error: {err}", file=sys.stderr)
-            return EXIT_USAGE if isinstance(err, UsageError) else EXIT_FAILED
-        print(f"matfuse-lab: error: {type(err).__name__}: {printable(' '.join(str(err).split()))}", file=sys.stderr)
-        return EXIT_FAILED
+    except Exception as err:
+        return error_exit(err, "matfuse-lab", args.debug)
 
 
 if __name__ == "__main__":

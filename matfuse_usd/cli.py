@@ -227,23 +227,29 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("matfuse-usd: interrupted", file=sys.stderr)
         return 130
-    from .errors import MatfuseError, OutputError, printable
     try:
         _refuse_early(args)
         return _command(args)(args)
     except KeyboardInterrupt:
         print("matfuse-usd: interrupted", file=sys.stderr)
         return 130
-    except Exception as err:  # one line per error; the traceback only when asked for
-        if args.debug:
-            traceback.print_exc()
-        if isinstance(err, MatfuseError):
-            print(f"matfuse-usd: error: {err}", file=sys.stderr)
-            refused = isinstance(err, UsageError) or (isinstance(err, OutputError) and err.refused)
-            return EXIT_USAGE if refused else EXIT_FAILED
-        text = " ".join(str(err).split()) or "(no message)"
-        print(f"matfuse-usd: error: {type(err).__name__}: {printable(text)}", file=sys.stderr)
-        return EXIT_FAILED
+    except Exception as err:
+        return error_exit(err, "matfuse-usd", args.debug)
+
+
+def error_exit(err: Exception, prog: str, debug: bool = False) -> int:
+    """`err` reported as one line on stderr (the traceback only with `debug`) -> the exit status:
+    2 for a usage error or an output refused before any work, else 1."""
+    from .errors import MatfuseError, OutputError, printable
+    if debug:
+        traceback.print_exc()
+    if isinstance(err, MatfuseError):
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        refused = isinstance(err, UsageError) or (isinstance(err, OutputError) and err.refused)
+        return EXIT_USAGE if refused else EXIT_FAILED
+    text = " ".join(str(err).split()) or "(no message)"
+    print(f"{prog}: error: {type(err).__name__}: {printable(text)}", file=sys.stderr)
+    return EXIT_FAILED
 
 
 if __name__ == "__main__":
