@@ -28,8 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
-from skimage.color import deltaE_cie76, rgb2lab
+from skimage.color import rgb2lab
 
 from matfuse_usd.palette_sketch import extract_palette, extract_sketch
 from .data.families import FAMILIES
@@ -38,7 +37,6 @@ from .evaluate_prompts import evaluate_prompts
 from .metrics import at_size, blur, blur_maps, edge_f1, palette_delta_e, preview_render, rmse, round_trip  # noqa: F401 (also the benchmarks')
 from .evaluate_reference import fit_luminance_strength, image_prompt_figures, photo_figures
 from matfuse_usd.maps import MAP_NAMES, MaterialMaps
-from matfuse_usd.render.svbrdf import preview_lighting, render
 from matfuse_usd.request import MaterialRequest, read_inputs
 
 HELD_OUT_SEED = 1_000_000  # training uses seeds far below this

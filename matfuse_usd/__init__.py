@@ -11,11 +11,13 @@ except ImportError:  # no usd-core: the model and training code still work witho
 else:
     _schema.register()  # before any stage is opened: USD ignores schema plug-ins registered later
 
-# Read on first use (PEP 562), so that a command that needs neither (`matfuse-usd --help`) does
-# not pay for numpy and OpenImageIO.
-_LAZY = {"MAP_NAMES": "maps", "MaterialMaps": "maps", "MaterialRequest": "request"}
+# Read on first use (PEP 562), so that a command that needs none of them (`matfuse-usd --help`)
+# does not pay for numpy, OpenImageIO or USD.
+_LAZY = {"MAP_NAMES": "maps", "MaterialMaps": "maps", "MaterialRequest": "request", "JobOptions": "options",
+         "Delivery": "delivery", "generate_scene": "generate", "run_batch": "batch"}
 
-__all__ = ["MAP_NAMES", "MaterialMaps", "MaterialRequest", "__version__"]
+__all__ = ["MAP_NAMES", "Delivery", "JobOptions", "MaterialMaps", "MaterialRequest", "__version__", "generate_scene",
+           "run_batch"]
 
 
 def __getattr__(name: str):

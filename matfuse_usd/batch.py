@@ -10,39 +10,32 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import multiprocessing
 import os
 import sys
+import threading
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from pxr import Sdf
+from tqdm.auto import tqdm
+
 from .cache import CACHE_DIR, cache_key, cached_materials, check_cache_folder
 from .delivery import Delivery
-from .errors import MatfuseError, OutputError, RequestError, printable
-from .job import JobOptions, plan_job, thumbnail_for_output
+from .errors import MatfuseError, RequestError, printable
+from .job import JobOptions, picture_and_package, plan_job
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
-from .textures import is_stale_temp, replacing
+from .textures import is_stale_temp
 from .usd.output import check_output_dir, check_space, is_output_layer
 from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
 from .usd.writer import needed_bytes
 
 SCENE_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
-
-
-@dataclass(frozen=True)
-class BatchOptions(JobOptions):
-    """JobOptions (what and how to generate) and where and what a batch delivers."""
-    out_root: str
-    force: bool = False
-    thumbnail: bool = True
-    thumbnail_size: int = 256
-    usdz: bool = False
-    delivery: Delivery = field(default_factory=Delivery)  # texture files, MaterialX, glTF
 
 
 class Scene(NamedTuple):
@@ -110,12 +103,14 @@ def output_dir(out_root: str | Path, scene_out: str) -> Path:
 
 
 # --- one scene ------------------------------------------------------------------------------
-def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: str | None = None) -> SceneReport:
-    """One scene of a batch: planned, skipped when up to date, its materials made (from the cache
-    where it has them) and written as they come, then its thumbnail and usdz."""
+def process_scene(scene: Path, relative: str, out_root: str | Path, options: JobOptions, scene_out: str | None = None,
+                  force: bool = False) -> SceneReport:
+    """One scene of a batch into its folder under `out_root`: planned, skipped when up to date
+    (unless `force`), its materials made (from the cache where it has them, unless `force`) and
+    written as they come, then its thumbnail and usdz."""
     start = time.perf_counter()
     report = SceneReport(relative, "OK")
-    out_dir = output_dir(options.out_root, scene_out or Path(relative).with_suffix("").as_posix())
+    out_dir = output_dir(out_root, scene_out or Path(relative).with_suffix("").as_posix())
     try:
         stage = open_scene(scene)
     except MatfuseError as err:
@@ -138,13 +133,13 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     except OSError as err:  # a request's file gone since it was read
         return _done(report, "ERR", f"{printable(err.filename or scene)}: unreadable: {err.strerror}", start)
     root = out_dir / f"{Path(scene).stem}.usda"
-    if not options.force and not report.errors and _up_to_date(root, keys, options):
+    if not force and not report.errors and _up_to_date(root, keys, options):
         report.materials = len(keys)
         report.outputs = [str(root)]
         return _done(report, "SKIP", "up to date", start)
     resolutions = [r.resolution for r in plan.requests]
     try:  # the outputs and, at most, a cache entry for each
-        check_space(options.out_root, needed_bytes(resolutions, options.delivery) + sum(40 * r * r for r in resolutions))
+        check_space(out_root, needed_bytes(resolutions, options.delivery) + sum(40 * r * r for r in resolutions))
     except MatfuseError as err:
         return _done(report, "ERR", str(err), start)
 
@@ -153,7 +148,8 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     try:
         with contextlib.ExitStack() as stack:
             writer = None  # opened with the first material: a scene whose requests all fail gets no folder
-            for item in cached_materials(plan.requests, keys, options, plan.source, counts):
+            for item in cached_materials(plan.requests, keys, options, Path(out_root) / CACHE_DIR, plan.source, counts,
+                                         force=force):
                 if isinstance(item, RequestError):
                     report.errors.append(str(item))
                     continue
@@ -174,17 +170,13 @@ def process_scene(scene: Path, relative: str, options: BatchOptions, scene_out: 
     return _done(report, status, f"{len(report.errors)} failed: {report.errors[0]}" if report.errors else "", start)
 
 
-def _picture_and_package(output, options: BatchOptions, report: SceneReport) -> None:
+def _picture_and_package(output, options: JobOptions, report: SceneReport) -> None:
     """The thumbnail and the usdz of a written scene, as the options ask; recorded in `report`."""
-    if options.thumbnail:
-        try:
-            image, skipped = thumbnail_for_output(output, options.thumbnail_size)
-            report.outputs += [str(image)] if image else []
-            report.warnings += [skipped] if skipped else []
-        except Exception as err:
-            report.errors.append(f"thumbnail: {err}")
-    if options.usdz:
-        report.outputs.append(str(_usdz(output.root_layer)))
+    try:
+        report.warnings += picture_and_package(output, options)
+    except Exception as err:  # the materials are written; the scene fails, the batch goes on
+        report.errors.append(f"thumbnail or usdz: {err}")
+    report.outputs += [str(p) for p in (output.thumbnail, *output.extras) if p]
 
 
 def _done(report: SceneReport, status: str, reason: str, start: float) -> SceneReport:
@@ -193,11 +185,10 @@ def _done(report: SceneReport, status: str, reason: str, start: float) -> SceneR
     return report
 
 
-def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
+def _up_to_date(root: Path, keys: list[str], options: JobOptions) -> bool:
     """Whether a past run left every output this run would write: the same cache keys in the root
     layer, and the thumbnail and usdz when asked for (a run killed after the root layer but before
     those must not be taken as complete)."""
-    from pxr import Sdf
     if not root.is_file():
         return False
     layer = Sdf.Layer.OpenAsAnonymous(str(root))
@@ -213,7 +204,7 @@ def _up_to_date(root: Path, keys: list[str], options: BatchOptions) -> bool:
     if options.thumbnail:
         if not thumbnail_is_current(root):
             return False
-    if options.usdz:
+    if options.delivery.usdz:
         usdz = root.with_suffix(".usdz")
         if not usdz.is_file() or usdz.stat().st_mtime_ns < root.stat().st_mtime_ns:
             return False
@@ -228,22 +219,11 @@ def _remove_temporaries(folder: Path) -> None:
                 tmp.unlink(missing_ok=True)
 
 
-def _usdz(root_layer: Path) -> Path:
-    from pxr import UsdUtils
-    out = root_layer.with_suffix(".usdz")
-    with replacing(out) as tmp:
-        if not UsdUtils.CreateNewUsdzPackage(str(root_layer), str(tmp)):
-            raise OutputError(f"{printable(root_layer)}: usdz packaging failed")
-    return out
-
-
 # --- many scenes ----------------------------------------------------------------------------
 def _exit_with_parent(parent: int) -> None:
     """In each worker: exit as soon as the batch that started it is gone (killed, SIGTERMed by a
     scheduler), instead of writing on for nobody. Its half-written files are temporaries, removed
     by the next run."""
-    import threading
-
     def watch():
         while os.getppid() == parent:
             time.sleep(0.5)
@@ -252,28 +232,29 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def _worker_run(args):
-    scene, relative, scene_out, options = args
+    scene, relative, scene_out, out_root, options, force = args
     try:
-        return process_scene(Path(scene), relative, options, scene_out)
+        return process_scene(Path(scene), relative, out_root, options, scene_out, force)
     except Exception as err:  # never lose the other scenes to one unexpected failure
         return SceneReport(relative, "ERR", f"{type(err).__name__}: {err}")
 
 
-def run_batch(inputs: list[str], options: BatchOptions, jobs: int = 1, shard: tuple[int, int] = (0, 1),
-              report_path: str | None = None, out=sys.stdout) -> list[SceneReport]:
-    """Raises OutputError before any scene is processed when the output root or the report cannot be
-    written."""
-    check_output_dir(options.out_root)
-    check_cache_folder(options.out_root)
+def run_batch(inputs: list[str], out_root: str | Path, options: JobOptions = JobOptions(), *, force: bool = False,
+              jobs: int = 1, shard: tuple[int, int] = (0, 1), report_path: str | None = None,
+              out=sys.stdout) -> list[SceneReport]:
+    """Every scene of `inputs` (files, folders searched) in this shard into its folder under
+    `out_root`, `jobs` at a time; `force` regenerates what is cached or up to date. A line per
+    scene on `out`. Raises OutputError before any scene is processed when the output root or the
+    report cannot be written."""
+    check_output_dir(out_root)
+    check_cache_folder(out_root)
     if report_path:
         check_report_path(Path(report_path))
-    scenes = [s for s in discover(inputs, options.out_root) if in_shard(s.relative, shard)]
-    from tqdm.auto import tqdm
+    scenes = [s for s in discover(inputs, out_root) if in_shard(s.relative, shard)]
     reports = []
-    tasks = [(str(s.path), s.relative, s.out, options) for s in scenes]
+    tasks = [(str(s.path), s.relative, s.out, str(out_root), options, force) for s in scenes]
     bar = tqdm(total=len(tasks), desc="scenes", unit="scene", disable=not out.isatty(), leave=False)
     if jobs > 1:
-        import multiprocessing
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
                                  initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
             for report in pool.map(_worker_run, tasks):

@@ -18,6 +18,7 @@ from filelock import FileLock
 
 from .errors import OutputError, RequestError, printable
 from .job import iter_job, provenance
+from .options import JobOptions
 from .maps import MAP_NAMES
 from .textures import file_digest, is_stale_temp, read_json, read_maps, temp_path, write_maps
 from .usd.writer import GeneratedMaterial
@@ -64,23 +65,22 @@ def cache_key(request, model: str, feature_cache: int = 0, dtype: str = "fp32") 
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-
-def cached_materials(requests: list, keys: list[str], options, source: str, counts: dict):
-    """`options`: the batch's (batch.BatchOptions: the job's and its out_root and force). Yields each request's material from the cache (a GeneratedMaterial), in request order, or a
-    RequestError; the missing ones are generated into it first, all in one job so that they batch on
-    the UNet as `generate`'s do (one per key: requests that hash alike are made once), and counted
-    in counts["generated"].
+def cached_materials(requests: list, keys: list[str], options: JobOptions, cache: Path, source: str, counts: dict,
+                     force: bool = False):
+    """Each request's material from the `cache` folder (a GeneratedMaterial), in request order, or a
+    RequestError; the missing ones (all of them with `force`) are generated into it first, all in
+    one job so that they batch on the UNet as `generate`'s do (one per key: requests that hash
+    alike are made once), and counted in counts["generated"].
 
     Locks are held alone and briefly, never while the model runs or the caller writes: an entry
     is made and written beside its place without one, then renamed into place under its lock
     unless another process put it there meanwhile (the first one in is kept and both use it), and
     read under it. Two processes that need the same missing entry at the same moment may both make
     it; that costs one model run, where waiting on the maker's lock held every other process back."""
-    cache = Path(options.out_root) / CACHE_DIR
     entries = {key: cache / key[:2] / key for key in keys}
 
     def is_missing(key):
-        return options.force or entries[key].is_symlink() or _readable_record(entries[key]) is None
+        return force or entries[key].is_symlink() or _readable_record(entries[key]) is None
 
     to_make = {}  # key -> the first request that needs it
     for request, key in zip(requests, keys):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import unicodedata
 from pathlib import Path
 
 
@@ -87,3 +88,9 @@ def is_system_folder(folder: str | Path) -> bool:
     text = Path(folder).expanduser().resolve().as_posix()
     home = Path.home().resolve().as_posix()
     return text in SYSTEM_ROOTS or text == home or any(text == t or text.startswith(t + "/") for t in SYSTEM_TREES)
+
+
+def has_control_character(text: str) -> bool:
+    """Whether `text` holds a control character (C0, DEL or C1: a newline, a tab, U+0080..U+009F),
+    which USD refuses in an asset path."""
+    return any(unicodedata.category(c) == "Cc" for c in text)

@@ -1,17 +1,20 @@
 """matfuse-usd: generated PBR materials for USD scenes (MatFuse). Exit 0 ok, 1 some request failed, 2 usage error.
 
-Thin commands over the package: each parses its flags and calls one function."""
+Thin commands over the package: each parses its flags and calls one function. Imported inside
+functions: each command's own modules, so that `--help` and a refused argument load neither
+torch, USD nor the renderer."""
 
 from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 import traceback
 from pathlib import Path
 
-from .delivery.arguments import delivery_from_arguments
-from .errors import UsageError
+from .checks import is_system_folder
+from .errors import MatfuseError, OutputError, UsageError, printable
 from .parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, build_parser, job_options
 
 
@@ -57,13 +60,12 @@ def _cmd_import_maps(args) -> int:
 
 def _cmd_generate(args) -> int:
     from .generate import generate_scene
-    from .job import thumbnail_for_output
 
     def made(line: str, done: int, count: int) -> None:  # progress, also in a log file
         print(f"[{done}/{count}] {line}", file=sys.stderr)
 
     result = generate_scene(args.scene, args.out, _job_options(args), progress=sys.stderr.isatty() and not args.quiet,
-                            delivery=delivery_from_arguments(args), on_made=None if args.quiet else made)
+                            on_made=None if args.quiet else made)
     for line in result.lines:
         print(line)
     for warning in result.warnings:
@@ -74,9 +76,8 @@ def _cmd_generate(args) -> int:
         print(f"wrote {result.output.root_layer}")
         for extra in result.output.extras:
             print(f"wrote {extra}")
-        if not args.no_thumbnail:
-            image, skipped = thumbnail_for_output(result.output, args.thumbnail_size)
-            print(f"thumbnail {image}") if image else print(f"WARN {skipped}", file=sys.stderr)
+        if result.output.thumbnail:
+            print(f"thumbnail {result.output.thumbnail}")
     return EXIT_FAILED if result.errors else EXIT_OK
 
 
@@ -146,14 +147,10 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_batch(args) -> int:
-    import dataclasses
+    from .batch import run_batch
 
-    from .batch import BatchOptions, run_batch
-
-    options = BatchOptions(args.out, **dataclasses.asdict(_job_options(args)),
-                           force=args.force, thumbnail=not args.no_thumbnail, thumbnail_size=args.thumbnail_size,
-                           usdz=args.usdz, delivery=delivery_from_arguments(args))
-    reports = run_batch(args.inputs, options, jobs=args.jobs, shard=args.shard, report_path=args.report)
+    reports = run_batch(args.inputs, args.out, _job_options(args), force=args.force, jobs=args.jobs, shard=args.shard,
+                        report_path=args.report)
     return EXIT_FAILED if any(r.status == "ERR" for r in reports) else EXIT_OK
 
 
@@ -184,8 +181,6 @@ def _refuse_early(args) -> None:
     """What the arguments alone refuse, answered before USD, torch or a model loads: a source scene
     that is not there, an output folder that is a system folder (exit 2). A batch's missing input is
     that input's failure, not the batch's (its other scenes still run)."""
-    from .checks import is_system_folder
-    from .errors import printable
     scene = getattr(args, "scene", None)
     if scene and not (Path(scene).exists() or Path(scene).is_symlink()):
         raise UsageError(f"{printable(scene)}: no such file")
@@ -214,7 +209,6 @@ def _command(args):
 def main(argv: list[str] | None = None) -> int:
     """The command line; the only place the package handles Ctrl-C (imported by a host, it leaves
     Ctrl-C to the host): an interrupt at any point of a command is one line and exit 130."""
-    import signal
     signal.signal(signal.SIGINT, signal.default_int_handler)
     for name in ("stdout", "stderr"):  # started with one closed (2>&-): what it would say is dropped, not an error
         if getattr(sys, name) is None:
@@ -240,7 +234,6 @@ def main(argv: list[str] | None = None) -> int:
 def error_exit(err: Exception, prog: str, debug: bool = False) -> int:
     """`err` reported as one line on stderr (the traceback only with `debug`) -> the exit status:
     2 for a usage error or an output refused before any work, else 1."""
-    from .errors import MatfuseError, OutputError, printable
     if debug:
         traceback.print_exc()
     if isinstance(err, MatfuseError):

@@ -1,17 +1,20 @@
-"""`matfuse-usd generate`: every request of one scene into an output folder beside it (never the source)."""
+"""`matfuse-usd generate`: every request of one scene into an output folder beside it (never the
+source), with its deliveries and its thumbnail."""
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .delivery import Delivery
+import numpy as np
+
 from .errors import RequestError
-from .job import JobOptions, iter_job, job_order, plan_job, run_job
+from .job import JobOptions, iter_job, job_order, picture_and_package, plan_job, run_job
 from .model import photo
 from .request import MaterialRequest
-from .textures import image_size, write_image
+from .textures import TextureError, image_size, read_image, write_image
 from .usd.output import check_output_dir
 from .usd.output_folder import OutputWriter
 from .usd.scene import open_scene
@@ -28,10 +31,11 @@ class GenerateResult:
 
 def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions = JobOptions(),
                    progress: bool = True, pipelines: dict | None = None,
-                   delivery: Delivery = Delivery(), on_made: Callable[[str, int, int], None] | None = None
-                   ) -> GenerateResult:
-    """Raises SceneError (the scene cannot be opened) or OutputError (the output folder cannot take
-    the run: refused before generating, or a write failed and the previous output stands).
+                   on_made: Callable[[str, int, int], None] | None = None) -> GenerateResult:
+    """The scene's materials, written as `options.delivery` asks, then the output's thumbnail and
+    usdz (`result.output.thumbnail`, `.extras`). Raises SceneError (the scene cannot be opened) or
+    OutputError (the output folder cannot take the run: refused before generating, or a write
+    failed and the previous output stands).
     `on_made(line, done, count)` is called as each request's textures are written, with a line
     that names its prim and its time, and how many of the `count` requests are done, failed ones
     included (the CLI prints it as progress)."""
@@ -41,9 +45,9 @@ def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions =
     result = GenerateResult(output=None, errors=plan.errors, warnings=plan.warnings)
     if not plan.requests:
         return result
-    needed = needed_bytes([r.resolution for r in plan.requests], delivery)
+    needed = needed_bytes([r.resolution for r in plan.requests], options.delivery)
     timing = {}  # id(request) -> how long the model took for it
-    with OutputWriter(stage, out, delivery, needed) as output:  # each material's textures written as it is made
+    with OutputWriter(stage, out, options.delivery, needed) as output:  # each material's textures written as it is made
         for done, item in enumerate(iter_job(plan.requests, options, pipelines, progress=progress,
                                              source=plan.source), 1):
             if isinstance(item, RequestError):
@@ -58,6 +62,8 @@ def generate_scene(scene: str | Path, out_dir: str | Path, options: JobOptions =
             result.output = output.finish(order=order)
             result.lines = [f"{r.prim_path} -> {result.output.materials[r.prim_path]} ({timing[id(r)]})"
                             for r in order]
+    if result.output:
+        result.warnings += picture_and_package(result.output, options)
     return result
 
 
@@ -67,11 +73,7 @@ def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = T
     provenance). With a colour map and the package's map estimator, the missing maps are read from
     the colour map (model/estimator.py); otherwise they are generated: an edit whose source has
     placeholders for the missing maps."""
-    import tempfile
-
-    import numpy as np
-
-    from .model.estimator import shipped_estimator
+    from .model.estimator import shipped_estimator  # torch only when a map is made
     estimator = shipped_estimator() if "diffuse" in files else None
     if estimator is not None:
         return _estimated_maps(estimator, files, missing, tileable)
@@ -94,8 +96,7 @@ def complete_maps(files: dict[str, Path], missing: list[str], tileable: bool = T
 
 def _estimated_maps(estimator, files: dict[str, Path], missing: list[str], tileable: bool):
     """The missing maps read from the colour map by `estimator`; the given maps as read_maps reads them."""
-    from .model.estimator import estimate
-    from .textures import TextureError, read_image
+    from .model.estimator import estimate  # torch only when a map is made
 
     given = {name: read_image(path)[..., :3] for name, path in files.items()}  # alpha dropped
     estimated = photo.material_of(given["diffuse"], estimate(estimator, given["diffuse"], tileable), None)

@@ -1,7 +1,7 @@
 """The API that pipeline hooks call (Pyblish plug-ins, DCC callbacks, publish scripts).
 
     problems = validate(stage)                       # [] when the stage is fit to publish
-    result = process(stage, layer, ProcessOptions())  # materials, bindings, thumbnail -> `layer` only
+    result = process(stage, layer, JobOptions())     # materials, bindings, thumbnail -> `layer` only
 
 `process` computes everything with the Usd API first (requests, maps, an authored layer in
 memory), then writes into the layer it is given with Sdf inside one `Sdf.ChangeBlock`, then
@@ -19,9 +19,9 @@ from pathlib import Path
 
 from pxr import Sdf, Usd
 
-from .delivery import Delivery
 from .delivery.mtlx import write_document
-from .errors import ArgumentError, RequestError
+from .checks import has_control_character
+from .errors import ArgumentError, RequestError, printable
 from .job import JobOptions, iter_job, job_order, plan_job
 from .preview.registration import register_thumbnail_in
 from .textures import temp_path, write_image
@@ -30,31 +30,6 @@ from .usd.output_folder import TextureStaging
 from .usd.reader import read_requests
 from .usd.scene import require_stage
 from .usd.writer import author_layer, materials_document, needed_bytes
-
-
-@dataclass(frozen=True)
-class ProcessOptions(JobOptions):
-    """JobOptions (what and how to generate, as `generate` and `batch` take them) and where the
-    hooks write."""
-    texture_dir: str | None = None  # default: textures/ beside the target layer's file
-    delivery: Delivery | dict = field(default_factory=Delivery)  # texture files, the MaterialX network (a dict
-    # of Delivery fields is taken too, as pipeline settings come: {"workflow": "metallic", "mtlx": True})
-    thumbnail: bool = True
-    thumbnail_size: int = 256
-    progress: bool = False
-
-    def __post_init__(self):
-        if isinstance(self.delivery, dict):
-            try:
-                object.__setattr__(self, "delivery", Delivery(**self.delivery))
-            except TypeError as err:  # a key Delivery does not have
-                raise ArgumentError(f"ProcessOptions: `delivery`: {err}") from None
-        if not isinstance(self.delivery, Delivery):
-            raise ArgumentError(f"ProcessOptions: `delivery` must be a Delivery or a dict of its fields, "
-                                f"not {type(self.delivery).__name__}")
-        if self.delivery.gltf or self.delivery.gltf_materials_only:
-            raise ArgumentError("the hooks write into a layer, not an output folder: glTF comes from "
-                                "`matfuse-usd generate --gltf` or `batch --gltf`")
 
 
 @dataclass
@@ -85,29 +60,39 @@ def problems(stage: Usd.Stage) -> list[RequestError]:
     return found
 
 
-def process(stage: Usd.Stage, layer: Sdf.Layer, options: ProcessOptions | None = None,
-            pipelines: dict | None = None, prims: Iterable[str] | None = None) -> ProcessResult:
+def process(stage: Usd.Stage, layer: Sdf.Layer, options: JobOptions | None = None, pipelines: dict | None = None,
+            prims: Iterable[str] | None = None, texture_dir: str | os.PathLike | None = None,
+            progress: bool = False) -> ProcessResult:
     """The materials of the stage's requests (of the request prims `prims` names, when given: a
-    publish's selected instances) into `layer`. Raises OutputError when the texture folder's
-    filesystem lacks the room (before generating)."""
+    publish's selected instances) into `layer`, their textures into `texture_dir` (default:
+    textures/ beside the layer's file). Raises OutputError when the texture folder's filesystem
+    lacks the room (before generating)."""
 
     require_stage(stage, "process")
     if not isinstance(layer, Sdf.Layer):
         raise ArgumentError(f"process: `layer` must be an Sdf.Layer, not {type(layer).__name__}")
-    options = options or ProcessOptions()
-    if not isinstance(options, ProcessOptions):
-        raise ArgumentError(f"process: `options` must be a ProcessOptions, not {type(options).__name__}")
+    options = options or JobOptions()
+    if not isinstance(options, JobOptions):
+        raise ArgumentError(f"process: `options` must be a JobOptions, not {type(options).__name__}")
+    if options.delivery.gltf or options.delivery.gltf_materials_only or options.delivery.usdz:
+        raise ArgumentError("process: the hooks write into a layer, not an output folder: glTF and usdz come "
+                            "from `matfuse-usd generate` or `batch`")
     plan = plan_job(stage, options)
     if prims is not None:
         chosen = {str(p) for p in prims}
         plan.requests = [r for r in plan.requests if r.prim_path in chosen]
         plan.errors = [e for e in plan.errors if e.prim in chosen]
     result = ProcessResult(errors=plan.errors, warnings=plan.warnings)
-    texture_dir, prefix = _texture_location(layer, options)
+    if texture_dir is not None and not isinstance(texture_dir, (str, os.PathLike)):
+        raise ArgumentError(f"process: `texture_dir` must be a folder's path, not {type(texture_dir).__name__}")
+    if texture_dir is not None and has_control_character(os.fspath(texture_dir)):
+        raise ArgumentError(f"process: `texture_dir` {printable(os.fspath(texture_dir))}: a control character (a "
+                            "newline, a tab) in the path: USD cannot write an asset path holding one")
+    texture_dir, prefix = _texture_location(layer, texture_dir)
     if plan.requests:
         check_space(_existing_parent(texture_dir), needed_bytes([r.resolution for r in plan.requests], options.delivery))
     with TextureStaging(texture_dir, options.delivery) as staging:  # textures written as each batch is made
-        for item in iter_job(plan.requests, options, pipelines, progress=options.progress, source=plan.source):
+        for item in iter_job(plan.requests, options, pipelines, progress=progress, source=plan.source):
             if isinstance(item, RequestError):
                 result.errors.append(item)
             else:
@@ -134,15 +119,15 @@ def _existing_parent(folder: Path) -> Path:
     return folder
 
 
-def _texture_location(layer: Sdf.Layer, options: ProcessOptions) -> tuple[Path, str]:
-    if options.texture_dir:
-        folder = Path(options.texture_dir).resolve()
+def _texture_location(layer: Sdf.Layer, texture_dir: str | os.PathLike | None) -> tuple[Path, str]:
+    if texture_dir:
+        folder = Path(texture_dir).resolve()
         if layer.realPath:
             rel = os.path.relpath(folder, Path(layer.realPath).parent)
             return folder, f"./{Path(rel).as_posix()}"
         return folder, folder.as_posix()
     if not layer.realPath:
-        raise ArgumentError("process: an anonymous target layer needs ProcessOptions.texture_dir")
+        raise ArgumentError("process: an anonymous target layer needs `texture_dir`")
     return Path(layer.realPath).parent / "textures", "./textures"
 
 

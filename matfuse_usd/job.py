@@ -3,7 +3,7 @@
     plan = plan_job(stage, options)      # requests read, options applied, each checked against the limits
     generated, errors = run_job(plan.requests, options, pipelines, source=plan.source)
     ... the caller writes `generated` to its target (an output folder, a layer), then
-    thumbnail_for_output(output, size)   # one thumbnail policy for every output folder
+    warnings = picture_and_package(output, options)   # an output folder's thumbnail and usdz
 
 USD -> requests -> model -> maps -> USD; this module only wires the stages together.
 """
@@ -14,13 +14,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .delivery.usdz import package_usdz
 from .errors import ArgumentError, RequestError
 from .options import JobOptions
 from .preview.registration import record_no_thumbnail
 from .request import MaterialRequest, read_inputs
 from .usd.reader import read_requests
 from .usd.scene import composition_warnings, require_stage
-from .usd.writer import GeneratedMaterial
+from .usd.writer import GeneratedMaterial, OutputPaths
 from .version import __version__
 
 # MaterialRequest fields that name a file, and the attribute each came from (to name it in an error).
@@ -125,7 +126,19 @@ def provenance(request: MaterialRequest, model_id: str, **extra) -> dict:
             **({"photo": Path(request.photo).name} if request.is_photo else {}), **extra}
 
 
-def thumbnail_for_output(output, size: int) -> tuple[Path | None, str | None]:
+def picture_and_package(output: OutputPaths, options: JobOptions) -> list[str]:
+    """A written output folder's thumbnail (`output.thumbnail`) and then its usdz, which packages
+    the thumbnail (in `output.extras`), as `options` ask -> warnings (why there is no thumbnail)."""
+    warnings = []
+    if options.thumbnail:
+        output.thumbnail, skipped = thumbnail_for_output(output, options.thumbnail_size)
+        warnings += [skipped] if skipped else []
+    if options.delivery.usdz:
+        output.extras.append(package_usdz(output.root_layer))
+    return warnings
+
+
+def thumbnail_for_output(output: OutputPaths, size: int) -> tuple[Path | None, str | None]:
     """The one thumbnail policy of an output folder: the composed output rendered and registered in
     its root layer -> (image, None). A scene with nothing to picture records why in the root layer
     (a rerun knows the output is complete without one) -> (None, the reason)."""

@@ -81,7 +81,7 @@ class MaterialMaps:
         h, w = self.resolution
         if max(h, w) <= size:
             return self
-        import cv2
+        from .imaging_libraries import cv2  # the maps alone stay numpy: OpenCV only to shrink them
         shape = (max(1, round(w * size / max(h, w))), max(1, round(h * size / max(h, w))))
         small = {name: cv2.resize(arr, shape, interpolation=cv2.INTER_AREA) for name, arr in self.items()}
         n = small["normal"] * 2 - 1

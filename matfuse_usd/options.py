@@ -1,9 +1,12 @@
-"""`JobOptions`: how a job generates, for `generate`, `batch` and the hooks alike.
+"""`JobOptions`: what a job generates, how, and what it delivers, for `generate`, `batch` and the
+hooks alike.
 
 The command line is made from these fields (parser.py: one flag per field, its help and check
-below), so the Python API and the CLI take the same settings by the same names:
+below; the delivery's and the thumbnail's flags are delivery/arguments.py's and --no-thumbnail),
+so the Python API and the CLI take the same settings by the same names:
 
-    plan_job(stage, JobOptions(steps=20, resolution=1024))   # matfuse-usd generate --steps 20 --resolution 1024
+    generate_scene(scene, out, JobOptions(steps=20, delivery=Delivery(mtlx=True)))
+    # matfuse-usd generate SCENE --out OUT --steps 20 --mtlx
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from . import checks
+from .delivery import Delivery
+from .errors import ArgumentError
 from .limits import (DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_EXTENT, MAX_GUIDANCE, MAX_SEED, MAX_STEPS,
                      PRIORS, SAMPLERS)
 
@@ -28,8 +33,8 @@ def option(default, help: str, **argument):
 
 @dataclass(frozen=True, kw_only=True)
 class JobOptions:
-    """How a job generates: the same fields for `generate`, `batch` and the hooks, and the flags
-    of `generate` and `batch` (parser.py makes one per field).
+    """What and how a job generates and what it delivers: the same fields for `generate`, `batch`
+    and the hooks, and the flags of `generate` and `batch`.
 
     The generation fields win over the prim's attribute when given (None: the prim's value)."""
     model: str | None = option(None, "'default' (shipped), a model folder, or a converted official folder "
@@ -70,6 +75,24 @@ class JobOptions:
                                  parse=checks.whole_number(8, None, 8))
     max_image_pixels: int = option(DEFAULT_MAX_IMAGE_PIXELS, "largest sketch, image or mask in pixels (default "
                                                              "8192^2)", parse=checks.whole_number(1))
+    # How the maps are written and what comes beside the USD; a dict of Delivery's fields is taken
+    # too, as pipeline settings come: {"workflow": "metallic", "mtlx": True}.
+    delivery: Delivery = field(default_factory=Delivery)
+    thumbnail: bool = True  # the output's thumbnail, rendered and registered on its default prim
+    thumbnail_size: int = 256  # pixels a side, 16..4096
+
+    def __post_init__(self):
+        if isinstance(self.delivery, dict):
+            try:
+                object.__setattr__(self, "delivery", Delivery(**self.delivery))
+            except TypeError as err:  # a key Delivery does not have
+                raise ArgumentError(f"JobOptions: `delivery`: {err}") from None
+        if not isinstance(self.delivery, Delivery):
+            raise ArgumentError(f"JobOptions: `delivery` must be a Delivery or a dict of its fields, "
+                                f"not {type(self.delivery).__name__}")
+        if type(self.thumbnail_size) is not int or not 16 <= self.thumbnail_size <= 4096:
+            raise ArgumentError(f"JobOptions: `thumbnail_size` must be a whole number in 16..4096, "
+                                f"not {self.thumbnail_size!r}")
 
     def apply(self, request: MaterialRequest) -> MaterialRequest:
         changes = {"model": self.model, "steps": self.steps, "guidance_scale": self.guidance, "seed": self.seed,

@@ -7,7 +7,7 @@ from dataclasses import fields
 
 from . import checks
 from .version import __version__
-from .delivery.arguments import add_delivery_arguments
+from .delivery.arguments import add_delivery_arguments, delivery_from_arguments
 from .options import JobOptions
 from .limits import DEFAULT_MAX_IMAGE_PIXELS, DEFAULT_MAX_RESOLUTION, MAX_SEED, MAX_STEPS
 
@@ -87,7 +87,6 @@ def _add_scene_commands(commands) -> None:
     p.add_argument("--shard", type=_shard, default=(0, 1), help="I/N: task I's share of the scenes, I counting from 0 (0/4 to 3/4 for 4 tasks)")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--force", action="store_true", help="regenerate even what is cached or up to date")
-    p.add_argument("--usdz", action="store_true", help="also package each output as .usdz")
     _add_generation(p, thumbnail_size=256)
     add_delivery_arguments(p)
 
@@ -156,11 +155,12 @@ def _add_generation(parser, thumbnail_size: int) -> None:
 
 
 def add_job_options(parser, names: tuple[str, ...] | None = None) -> None:
-    """The flag of each JobOptions field (of those `names`), with its default, help and check."""
+    """The flag of each JobOptions field (of those `names`), with its default, help and check; the
+    delivery and thumbnail fields have flags of their own (delivery/arguments.py, --no-thumbnail)."""
     for f in fields(JobOptions):
-        if names is not None and f.name not in names:
-            continue
         meta = f.metadata
+        if "help" not in meta or (names is not None and f.name not in names):
+            continue
         extra = {key: meta[key] for key in ("choices", "metavar") if key in meta}
         if "parse" in meta:
             extra["type"] = checks.argparse_type(meta["parse"])
@@ -169,7 +169,9 @@ def add_job_options(parser, names: tuple[str, ...] | None = None) -> None:
 
 def job_options(args: argparse.Namespace) -> JobOptions:
     """The JobOptions of parsed generate or batch flags."""
-    return JobOptions(**{f.name: getattr(args, f.name) for f in fields(JobOptions)})
+    flags = {f.name: getattr(args, f.name) for f in fields(JobOptions) if "help" in f.metadata}
+    return JobOptions(**flags, delivery=delivery_from_arguments(args), thumbnail=not args.no_thumbnail,
+                      thumbnail_size=args.thumbnail_size)
 
 
 def _int_in(lo: int, hi: int | None = None, multiple: int = 1):

@@ -10,7 +10,7 @@ def main(argv):
     if len(argv) != 1:
         print("usage: pre_publish.py SCENE", file=sys.stderr)
         return 2
-    from matfuse_usd.hooks import validate
+    from matfuse_usd.hooks import validate  # after the usage check: a wrong call costs no USD
     from matfuse_usd.usd.scene import SceneError, open_scene
     try:
         problems = validate(open_scene(argv[0]))

@@ -6,7 +6,7 @@ import threading
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pxr import Sdf
+from pxr import Sdf, Usd
 
 from matfuse_usd import hooks
 from matfuse_usd.errors import MatfuseError
@@ -28,7 +28,11 @@ CALLS = {
     "process stage": lambda v: hooks.process(v, Sdf.Layer.CreateAnonymous()),
     "process layer": lambda v: hooks.process(STAGE, v),
     "process options": lambda v: hooks.process(STAGE, Sdf.Layer.CreateAnonymous(), v) if v is not None else None,
-    "ProcessOptions delivery": lambda v: hooks.ProcessOptions(delivery=v),
+    "JobOptions delivery": lambda v: JobOptions(delivery=v),
+    "JobOptions thumbnail_size": lambda v: JobOptions(thumbnail_size=v),
+    # A stage without requests: a texture folder that passes is never written into.
+    "process texture_dir": lambda v: hooks.process(Usd.Stage.CreateInMemory(), Sdf.Layer.CreateAnonymous(),
+                                                   texture_dir=v),
     "read_requests": lambda v: read_requests(v),
     "request_prims": lambda v: request_prims(v),
     "open_scene": lambda v: open_scene(v) if not isinstance(v, str) else None,  # strings: any file name

@@ -2,7 +2,6 @@
 resumable training run on the real scans, and its files."""
 
 import json
-import shutil
 
 import numpy as np
 import torch

@@ -9,7 +9,7 @@ import pytest
 import pyblish.util
 from pxr import Sdf, Usd, UsdMedia, UsdShade
 
-from matfuse_usd.hooks import ProcessOptions, problems, process, validate
+from matfuse_usd.hooks import JobOptions, problems, process, validate
 
 from .conftest import EXAMPLES, REPO
 
@@ -38,7 +38,7 @@ def test_process_writes_only_into_the_given_layer(example_scene, tmp_path, tiny_
     session_before = stage.GetSessionLayer().ExportToString()
     target_before = stage.GetEditTarget().GetLayer()
     root_before = digest(shot)
-    result = process(stage, layer, ProcessOptions(model=str(tiny_model), steps=2, thumbnail_size=64))
+    result = process(stage, layer, JobOptions(model=str(tiny_model), steps=2, thumbnail_size=64))
     assert not result.errors and len(result.materials) == 6
     assert stage.GetEditTarget().GetLayer() == target_before  # the host's edit target is untouched
     assert stage.GetSessionLayer().ExportToString() == session_before
@@ -150,7 +150,7 @@ def test_process_delivers_as_the_pipeline_asks(example_scene, tmp_path, tiny_mod
     stage = Usd.Stage.Open(str(example_scene))
     layer = Sdf.Layer.FindOrOpen(str(active))
     delivery = {"workflow": "metallic", "normal_convention": "directx", "mtlx": True}
-    result = process(stage, layer, ProcessOptions(model=str(tiny_model), steps=2, thumbnail=False, delivery=delivery))
+    result = process(stage, layer, JobOptions(model=str(tiny_model), steps=2, thumbnail=False, delivery=delivery))
     assert not result.errors and result.mtlx == tmp_path / "look.mtlx"
     doc = mx.createDocument()
     mx.readFromXmlFile(doc, str(result.mtlx))
@@ -159,5 +159,6 @@ def test_process_delivers_as_the_pipeline_asks(example_scene, tmp_path, tiny_mod
     floor = layer.GetPrimAtPath("/World/Looks/Floor")
     assert floor.customData["matfuse"]["workflow"] == "metallic"
     assert floor.customData["matfuse"]["normalConvention"] == "directx"
-    with pytest.raises(ValueError, match="glTF comes from"):
-        ProcessOptions(delivery={"gltf": True})
+    for refused in ({"gltf": True}, {"usdz": True}):
+        with pytest.raises(ValueError, match="glTF and usdz come from"):
+            process(stage, layer, JobOptions(delivery=refused))

@@ -1,7 +1,9 @@
 """The package's layers point down (import-linter's contracts in setup.cfg), with nothing done at import."""
 
+import ast
 import configparser
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +24,55 @@ def test_import_contracts_are_kept():
                          cwd=REPO, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr
     assert run.stdout.count("KEPT") == 4 and "BROKEN" not in run.stdout
+
+
+RUNTIME = sorted([*(REPO / "matfuse_usd").rglob("*.py"), *(REPO / "pipeline_hooks").rglob("*.py")])
+WHY_INSIDE = re.compile(r"[Ii]mport(ed|s)?\s+(lazily|inside\s+functions)")  # a module's one reason for all of its
+
+
+def local_import_groups(tree: ast.Module):
+    """Each run of imports inside a function (imports at most a blank line apart) -> its nodes."""
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            nodes = sorted((n for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))),
+                           key=lambda n: n.lineno)
+            group = []
+            for node in nodes:
+                if group and node.lineno > group[-1].end_lineno + 2:
+                    yield group
+                    group = []
+                group.append(node)
+            if group:
+                yield group
+
+
+def test_each_import_inside_a_function_says_why():
+    """An import inside a function (to keep a host's or a command's start light, or an optional
+    library optional) says why: a comment on its line or the line above, or its module's docstring
+    for all of them. Stdlib and the package's own light modules go at the top."""
+    unexplained = set()
+    for path in RUNTIME:
+        text = path.read_text()
+        tree, lines = ast.parse(text), text.splitlines()
+        if WHY_INSIDE.search(ast.get_docstring(tree) or ""):
+            continue
+        for group in local_import_groups(tree):
+            span = lines[max(group[0].lineno - 2, 0):group[-1].end_lineno]
+            if not any("#" in line for line in span):
+                unexplained.add(f"{path.relative_to(REPO)}:{group[0].lineno}: {lines[group[0].lineno - 1].strip()}")
+    assert not unexplained, "\n".join(sorted(unexplained))
+
+
+def test_no_private_names_cross_modules():
+    """A name with a leading underscore is its module's own: no other module of the package imports it."""
+    crossing = []
+    for path in RUNTIME:
+        for node in ast.walk(ast.parse(path.read_text())):
+            ours = isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("matfuse_usd"))
+            if ours:
+                crossing += [f"{path.relative_to(REPO)}:{node.lineno}: {alias.name}" for alias in node.names
+                             if alias.name.startswith("_") and not alias.name.startswith("__")]
+    assert not crossing, "\n".join(crossing)
 
 
 SNAPSHOT = """

@@ -287,9 +287,8 @@ def test_hooks_write_well_formed_materialx_whatever_the_texture_folder(example_s
     from matfuse_usd import hooks
     stage = open_scene(example_scene)
     layer = Sdf.Layer.CreateNew(str(tmp_path / "shot" / "looks.usda"))
-    options = hooks.ProcessOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail=False,
-                                   texture_dir=str(tmp_path / "shot" / "te<x>&"), delivery={"mtlx": True})
-    result = hooks.process(stage, layer, options)
+    options = hooks.JobOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail=False, delivery={"mtlx": True})
+    result = hooks.process(stage, layer, options, texture_dir=str(tmp_path / "shot" / "te<x>&"))
     layer.Save()
     assert result.mtlx and not result.errors
     files = [e.get("value") for e in ElementTree.parse(result.mtlx).iter("input") if e.get("type") == "filename"]

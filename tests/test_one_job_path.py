@@ -13,7 +13,7 @@ import pytest
 from pxr import Sdf, Usd
 
 from matfuse_usd.errors import OutputError
-from matfuse_usd.hooks import ProcessOptions, process
+from matfuse_usd.hooks import JobOptions, process
 from matfuse_usd.preview.registration import thumbnail_is_current
 from matfuse_usd.textures import read_image
 from matfuse_usd.usd.reader import read_requests
@@ -93,11 +93,11 @@ def test_hooks_take_the_seed_and_resolution_cap(example_scene, tmp_path, tiny_mo
     stage = open_scene(example_scene)
     fast = dict(model=str(tiny_model), steps=1, resolution=32, thumbnail=False)
     layer = layer_for(tmp_path)
-    result = process(stage, layer, ProcessOptions(**fast, seed=9))
+    result = process(stage, layer, JobOptions(**fast, seed=9))
     assert not result.errors and result.materials
     floor = layer.GetPrimAtPath("/World/Looks/Floor")
     assert floor.customData["matfuse"]["seed"] == 9
-    capped = process(stage, layer_for(tmp_path, "capped.usda"), ProcessOptions(**fast, max_resolution=16))
+    capped = process(stage, layer_for(tmp_path, "capped.usda"), JobOptions(**fast, max_resolution=16))
     assert not capped.materials and capped.errors
     assert all(e.attribute in ("matfuse:resolution", "matfuse:edit:source", "matfuse:photo") and "cap of 16" in str(e)
                for e in capped.errors), capped.errors
@@ -119,10 +119,10 @@ def test_batch_and_hooks_check_the_space_before_generating(example_scene, tmp_pa
                   "--resolution", "512", "--no-thumbnail")
         assert run.returncode == 1 and "no space left (needed ~" in run.stdout, run.stdout + run.stderr
         assert not list((disk / "out").rglob("*.exr")) and not (disk / "out" / "scene").exists()
-        options = ProcessOptions(model=str(tiny_model), steps=1, resolution=512, thumbnail=False,
-                                 texture_dir=str(disk / "textures"))
+        options = JobOptions(model=str(tiny_model), steps=1, resolution=512, thumbnail=False)
         with pytest.raises(OutputError, match="no space left"):
-            process(open_scene(example_scene), Sdf.Layer.CreateAnonymous(".usda"), options)
+            process(open_scene(example_scene), Sdf.Layer.CreateAnonymous(".usda"), options,
+                    texture_dir=str(disk / "textures"))
         assert not (disk / "textures").exists()
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)
@@ -144,9 +144,33 @@ def test_one_thumbnail_policy_for_a_scene_with_nothing_to_picture(tmp_path, tiny
     assert run.returncode == 0 and "WARN thumbnail skipped" in run.stderr, run.stderr
     assert thumbnail_is_current(tmp_path / "out" / "meshless.usda")  # a batch rerun takes it as complete
     result = process(open_scene(scene), layer_for(tmp_path),
-                     ProcessOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail_size=32))
+                     JobOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail_size=32))
     assert not result.errors and result.materials and result.thumbnail is None
     assert any("thumbnail skipped" in w for w in result.warnings), result.warnings
+
+
+def test_one_options_type_for_the_three_front_doors(example_scene, tmp_path, tiny_model):
+    """generate_scene, run_batch and process take the same JobOptions: the same thumbnail and usdz
+    policy for both output folders (generate_scene makes its own, as batch does), the same files."""
+    from matfuse_usd import Delivery, generate_scene, run_batch
+    options = JobOptions(model=str(tiny_model), steps=1, resolution=32, thumbnail_size=32,
+                         delivery=Delivery(usdz=True, texture_format="png16"))
+    result = generate_scene(example_scene, tmp_path / "gen", options, progress=False)
+    assert not result.errors and result.output.thumbnail == tmp_path / "gen" / "scene_thumbnail.png"
+    assert thumbnail_is_current(result.output.root_layer)
+    assert read_image(result.output.thumbnail).shape[:2] == (32, 32)
+    package = tmp_path / "gen" / "scene.usdz"
+    assert result.output.extras == [package]
+    assert any(name.endswith("scene_thumbnail.png") for name in Sdf.ZipFile.Open(str(package)).GetFileNames())
+    [report] = run_batch([str(example_scene)], tmp_path / "batch", options, out=open("/dev/null", "w"))
+    assert report.status == "OK", report.reason
+    batch_files = {p.relative_to(tmp_path / "batch" / "scene").as_posix()
+                   for p in (tmp_path / "batch" / "scene").rglob("*") if p.is_file()}
+    gen_files = {p.relative_to(tmp_path / "gen").as_posix() for p in (tmp_path / "gen").rglob("*") if p.is_file()}
+    assert batch_files == gen_files and {"scene.usdz", "scene_thumbnail.png"} <= gen_files
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    with pytest.raises(ValueError, match="glTF and usdz come from"):  # a layer is not an output folder
+        process(open_scene(example_scene), layer, options, texture_dir=tmp_path / "tex")
 
 
 def test_the_pyblish_collector_finds_the_requests_that_requests_lists(tmp_path):
@@ -221,7 +245,6 @@ def test_threads_is_the_thread_count_the_model_runs_with(tiny_model):
     import torch
 
     from matfuse_usd.job import run_job
-    from matfuse_usd.options import JobOptions
     from matfuse_usd.request import MaterialRequest
 
     before = torch.get_num_threads()

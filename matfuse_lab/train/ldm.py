@@ -16,14 +16,12 @@ import contextlib
 import copy
 import dataclasses
 import hashlib
-import os
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel as DDP
-from torch.utils.data import DataLoader
 
 from matfuse_usd.model.checkpoint import from_pretrained, save_pretrained
 from matfuse_usd.model.config import MatFuseConfig

@@ -1,5 +1,5 @@
 """How generated maps reach a renderer: the texture files (format, size, normal convention, shading
-workflow) and the deliveries written beside the USD output (MaterialX, glTF).
+workflow) and the deliveries written beside the USD output (MaterialX, glTF, a usdz package).
 
 The maps themselves are the same whatever the delivery: it decides only how they are written.
 """
@@ -25,6 +25,7 @@ class Delivery:
     mtlx: bool = False  # a MaterialX OpenPBR network in each Material, and OUT/<stem>.mtlx
     gltf: bool = False  # OUT/<stem>.glb: the scene's meshes with the generated materials
     gltf_materials_only: bool = False  # OUT/materials/<Material>.glb: each material on a unit quad
+    usdz: bool = False  # OUT/<stem>.usdz: the output (thumbnail included) packaged in one file
 
     def __post_init__(self):
         for name, value, allowed in (("workflow", self.workflow, WORKFLOWS),

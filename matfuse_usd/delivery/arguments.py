@@ -23,12 +23,13 @@ def add_delivery_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--gltf", action="store_true", help="also OUT/<scene>.glb: the scene's meshes with the materials")
     g.add_argument("--gltf-materials-only", action="store_true",
                    help="also OUT/materials/<material>.glb: each material on a unit quad")
+    g.add_argument("--usdz", action="store_true", help="also OUT/<scene>.usdz: the output packaged in one file")
 
 
 def delivery_from_arguments(args: argparse.Namespace) -> Delivery:
     return Delivery(workflow=args.workflow, normal_convention=args.normal_convention,
                     texture_format=args.texture_format, texture_size=args.texture_size, mtlx=args.mtlx,
-                    gltf=args.gltf, gltf_materials_only=args.gltf_materials_only)
+                    gltf=args.gltf, gltf_materials_only=args.gltf_materials_only, usdz=args.usdz)
 
 
 def power_of_two(largest: int):

@@ -12,11 +12,14 @@ one glTF mesh; texture coordinates are flipped to glTF's top-left origin.
 
 from __future__ import annotations
 
+import json
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
 import pygltflib as gl
+from pxr import UsdGeom
 
 from ..imaging_libraries import cv2
 from ..maps import DIELECTRIC_F0, MaterialMaps, linear_to_srgb, srgb_to_linear
@@ -30,8 +33,6 @@ _LINEAR, _LINEAR_MIPMAP_LINEAR = 9729, 9987
 
 def is_our_glb(path: str | os.PathLike) -> bool:
     """Whether a file is a regular file holding a .glb this package wrote (its asset.generator)."""
-    import json
-    import struct
     path = Path(path)
     if path.is_symlink() or not path.is_file():
         return False
@@ -180,8 +181,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def write_scene_glb(stage, generated: dict[str, tuple[MaterialMaps, bool]], path: str | os.PathLike) -> Path:
     """`stage`'s drawable meshes (what the thumbnails draw) with their bound materials;
     `generated`: material path -> (maps, tileable) for the materials this run made."""
-    from pxr import UsdGeom
-
     meshes, _ = stage_meshes(stage)
     metres = np.diag([UsdGeom.GetStageMetersPerUnit(stage)] * 3 + [1.0])
     builder, materials = _Builder(), {}

@@ -12,8 +12,11 @@ conversion assumes. Colour textures are declared `srgb_texture`, data textures c
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.etree import ElementTree
+
 from ..textures import replacing
 
 SURFACE_NODEDEF = "ND_open_pbr_surface_surfaceshader"
@@ -66,7 +69,7 @@ def _format(value) -> str:
 def document(materials: dict[str, list[Node]]):
     """A MaterialX document: per material its nodes and a `surfacematerial`, all named after the
     material (a valid MaterialX name: letters, digits, underscores)."""
-    import MaterialX as mx
+    import MaterialX as mx  # loads only where a delivery asks for MaterialX
     doc = mx.createDocument()
     doc.addChildOfCategory("comment").setDocString(f" {MARKER} ")
     for material, nodes in materials.items():
@@ -87,7 +90,7 @@ def document(materials: dict[str, list[Node]]):
 def validate(doc) -> None:
     """Raises ValueError with MaterialX's own message when the document is not valid against the
     standard libraries (OpenPBR included)."""
-    import MaterialX as mx
+    import MaterialX as mx  # loads only where a delivery asks for MaterialX
     library = mx.createDocument()
     mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), library)
     checked = mx.createDocument()
@@ -110,8 +113,6 @@ def is_our_document(path: str | os.PathLike) -> bool:
 def well_formed(xml: str) -> str:
     """MaterialX's XML with `<` and `>` escaped inside attribute values (it escapes `&` and `"` only,
     so a texture folder named `a<b` made a file no XML parser reads); checked by parsing it."""
-    import re
-    from xml.etree import ElementTree
     text = re.sub(r'="([^"]*)"', lambda m: '="' + m.group(1).replace("<", "&lt;").replace(">", "&gt;") + '"', xml)
     ElementTree.fromstring(text.encode("utf-8"))
     return text
@@ -119,7 +120,7 @@ def well_formed(xml: str) -> str:
 
 def write_document(doc, path: str | os.PathLike) -> Path:
     """Validated, then written atomically."""
-    import MaterialX as mx
+    import MaterialX as mx  # loads only where a delivery asks for MaterialX
     validate(doc)
     path = Path(path)
     with replacing(path) as tmp:

@@ -75,7 +75,7 @@ def _names(count: int) -> list[str]:
 
 def _options(optimized: bool = False):
     """`optimized`: the graph is one ONNX Runtime has already optimised (`_optimize`); not again."""
-    import onnxruntime
+    import onnxruntime  # only for the onnx backend: eager runs without loading it
 
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = torch.get_num_threads()
@@ -87,7 +87,7 @@ def _options(optimized: bool = False):
 
 
 def _session(path: Path, count: int, optimized: bool = False) -> Callable[..., torch.Tensor]:
-    import onnxruntime
+    import onnxruntime  # only for the onnx backend: eager runs without loading it
 
     names = _names(count)
     session = onnxruntime.InferenceSession(str(path), _options(optimized), providers=["CPUExecutionProvider"])
@@ -209,7 +209,7 @@ def _optimize(graph: Path) -> None:
     """Saves ONNX Runtime's optimisation of `graph` (its fusions and this CPU's NCHWc layouts) beside
     it, so that a later process opens it without optimising again: 82 ms against 263 ms for the
     shipped UNet on a 2-core EPYC. A graph that comes in parts (over 2 GB) is left as it is."""
-    import onnxruntime
+    import onnxruntime  # only for the onnx backend: eager runs without loading it
 
     if any(p.name != graph.name for p in graph.parent.iterdir()):
         return

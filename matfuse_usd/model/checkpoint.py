@@ -8,13 +8,16 @@ becomes an inert placeholder that records its arguments and is never called.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import pickle
 from pathlib import Path
 
 import torch
+import yaml
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
+from torch import _weights_only_unpickler
 
 from ..errors import MatfuseError
 from .config import MAPS, MatFuseConfig, UNetConfig, from_official, official
@@ -226,7 +229,6 @@ class _InertUnpickler(pickle.Unpickler):
 
 
 def _torch_allowed_globals() -> dict:
-    from torch import _weights_only_unpickler
     return _weights_only_unpickler._get_allowed_globals()
 
 
@@ -271,7 +273,7 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
 def diffusers_unet_config(config: UNetConfig):
     """diffusers' UNet2DConditionModel config of unet.py's layout, for its LDM converter (importing
     an official checkpoint is the one place that needs diffusers)."""
-    from diffusers import UNet2DConditionModel
+    from diffusers import UNet2DConditionModel  # the official extra: converting needs it, running does not
 
     attn = config.attention_levels
     with torch.device("meta"):  # only its config is needed: allocate nothing
@@ -287,6 +289,7 @@ def diffusers_unet_config(config: UNetConfig):
 
 def convert_official(state: dict, config: MatFuseConfig, use_ema: bool = True) -> dict:
     """Official `LatentDiffusion` state dict -> this package's `MatFuseModel` state dict."""
+    # The official extra: converting needs it, running does not.
     from diffusers.loaders.single_file_utils import convert_ldm_unet_checkpoint, convert_ldm_vae_checkpoint
 
     state = dict(state)
@@ -373,10 +376,8 @@ def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
     try:
         text = Path(path).read_text()
         if Path(path).suffix in (".yaml", ".yml"):
-            import yaml
             data = yaml.safe_load(text)
         else:
-            import json
             data = json.loads(text)
     except Exception as err:  # missing, unreadable, not YAML / JSON
         raise CheckpointError(f"{path}: cannot read the config ({type(err).__name__}: {_first_line(err)})") from None

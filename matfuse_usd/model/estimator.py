@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
 
 CONFIG_NAME, WEIGHTS_NAME = "estimator.json", "estimator.safetensors"
 SHIPPED = Path(__file__).resolve().parents[1] / "weights" / "estimator"  # the package's own, where it ships one
@@ -84,7 +85,6 @@ class MapEstimator(nn.Module):
 
     # --- files: the config saved beside the weights ------------------------------------------
     def save(self, folder: str | Path) -> Path:
-        from safetensors.torch import save_file
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / CONFIG_NAME).write_text(json.dumps(asdict(self.config), indent=1) + "\n")
@@ -93,7 +93,6 @@ class MapEstimator(nn.Module):
 
     @classmethod
     def load(cls, folder: str | Path) -> "MapEstimator":
-        from safetensors.torch import load_file
         folder = Path(folder)
         raw = json.loads((folder / CONFIG_NAME).read_text())
         model = cls(EstimatorConfig(widths=tuple(raw["widths"])))

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..imaging_libraries import cv2
 from ..maps import MaterialMaps
+from ..priors.maps import remap_roughness
 from .estimator import MapEstimator, estimate
 from .quilting import make_seamless
 
@@ -64,8 +65,6 @@ def material_of(photo: np.ndarray, estimated: dict[str, np.ndarray], size: int |
     black diffuse, as the specular workflow has it; elsewhere the diffuse is the photo exactly and
     the specular a dielectric's grey. `roughness_range`: the finish the prompt names
     (priors/maps.py: remap_roughness), else the estimate as it is."""
-    from ..priors.maps import remap_roughness
-
     fit = (lambda a: a) if size is None else (lambda a: fit_photo(a, size).reshape(size, size, -1))  # noqa: E731
     diffuse = fit(photo[..., :3])
     normal = fit(estimated["normal"] * 0.5 + 0.5) * 2 - 1

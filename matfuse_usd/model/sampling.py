@@ -128,7 +128,7 @@ def unipc_schedule(model: MatFuseModel, steps: int, strength: float = 1.0) -> Sc
     """UniPC, a unified predictor-corrector of order 2 in data prediction (Zhao et al. 2023,
     "UniPC: A Unified Predictor-Corrector Framework for Fast Sampling of Diffusion Models"). Runs on
     diffusers' scheduler: choosing it costs the command diffusers' import, about 4 s."""
-    from diffusers import UniPCMultistepScheduler
+    from diffusers import UniPCMultistepScheduler  # the official extra: only when UniPC is chosen
 
     scheduler = UniPCMultistepScheduler(**_betas(model), solver_order=2, predict_x0=True, solver_type="bh2",
                                         lower_order_final=True, final_sigmas_type="zero",

@@ -30,7 +30,7 @@ class DrawMesh:
     material: str = ""  # the bound Material's path ("" for none)
 
 
-def _matrix(m: Gf.Matrix4d) -> np.ndarray:
+def column_matrix(m: Gf.Matrix4d) -> np.ndarray:
     """USD matrices are row-vector: transpose for column-vector renderers."""
     return np.array(m, dtype=np.float64).T
 
@@ -62,7 +62,7 @@ def stage_meshes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list[Dr
             meshes += _instanced(UsdGeom.PointInstancer(prim), xforms, cache, time, up, warnings)
             it.PruneChildren()
         elif prim.IsA(UsdGeom.Mesh) or prim.GetTypeName() in _GPRIMS:
-            pose = _pose(up @ _matrix(xforms.GetLocalToWorldTransform(prim)), prim, warnings)
+            pose = _pose(up @ column_matrix(xforms.GetLocalToWorldTransform(prim)), prim, warnings)
             if pose is not None:
                 meshes += _prim_draws(prim, [pose], cache, time, warnings)
     return meshes, warnings
@@ -100,18 +100,18 @@ def _instanced(instancer: UsdGeom.PointInstancer, xforms, cache, time, up, warni
     transforms = instancer.ComputeInstanceTransformsAtTime(time, time)
     proto_index = np.asarray(instancer.GetProtoIndicesAttr().Get(time) or [], np.int64)
     prototypes = instancer.GetPrototypesRel().GetForwardedTargets()
-    world = _matrix(xforms.GetLocalToWorldTransform(instancer.GetPrim()))
+    world = column_matrix(xforms.GetLocalToWorldTransform(instancer.GetPrim()))
     stage = instancer.GetPrim().GetStage()
     draws = []
     for p, proto_path in enumerate(prototypes):
-        instances = [up @ world @ _matrix(transforms[int(i)]) for i in np.nonzero(proto_index == p)[0]]  # Vt takes no numpy ints
+        instances = [up @ world @ column_matrix(transforms[int(i)]) for i in np.nonzero(proto_index == p)[0]]  # Vt takes no numpy ints
         if not instances:
             continue
         root = stage.GetPrimAtPath(proto_path)
         for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
             drawable = prim.IsA(UsdGeom.Mesh) or prim.GetTypeName() in _GPRIMS
             if drawable and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
-                local = _matrix(xforms.ComputeRelativeTransform(prim, root)[0]) if prim != root else np.eye(4)
+                local = column_matrix(xforms.ComputeRelativeTransform(prim, root)[0]) if prim != root else np.eye(4)
                 poses = [_pose(pose @ local, prim, warnings) for pose in instances]
                 draws += _prim_draws(prim, [q for q in poses if q is not None], cache, time, warnings)
     return draws
@@ -197,7 +197,7 @@ _AXIS_FROM_Z = {"X": np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], np.float64),
 
 
 def _gprim_draws(prim: Usd.Prim, poses, cache: TextureCache, time, warnings) -> list[DrawMesh]:
-    import trimesh
+    import trimesh  # its shape builders: only for USD's implicit shapes (Cube, Sphere, ...)
 
     kind = prim.GetTypeName()
     get = lambda name, default: _finite(prim.GetAttribute(name).Get(time), default)  # noqa: E731

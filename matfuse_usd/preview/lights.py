@@ -21,7 +21,7 @@ from pxr import Usd, UsdGeom, UsdLux
 
 from ..maps import srgb_to_linear
 from ..textures import TextureError, read_image
-from .geometry import _matrix, z_up_to_y_up
+from .geometry import column_matrix, z_up_to_y_up
 
 
 @dataclass
@@ -75,7 +75,7 @@ def usd_lights(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> list[SceneLight
         api = UsdLux.LightAPI(prim)
         colour, radiance = _radiance(api)
         normalize = bool(api.GetNormalizeAttr().Get()) if api.GetNormalizeAttr() else False
-        pose = up @ _matrix(xforms.GetLocalToWorldTransform(prim))
+        pose = up @ column_matrix(xforms.GetLocalToWorldTransform(prim))
         if prim.IsA(UsdLux.DistantLight):
             lights.append(SceneLight("directional", colour, radiance, pose))
         elif prim.IsA(UsdLux.SphereLight):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Sdf, Usd, UsdShade
 
-from ..imaging_libraries import cv2
+from ..imaging_libraries import cv2, oiio
 from ..maps import MaterialMaps, linear_to_srgb, srgb_to_linear
 from ..textures import TextureError, read_image
 
@@ -245,7 +245,6 @@ def _input_value(shader: UsdShade.Shader, name: str, default):
 
 
 def _is_8bit(path: str) -> bool:
-    from ..imaging_libraries import oiio
     inp = oiio.ImageInput.open(path)
     if inp is None:
         return True

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,12 +11,13 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
+from ..imaging_libraries import cv2
 from ..maps import linear_to_srgb
 from ..textures import replacing, write_image
 from ..usd.output import thumbnail_name
 from ..usd.scene import open_stage_quietly
 from .exposure import BRACKET, merge, metered_ev, to_display
-from .geometry import DrawMesh, _matrix, merge_static, stage_meshes, z_up_to_y_up
+from .geometry import DrawMesh, column_matrix, merge_static, stage_meshes, z_up_to_y_up
 from .gl import pyrender
 from .lights import SceneLight, usd_lights
 from .registration import ThumbnailError, register_thumbnail
@@ -202,7 +204,6 @@ def pyrender_material(surface: Surface) -> pyrender.MetallicRoughnessMaterial:
         grid = lambda x: x.texels[..., 0] if isinstance(x, Texture) else np.full((h, w), float(x))  # noqa: E731
         rough, metal = grid(surface.roughness), grid(surface.metallic)
         if rough.shape != metal.shape:
-            import cv2
             rough = cv2.resize(rough, (metal.shape[1], metal.shape[0]))
         mr = np.stack([np.zeros_like(rough), rough, metal], axis=2)
         kw["metallicRoughnessTexture"] = _texture(_u8(mr), ref.wrap)
@@ -225,7 +226,6 @@ def _texels(value, other, channels: int) -> np.ndarray:
     if isinstance(value, Texture):
         texels = value.texels[..., :channels]
         if isinstance(other, Texture) and other.texels.shape[:2] != texels.shape[:2]:
-            import cv2
             h, w = other.texels.shape[:2]
             texels = cv2.resize(texels, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, -1)[..., :channels]
         return texels
@@ -235,7 +235,6 @@ def _texels(value, other, channels: int) -> np.ndarray:
 
 def _untextured(surface: Surface) -> Surface:
     """Without texture coordinates a texture cannot be placed: use each texture's mean value."""
-    import dataclasses
     mean = lambda x, n: (x.texels[..., :n].reshape(-1, n).mean(0) if n > 1 else float(x.texels[..., 0].mean())) \
         if isinstance(x, Texture) else x  # noqa: E731
     return dataclasses.replace(surface, base_color=mean(surface.base_color, 3), metallic=mean(surface.metallic, 1),
@@ -280,7 +279,7 @@ def _camera(stage: Usd.Stage, camera_path: str | None, lo, hi, azimuth: float = 
         gf = UsdGeom.Camera(prim).GetCamera(Usd.TimeCode.Default())
         yfov = 2 * np.arctan(gf.verticalAperture / (2 * gf.focalLength))
         up = z_up_to_y_up() if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
-        pose = up @ _matrix(UsdGeom.XformCache().GetLocalToWorldTransform(prim))
+        pose = up @ column_matrix(UsdGeom.XformCache().GetLocalToWorldTransform(prim))
         near, far = gf.clippingRange.min, gf.clippingRange.max
         camera_ev = float(UsdGeom.Camera(prim).GetExposureAttr().Get() or 0.0)
         return (pyrender.PerspectiveCamera(yfov=float(yfov), znear=max(near, 1e-4), zfar=far, aspectRatio=1.0), pose,
@@ -337,7 +336,7 @@ def write_turntable(scene: str | Path, out: str | Path, frames: int, size: int =
                     exposure: float | None = None) -> Path:
     """`frames` views around the scene, at one exposure (the first view's, metered, unless given):
     an animated GIF when `out` ends in .gif, else a strip of the views side by side."""
-    from PIL import Image
+    from PIL import Image  # Pillow writes the GIF: only for a turntable
 
     if not 1 <= frames <= 360:
         raise ThumbnailError(f"--turntable {frames} is outside 1..360")

@@ -20,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..maps import linear_to_srgb
-from .lexicon import (FINISHES, METALS, MODIFIERS, PARTIAL_METAL, ROUGHER, STOPWORDS, Material, colour_names,
+from .lexicon import (FINISHES, MODIFIERS, PARTIAL_METAL, ROUGHER, STOPWORDS, Material, colour_names,
                       nouns)
 
 MAX_PHRASE = 3  # words

@@ -8,9 +8,11 @@ reported with the nearest known name (a misspelled attribute would otherwise be 
 from __future__ import annotations
 
 import difflib
+import hashlib
 import math
 import os
 import stat
+import tempfile
 from pathlib import Path
 
 from pxr import Ar, Sdf, Usd
@@ -111,8 +113,6 @@ def local_file(resolved: str) -> str:
     digest, so image readers can open it. Raises RequestError when it cannot be read."""
     if not Ar.IsPackageRelativePath(resolved):
         return resolved
-    import hashlib
-    import tempfile
     asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
     inner = Ar.SplitPackageRelativePathInner(resolved)[1]
     if not asset:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from pxr import Sdf, Tf, UsdUtils
 
-from ..checks import is_system_folder
+from ..checks import has_control_character, is_system_folder
 from ..errors import OutputError, printable
 from ..textures import TextureError, is_stale_temp
 from .scene import quiet_usd
@@ -76,7 +76,7 @@ def check_output_dir(out_dir: str | os.PathLike, source_root: str | os.PathLike 
                           "separator when it resolves the output's relative paths; give a folder without one",
                           refused=True)
     for path, what in ((out, "the output folder's path"), (source_root, "the source scene's path")):
-        if path is not None and any(ord(c) < 32 or ord(c) == 127 for c in str(path)):
+        if path is not None and has_control_character(str(path)):
             raise OutputError(f"{printable(path)}: a control character (a newline, a tab) in {what}: USD cannot "
                               "write an asset path holding one; rename it or give another --out", refused=True)
     writable_folder(out)

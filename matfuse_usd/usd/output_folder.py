@@ -186,10 +186,10 @@ def _write_extras(root_path: Path, materials_layer: Sdf.Layer, delivery: Deliver
     made = {materials[g.request.prim_path]: (resized(g.maps, size, g.request.tileable) if size else g.maps,
                                              g.request.tileable) for g in generated}
     if delivery.gltf:
-        from ..delivery.gltf import write_scene_glb
+        from ..delivery.gltf import write_scene_glb  # pygltflib only for a glTF delivery
         extras.append(write_scene_glb(Usd.Stage.Open(str(root_path)), made, root_path.with_suffix(".glb")))
     if delivery.gltf_materials_only:
-        from ..delivery.gltf import write_material_glb
+        from ..delivery.gltf import write_material_glb  # pygltflib only for a glTF delivery
         for path, (maps, tileable) in made.items():
             name = delivery_record(materials_layer, path)["name"]
             extras.append(write_material_glb(name, maps, tileable, root_path.parent / "materials" / f"{name}.glb"))

@@ -31,5 +31,5 @@ def register() -> None:
 
 
 def is_registered() -> bool:
-    from pxr import Usd
+    from pxr import Usd  # the schema registry: read when asked, not at the package's import
     return bool(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(SCHEMA_NAME))

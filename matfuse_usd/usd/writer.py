@@ -81,7 +81,8 @@ class OutputPaths:
     materials_layer: Path
     textures: list[Path]
     materials: dict[str, str]  # request prim path -> material prim path
-    extras: list[Path] = field(default_factory=list)  # the deliveries beside the USD: .mtlx, .glb
+    extras: list[Path] = field(default_factory=list)  # the deliveries beside the USD: .mtlx, .glb, .usdz
+    thumbnail: Path | None = None  # registered on the root layer's default prim
 
 
 def output_paths(source: str | os.PathLike, out_dir: str | os.PathLike) -> tuple[Path, Path]:

@@ -10,6 +10,7 @@ class CollectMatFuseRequests(pyblish.api.ContextPlugin):
     hosts = ["*"]  # any host whose Python has USD (pxr): Maya, Houdini, usdview, a farm's or a shell's
 
     def process(self, context):
+        # Imported when the plug-in runs: Pyblish imports every plug-in to discover it.
         from matfuse_usd.usd.reader import request_prims
         from matfuse_usd.usd.scene import open_scene
 

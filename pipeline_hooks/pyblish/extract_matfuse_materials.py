@@ -2,8 +2,9 @@
 one job (they batch on the model); each instance records its material (instance.data["matfuseMaterial"]).
 
 context.data: "stagingDir" (default: a 'publish' folder beside the scene), "matfuseOptions" (a dict of
-matfuse_usd.hooks.ProcessOptions fields, e.g. {"model": "/models/matfuse", "steps": 50,
-"delivery": {"workflow": "metallic", "normal_convention": "directx", "mtlx": True}}).
+matfuse_usd.JobOptions fields, e.g. {"model": "/models/matfuse", "steps": 50,
+"delivery": {"workflow": "metallic", "normal_convention": "directx", "mtlx": True}}; the textures go
+to "texture_dir" when it names one, else to textures/ beside the layer).
 """
 
 from pathlib import Path
@@ -18,9 +19,10 @@ class ExtractMatFuseMaterials(pyblish.api.ContextPlugin):
     hosts = ["*"]
 
     def process(self, context):
+        # Imported when the plug-in runs: Pyblish imports every plug-in to discover it.
         from pxr import Sdf
 
-        from matfuse_usd.hooks import ProcessOptions, process
+        from matfuse_usd.hooks import JobOptions, process
 
         selected = {i.data["primPath"]: i for i in context
                     if i.data.get("family") == "matfuseRequest" and i.data.get("publish", True)}
@@ -29,8 +31,10 @@ class ExtractMatFuseMaterials(pyblish.api.ContextPlugin):
         staging.mkdir(parents=True, exist_ok=True)
         path = staging / f"{Path(context.data['currentFile']).stem}.materials.usda"
         layer = Sdf.Layer.CreateNew(str(path)) if not path.exists() else Sdf.Layer.FindOrOpen(str(path))
-        options = ProcessOptions(**{**context.data.get("matfuseOptions", {}), "thumbnail": False})
-        result = process(stage, layer, options, prims=selected)
+        settings = dict(context.data.get("matfuseOptions", {}))
+        texture_dir = settings.pop("texture_dir", None)
+        options = JobOptions(**settings, thumbnail=False)  # the integrator pictures the published layer
+        result = process(stage, layer, options, prims=selected, texture_dir=texture_dir)
         for prim, material in result.materials.items():
             selected[prim].data["matfuseMaterial"] = material
         for error in result.errors:

@@ -11,6 +11,7 @@ class IntegrateMatFuseThumbnail(pyblish.api.ContextPlugin):
     hosts = ["*"]
 
     def process(self, context):
+        # Imported when the plug-in runs: Pyblish imports every plug-in to discover it.
         from pxr import Sdf
 
         from matfuse_usd.hooks import thumbnail_into_layer

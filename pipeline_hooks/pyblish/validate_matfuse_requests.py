@@ -11,6 +11,7 @@ class ValidateMatFuseRequests(pyblish.api.InstancePlugin):
     hosts = ["*"]
 
     def process(self, instance):
+        # Imported when the plug-in runs: Pyblish imports every plug-in to discover it.
         from matfuse_usd.hooks import problems
 
         context = instance.context
