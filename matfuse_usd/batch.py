@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from .cache import CACHE_DIR, cache_key, cached_materials, check_cache_folder
 from .delivery import Delivery
-from .errors import MatfuseError, RequestError, printable
+from .errors import MatfuseError, RequestError, printable, raise_on_sigterm
 from .job import JobOptions, picture_and_package, plan_job
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
@@ -223,7 +223,9 @@ def _remove_temporaries(folder: Path) -> None:
 def _exit_with_parent(parent: int) -> None:
     """In each worker: exit as soon as the batch that started it is gone (killed, SIGTERMed by a
     scheduler), instead of writing on for nobody. Its half-written files are temporaries, removed
-    by the next run."""
+    by the next run. A SIGTERM of its own unwinds it as the command's does."""
+    raise_on_sigterm()
+
     def watch():
         while os.getppid() == parent:
             time.sleep(0.5)

@@ -14,7 +14,7 @@ import traceback
 from pathlib import Path
 
 from .checks import is_system_folder
-from .errors import MatfuseError, OutputError, UsageError, printable
+from .errors import MatfuseError, OutputError, Terminated, UsageError, printable, raise_on_sigterm
 from .parser import EXIT_FAILED, EXIT_OK, EXIT_USAGE, build_parser, job_options
 
 
@@ -207,9 +207,11 @@ def _command(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The command line; the only place the package handles Ctrl-C (imported by a host, it leaves
-    Ctrl-C to the host): an interrupt at any point of a command is one line and exit 130."""
+    """The command line; the only place the package handles Ctrl-C and SIGTERM (imported by a host,
+    it leaves both to the host): an interrupt at any point of a command is one line and exit 130,
+    a SIGTERM one line and exit 143, each after this run's files and temporaries are removed."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    raise_on_sigterm()
     for name in ("stdout", "stderr"):  # started with one closed (2>&-): what it would say is dropped, not an error
         if getattr(sys, name) is None:
             setattr(sys, name, open(os.devnull, "w"))
@@ -227,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("matfuse-usd: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("matfuse-usd: terminated", file=sys.stderr)
+        return 143
     except Exception as err:
         return error_exit(err, "matfuse-usd", args.debug)
 

@@ -8,9 +8,12 @@ attribute it concerns; the CLI prints them as they are.
                           a write that failed: the previous output is left as it was)
       UsageError          a bad option value or combination, refused before any work (exit 2)
       ArgumentError       an API call given a wrong value (None for a stage, glTF for a layer, ...)
+    Terminated            SIGTERM in the command line (a BaseException, as KeyboardInterrupt is)
 """
 
 from __future__ import annotations
+
+import signal
 
 
 def printable(text: object) -> str:
@@ -60,3 +63,16 @@ class UsageError(MatfuseError, ValueError):
 class ArgumentError(MatfuseError, TypeError, ValueError):
     """An API function given a wrong value (of the wrong kind, or one it cannot take); the message
     names the function and argument."""
+
+
+class Terminated(BaseException):
+    """SIGTERM (a scheduler cancelling a task, `kill`), raised where the command is, as Ctrl-C is:
+    every write under way removes its temporaries and this run's files on the way out."""
+
+
+def raise_on_sigterm() -> None:
+    """SIGTERM as Terminated, for the command line and its batch workers only: imported by a host,
+    the package leaves SIGTERM to it."""
+    def terminate(signum, frame):
+        raise Terminated()
+    signal.signal(signal.SIGTERM, terminate)

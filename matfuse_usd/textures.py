@@ -15,7 +15,9 @@ import re
 import signal
 import socket
 import stat
+import struct
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +89,7 @@ def read_image(path: str | os.PathLike, unassociated: bool = False) -> np.ndarra
     colour as stored beside its alpha (a PNG's), not multiplied by it as OpenImageIO does by default."""
     path = str(path)
     _require_regular(path)
+    _require_whole_png(path, check_crc=True)
     config = oiio.ImageSpec()
     if unassociated:
         config.attribute("oiio:UnassociatedAlpha", 1)
@@ -96,13 +99,46 @@ def read_image(path: str | os.PathLike, unassociated: bool = False) -> np.ndarra
     try:
         # at most RGBA: nothing here uses more, and an EXR of a thousand channels would not fit in memory
         pixels = inp.read_image(0, 0, 0, min(inp.spec().nchannels, MAX_CHANNELS), "float")
-        if pixels is None:
-            raise TextureError(f"{path}: cannot decode the image, it is cut short or corrupt "
-                               f"({_first_line(inp.geterror())})")
+        problem = inp.geterror()  # libjpeg fills a cut-short file in grey, and only warns
+        if pixels is None or "Premature end" in problem:
+            raise TextureError(f"{path}: cannot decode the image, it is cut short or corrupt ({_first_line(problem)})")
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32)
     return pixels[..., None] if pixels.ndim == 2 else pixels
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _require_whole_png(path: str, check_crc: bool = False) -> None:
+    """A PNG's chunks, walked from the header to IEND (and with `check_crc`, each one's CRC): a file
+    cut short or damaged is refused here in one line, before libpng prints its own lines on the
+    host's stderr. Files that are not PNGs are left to their readers."""
+    with open(path, "rb") as f:
+        if f.read(8) != PNG_SIGNATURE:
+            return
+        size, first = os.fstat(f.fileno()).st_size, True
+        while True:
+            head = f.read(8)
+            if len(head) < 8:
+                raise TextureError(f"{path}: cannot decode the image, it is cut short (no IEND chunk)")
+            length, kind = struct.unpack(">I4s", head)
+            if first and kind != b"IHDR":
+                raise TextureError(f"{path}: cannot decode the image, it is corrupt (no IHDR chunk first)")
+            if length > 2**31 - 1 or f.tell() + length + 4 > size:
+                raise TextureError(f"{path}: cannot decode the image, it is cut short (its "
+                                   f"{kind.decode('latin-1')} chunk runs past the end)")
+            if check_crc:
+                data, crc = f.read(length), struct.unpack(">I", f.read(4))[0]
+                if zlib.crc32(data, zlib.crc32(kind)) != crc:
+                    raise TextureError(f"{path}: cannot decode the image, it is corrupt (the CRC of its "
+                                       f"{kind.decode('latin-1')!r} chunk does not match)")
+            else:
+                f.seek(length + 4, os.SEEK_CUR)
+            if kind == b"IEND":
+                return
+            first = False
 
 
 def _require_regular(path: str | os.PathLike) -> None:
@@ -132,6 +168,7 @@ def read_colour_image(path: str | os.PathLike) -> np.ndarray:
 def image_size(path: str | os.PathLike, with_format: bool = False):
     """(width, height) from the header alone; with `with_format`, (width, height, pixel type name)."""
     _require_regular(path)
+    _require_whole_png(str(path))
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise TextureError(f"{path}: cannot read image: {_first_line(oiio.geterror()) or 'unknown format'}")
@@ -256,8 +293,8 @@ def sync_dir(folder: str | os.PathLike) -> None:
 
 
 # Fault injection for the tests of the output's guarantees. MATFUSE_FAULT_AT="N:kill" SIGKILLs
-# the process, "N:enospc" raises a full-disk error, at the Nth file an output run writes; the
-# file is named on stderr first, so a test knows which write its fault hit.
+# the process, "N:term" SIGTERMs it, "N:enospc" raises a full-disk error, at the Nth file an output
+# run writes; the file is named on stderr first, so a test knows which write its fault hit.
 _FAULTS = {"count": 0}
 
 
@@ -270,8 +307,9 @@ def fault_point(path: str | os.PathLike) -> None:
     if _FAULTS["count"] != int(at):
         return
     os.write(2, f"MATFUSE_FAULT_AT {spec}: {path}\n".encode())
-    if kind == "kill":
-        os.kill(os.getpid(), signal.SIGKILL)
+    if kind in ("kill", "term"):
+        os.kill(os.getpid(), signal.SIGKILL if kind == "kill" else signal.SIGTERM)
+        return  # a SIGTERM is raised by its handler, if any, before the next line runs
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
 

@@ -226,5 +226,36 @@ def test_a_cut_short_image_is_one_line_naming_the_attribute(example_scene, tmp_p
     run = cli("generate", example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "1",
               "--resolution", "32", "--no-thumbnail", "--quiet")
     (line,) = [line for line in run.stderr.splitlines() if "sketch" in line]
-    assert run.returncode == 1 and "matfuse:sketch" in line and "cut short or corrupt" in line, run.stderr
-    assert "\\n" not in line and "PNG library error" not in line
+    assert run.returncode == 1 and "matfuse:sketch" in line and "cut short" in line, run.stderr
+    assert "\\n" not in line and "PNG library error" not in line and "libpng" not in run.stderr
+    listed = cli("requests", example_scene)  # the header alone tells: `requests` refuses it too
+    (line,) = [line for line in listed.stderr.splitlines() if "sketch" in line]
+    assert listed.returncode == 1 and line.startswith("ERR ") and "cut short" in line and "libpng" not in listed.stderr
+
+
+def test_a_damaged_or_cut_short_picture_is_refused_not_read_in_grey(tmp_path):
+    """A PNG whose data no longer matches its CRC and a JPEG cut short (libjpeg fills the rest in
+    grey and only warns) are errors naming the file; the decoders print nothing of their own."""
+    from matfuse_usd.imaging_libraries import cv2
+    from matfuse_usd.textures import TextureError, read_image
+    code = ("import sys; from matfuse_usd.textures import read_image, TextureError\n"
+            "for path in sys.argv[1:]:\n"
+            "    try: read_image(path); print('read', path)\n"
+            "    except TextureError as err: print('refused', err)\n")
+    pixels = (np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "whole.png"), pixels)
+    cv2.imwrite(str(tmp_path / "whole.jpg"), pixels)
+    png = bytearray((tmp_path / "whole.png").read_bytes())
+    png[png.index(b"IDAT") + 20] ^= 0xFF  # a byte of the image data
+    (tmp_path / "damaged.png").write_bytes(png)
+    jpeg = (tmp_path / "whole.jpg").read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(jpeg[: len(jpeg) // 2])
+    files = [tmp_path / n for n in ("whole.png", "whole.jpg", "damaged.png", "cut.jpg")]
+    run = subprocess.run([sys.executable, "-c", code, *map(str, files)], capture_output=True, text=True, timeout=60)
+    lines = run.stdout.splitlines()
+    assert lines[:2] == [f"read {files[0]}", f"read {files[1]}"], run.stdout + run.stderr
+    assert lines[2].startswith(f"refused {files[2]}: ") and "CRC" in lines[2]
+    assert lines[3].startswith(f"refused {files[3]}: ") and "cut short" in lines[3]
+    assert run.stderr == "", run.stderr
+    with pytest.raises(TextureError, match="cut short"):
+        read_image(files[3])

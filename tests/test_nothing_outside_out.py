@@ -189,32 +189,7 @@ def test_an_outputs_thumbnail_stays_inside_it(example_scene, tmp_path):
     assert image.path == "./scene_thumbnail.png" and (moved / "scene_thumbnail.png").is_file()
 
 
-# --- inputs that would block for ever --------------------------------------------------------------
-def test_a_fifo_for_model_weights_fails_its_scene_without_hanging(example_scene, tmp_path, tiny_model):
-    model = tmp_path / "fifo-model"
-    model.mkdir()
-    (model / "config.json").write_bytes((tiny_model / "config.json").read_bytes())
-    os.mkfifo(model / "model.safetensors")
-    run = cli("batch", example_scene, "--out", tmp_path / "out", "--model", model, "--no-thumbnail", timeout=120)
-    assert run.returncode == 1 and "ERR" in run.stdout and "not a regular file" in run.stdout, run.stdout + run.stderr
-
-
-def test_a_fifo_edit_source_is_one_error_and_the_others_are_read(example_scene):
-    texture = example_scene.parent / "materials" / "stone" / "diffuse.png"
-    texture.unlink()
-    os.mkfifo(texture)
-    scan = read_requests(open_scene(example_scene))
-    (err,) = scan.errors
-    assert err.prim == "/World/Pillar" and err.attribute == "matfuse:edit:source"
-    assert "diffuse.png is not a regular file" in str(err) and len(scan.requests) == 5
-
-
-def test_edit_sources_obey_the_resolution_cap(example_scene):
-    scan = read_requests(open_scene(example_scene), max_resolution=128)
-    pillar = [e for e in scan.errors if e.prim == "/World/Pillar"]
-    assert pillar and pillar[0].attribute == "matfuse:edit:source" and "above the resolution cap of 128" in str(pillar[0])
-
-
+# --- inputs that would block for ever (more in test_model_folder_files.py) -------------------------
 def test_a_fifo_named_like_a_layer_in_the_output_does_not_block_the_cleanup(example_scene, tmp_path):
     out = tmp_path / "out"
     delivered(example_scene, out)

@@ -116,6 +116,22 @@ def test_kill_at_any_phase_leaves_the_previous_output_and_the_next_run_cleans_up
     assert tree(out) == complete  # the killed runs' files and temporaries are gone
 
 
+def test_sigterm_at_any_phase_removes_this_runs_files_at_once(example_scene, tmp_path, tiny_model):
+    """A scheduler cancelling a task (SIGTERM) gets one line and 143, and the run's own files and
+    temporaries are gone at once, not only at the next run; the previous output stays whole."""
+    out = tmp_path / "out"
+    args = ["--model", tiny_model, "--steps", "1", "--resolution", "64", "--quiet", "--thumbnail-size", "32"]
+    assert cli("generate", example_scene, "--out", out, *args).returncode == 0
+    before, complete = composed_files(out / "scene.usda"), tree(out)
+    for phase in (1, 7, 24, 25, 26):  # a texture, a later one, the last one, the materials layer, the root layer
+        stopped = cli("generate", example_scene, "--out", out, *args, "--seed", "5",
+                      env={**os.environ, "MATFUSE_FAULT_AT": f"{phase}:term"})
+        assert stopped.returncode == 143, stopped.stderr[-500:]
+        assert stopped.stderr.splitlines()[-1] == "matfuse-usd: terminated", stopped.stderr[-500:]
+        assert composed_files(out / "scene.usda") == before, f"a SIGTERM at write {phase} changed the output"
+        assert tree(out) == complete, f"a SIGTERM at write {phase} left files behind"
+
+
 # --- names ------------------------------------------------------------------------------------
 def test_colliding_and_deep_names_get_distinct_short_texture_files(tmp_path):
     scene = tmp_path / "names.usda"

@@ -116,6 +116,9 @@ def from_pretrained(folder: str | os.PathLike, clip_dir=None, lazy_encoders: boo
     (`store_autocast_weights`), converted as they are read. `int8`: the UNet's transformer linear
     layers in int8 (int8.py), each fp32 weight read alone and freed once quantized."""
     folder = Path(folder)
+    for name in (CONFIG_NAME, WEIGHTS_NAME, EMPTY_PROMPT_NAME):  # a FIFO or device would be read for ever
+        if os.path.lexists(folder / name) and not (folder / name).is_file():
+            raise CheckpointError(f"{folder / name}: not a regular file (a folder, device or FIFO)")
     for name in (CONFIG_NAME, WEIGHTS_NAME):
         if not (folder / name).is_file():
             raise CheckpointError(f"{folder}: not a model folder (no {name})")

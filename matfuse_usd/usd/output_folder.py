@@ -135,7 +135,7 @@ class OutputWriter:
                                     **(extra_layer_data or {})})
                 export_atomic(root, root_path)  # the switch: from here on the output is this run's
                 extras = _write_extras(root_path, layer, self.delivery, self.textures.materials(order), materials)
-            except Exception as err:
+            except BaseException as err:  # a SIGTERM or Ctrl-C too
                 collect_garbage(self.out, keep)  # this run's files: the previous output is left as it was
                 if isinstance(err, (OSError, TextureError)):
                     raise self._write_error(err) from None
