@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt setup.cfg pyproject.toml Makefile
+$(STAMP): requirements.txt requirements-dev.txt setup.cfg pyproject.toml Makefile
 	@# OSMesa for the thumbnails; Slurm for the farm tests (a one-node test cluster).
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v sbatch >/dev/null; then \
 		apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libosmesa6 \
@@ -19,7 +19,7 @@ $(STAMP): requirements.txt setup.cfg pyproject.toml Makefile
 	fi
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -r requirements.txt
+	$(BIN)/python -m pip install --quiet -r requirements-dev.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	@# The lab (matfuse_lab/) is not installed with the plug-in: this checkout's .venv finds it here.
 	$(BIN)/python -c "import site, pathlib; pathlib.Path(site.getsitepackages()[0], 'matfuse-lab-checkout.pth').write_text('$(CURDIR)\n')"
