@@ -78,7 +78,7 @@ class MatFusePipeline:
         # the shipped model's leather kept 8% less detail that way (docs/model.md). 0: always encode.
         self.latent_detail_scale = 2
         self._lock = threading.RLock()
-        self._nulls: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # map size -> null image, text tokens
+        self._nulls: dict[int, tuple] = {}  # map size -> null image and text tokens, null sketch features
         self._text_ready = False  # warm_up loaded the text tower
         # Photo materials: their maps read from the photo by this (model/estimator.py), not sampled
         # around it; None: sampled (model/photo.py: photo_source)
@@ -267,21 +267,22 @@ class MatFusePipeline:
         images = torch.stack([_rgb_tensor(ref, size) if ref is not None else torch.zeros(3, size, size)
                               for ref in references])
         colours = model.config.conditions.palette_colours
-        sketches, palettes, strengths = [], [], []
-        for r, given, image in zip(batch, inputs, images):  # (3, size, size) each
+        sketches, palettes, strengths = {}, [], []  # sketches: batch index -> (size, size), the drawn ones
+        for i, (r, given, image) in enumerate(zip(batch, inputs, images)):  # (3, size, size) each
             reference = (r.image or r.photo) and r.image_mode == "full"  # it also lends its palette and structure
             if given.sketch is not None:
-                sketch = binarize_sketch(given.sketch, size)
-            else:
-                sketch = (extract_sketch(image.permute(1, 2, 0).numpy()) if reference
-                          else np.zeros((size, size), np.float32))
-            sketches.append(sketch)
+                sketches[i] = binarize_sketch(given.sketch, size)
+            elif reference:
+                sketches[i] = extract_sketch(image.permute(1, 2, 0).numpy())
             palette, strength = _palette(r, reference, image, colours)
             palettes.append(pad_palette(palette, colours))  # no colours: zeros, the absent palette
             strengths.append(strength)
-        sketches = torch.from_numpy(np.stack(sketches))[:, None]
         palettes = torch.from_numpy(np.stack(palettes))
-        null_image, null_text = (token.expand(n, -1) for token in self._null_tokens(size))
+        null_image, null_text, null_sketch = (null.expand(n, *null.shape[1:]) for null in self._null_tokens(size))
+        sketch_features = null_sketch.clone()  # (n, 4, size / 8, size / 8); the null sketch's where none is drawn
+        if sketches:
+            drawn = torch.from_numpy(np.stack(list(sketches.values())))[:, None].to(dev)
+            sketch_features[list(sketches)] = model.sketch_encoder(drawn).to(sketch_features.dtype)
         # An absent condition is the same encoder on its null input, as in training.
         has_image = torch.tensor([ref is not None for ref in references], device=dev)[:, None]
         # A batch without images never runs the image tower (for CLIP, a ViT-B/16 per request).
@@ -289,17 +290,18 @@ class MatFusePipeline:
                      if has_image.any() else null_image)
         text_tok = model.prompts.encode_text([r.prompt for r in batch], device=dev)
         cond = Conditioning(model.context(image_tok, text_tok, palettes.to(dev), torch.tensor(strengths, device=dev)),
-                            model.sketch_encoder(sketches.to(dev)))
-        uncond = Conditioning(model.context(null_image, null_text, torch.zeros_like(palettes, device=dev)),
-                              model.sketch_encoder(torch.zeros_like(sketches, device=dev)))
+                            sketch_features)
+        uncond = Conditioning(model.context(null_image, null_text, torch.zeros_like(palettes, device=dev)), null_sketch)
         return cond, uncond
 
-    def _null_tokens(self, size: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The tokens of an absent image and prompt, (1, D) each: the same for every request."""
+    def _null_tokens(self, size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The tokens of an absent image and prompt, (1, D) each, and the features of an absent
+        sketch, (1, 4, size / 8, size / 8): the same for every request, computed once a size."""
         if size not in self._nulls:
             zeros_image = torch.zeros(1, 3, size, size, device=self.device)
             self._nulls[size] = (self.model.prompts.encode_image(zeros_image),
-                                 self.model.prompts.encode_text([""], device=self.device))
+                                 self.model.prompts.encode_text([""], device=self.device),
+                                 self.model.sketch_encoder(torch.zeros(1, 1, size, size, device=self.device)))
         return self._nulls[size]
 
     def _inpainting(self, batch, sources, masks, latent) -> Inpainting:
