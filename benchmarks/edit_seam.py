@@ -6,7 +6,9 @@ The example scene's Pillar edit (the bottom half of the Stone material regenerat
 stone") with each seed, made with the edge blending (model/blending.py) and without it. Figure, for
 each regenerated map: the mean |difference| between neighbouring pixels across the mask's
 edge, over the same between neighbouring kept pixels (the kept texture's own level), per pixel and
-over 4 px cells (where a tone step spread over a few pixels shows). Target: at most 1.2. Also checks that the kept pixels are the source's exactly. Writes each diffuse, tiled
+over 4 px cells (where a tone step spread over a few pixels shows), and the strongest straight line
+of the tiled map (`line_figure`: a seam inside the blend band or at the wrap edge, which the first
+two do not see). Target: at most 1.2. Also checks that the kept pixels are the source's exactly. Writes each diffuse, tiled
 2x2, to /tmp/edit_seam_<mode>_<seed>.png to look at.
 """
 
@@ -52,6 +54,20 @@ def seam_figure(image: np.ndarray, region: np.ndarray) -> float:
     return float(np.concatenate(across).mean() / max(np.concatenate(kept).mean(), 1e-9))
 
 
+def line_figure(image: np.ndarray, kept: np.ndarray) -> float:
+    """A straight seam anywhere, the wrap line included: the largest mean |difference| between
+    neighbouring rows (or columns) of the tiled map where the edit reaches, over the largest between
+    kept rows (columns), the source texture's own strongest line. A band that blends raggedly adds
+    no line that stands out: 1 or less."""
+    worst = 0.0
+    for axis in (0, 1):
+        lines = np.abs(np.roll(image, -1, axis) - image).mean(axis=(1 - axis, 2))  # line i vs i + 1, wrapping
+        kept_lines = np.roll(kept, -1, axis).all(axis=1 - axis) & kept.all(axis=1 - axis)
+        if kept_lines.any() and not kept_lines.all():
+            worst = max(worst, float(lines[~kept_lines].max() / max(lines[kept_lines].max(), 1e-9)))
+    return worst
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("model", nargs="?", default="default")
@@ -73,7 +89,8 @@ def main() -> int:
             exact = all(np.array_equal(getattr(maps, n)[kept], getattr(inputs.edit_source, n)[kept])
                         for n in ("diffuse", "normal", "roughness", "specular"))
             rows.setdefault(mode, []).append([(seam_figure(getattr(maps, n), region),
-                                               coarse_seam_figure(getattr(maps, n), region)) for n in edit.edit_maps]
+                                               coarse_seam_figure(getattr(maps, n), region),
+                                               line_figure(getattr(maps, n), kept)) for n in edit.edit_maps]
                                              + [exact])
             write_image(f"/tmp/edit_seam_{mode.replace(' ', '_')}_{seed}.png", np.tile(maps.diffuse, (2, 2, 1)))
     blending.edge_offset = real_offset
@@ -82,10 +99,11 @@ def main() -> int:
     worst = 0.0
     for mode, values in rows.items():
         figures = "  ".join(f"{name} {np.mean([v[i][0] for v in values]):.2f} (over 4 px cells "
-                            f"{np.mean([v[i][1] for v in values]):.2f})" for i, name in enumerate(edit.edit_maps))
+                            f"{np.mean([v[i][1] for v in values]):.2f}; strongest line, wrap included "
+                            f"{np.mean([v[i][2] for v in values]):.2f})" for i, name in enumerate(edit.edit_maps))
         print(f"  {mode:12s} {figures}   kept pixels exact: {all(v[-1] for v in values)}")
         if mode == "blended":
-            worst = max(max(np.mean([v[i][k] for v in values]) for k in (0, 1)) for i in range(len(edit.edit_maps)))
+            worst = max(max(np.mean([v[i][k] for v in values]) for k in (0, 1, 2)) for i in range(len(edit.edit_maps)))
     return 0 if worst <= 1.2 else 1
 
 

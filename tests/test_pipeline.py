@@ -392,3 +392,10 @@ def test_a_regenerated_region_meets_the_kept_pixels_at_its_edge_and_keeps_its_co
     edge_step = abs(out.diffuse[size // 2:size // 2 + 2].mean() - source.diffuse[size // 2 - 2:size // 2].mean())
     assert edge_step < 0.03, edge_step
     assert abs(out.diffuse[size - 20:size - 4].mean() - 0.7) < 0.03  # the new colour, away from the edge
+    # A tileable map's region also meets the kept pixels across the wrap edge (its last row touches
+    # row 0 when tiled); a clamped map's last row is the map's edge, not the region's.
+    tiled = composite(made, source, {"diffuse": region}, tileable=True)
+    assert np.array_equal(tiled.diffuse[kept], source.diffuse[kept])
+    assert abs(tiled.diffuse[-1].mean() - source.diffuse[0].mean()) < 0.03
+    assert abs(out.diffuse[-1].mean() - 0.7) < 0.03
+    assert abs(tiled.diffuse[size * 3 // 4].mean() - 0.7) < 0.03  # the middle of the region keeps its colour
