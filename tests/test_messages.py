@@ -259,3 +259,16 @@ def test_a_damaged_or_cut_short_picture_is_refused_not_read_in_grey(tmp_path):
     assert run.stderr == "", run.stderr
     with pytest.raises(TextureError, match="cut short"):
         read_image(files[3])
+
+
+def test_a_misspelled_attribute_is_warned_once_per_command(example_scene, tmp_path, tiny_model):
+    """One WARN line per misspelled attribute, whatever reads the scene again on the way (the job's
+    plan, the thumbnail's render of the output)."""
+    stage = Usd.Stage.Open(str(example_scene))
+    stage.GetPrimAtPath("/World/Floor").CreateAttribute("matfuse:promt", Sdf.ValueTypeNames.String).Set("x")
+    stage.GetRootLayer().Save()
+    run = cli("generate", example_scene, "--out", tmp_path / "out", "--model", tiny_model, "--steps", "1",
+              "--resolution", "32", "--thumbnail-size", "32", "--quiet")
+    warned = [line for line in run.stderr.splitlines() if "matfuse:promt" in line]
+    assert run.returncode == 0 and len(warned) == 1 and warned[0].startswith("WARN "), run.stderr
+    assert "did you mean matfuse:prompt?" in warned[0]
