@@ -164,10 +164,13 @@ def test_one_options_type_for_the_three_front_doors(example_scene, tmp_path, tin
     assert any(name.endswith("scene_thumbnail.png") for name in Sdf.ZipFile.Open(str(package)).GetFileNames())
     [report] = run_batch([str(example_scene)], tmp_path / "batch", options, out=open("/dev/null", "w"))
     assert report.status == "OK", report.reason
-    batch_files = {p.relative_to(tmp_path / "batch" / "scene").as_posix()
-                   for p in (tmp_path / "batch" / "scene").rglob("*") if p.is_file()}
-    gen_files = {p.relative_to(tmp_path / "gen").as_posix() for p in (tmp_path / "gen").rglob("*") if p.is_file()}
-    assert batch_files == gen_files and {"scene.usdz", "scene_thumbnail.png"} <= gen_files
+    # The same files (the materials layer's name aside: batch's records the cache keys too), the
+    # textures byte for byte.
+    named = lambda folder: {re.sub(r"materials\.[0-9a-f]{8}\.usda$", "materials.usda", p.relative_to(folder).as_posix())
+                            for p in folder.rglob("*") if p.is_file()}  # noqa: E731
+    assert named(tmp_path / "batch" / "scene") == named(tmp_path / "gen")
+    assert {"scene.usdz", "scene_thumbnail.png", "scene.materials.usda"} <= named(tmp_path / "gen")
+    assert textures(tmp_path / "batch" / "scene").keys() == textures(tmp_path / "gen").keys()
     layer = Sdf.Layer.CreateAnonymous(".usda")
     with pytest.raises(ValueError, match="glTF and usdz come from"):  # a layer is not an output folder
         process(open_scene(example_scene), layer, options, texture_dir=tmp_path / "tex")
