@@ -139,19 +139,27 @@ def test_every_command_has_a_description_and_every_flag_a_help_line_without_figu
 
 
 def test_generate_and_batch_have_a_flag_for_every_job_option():
-    """The flags are made from JobOptions' fields: a field added is a flag of both, with its default."""
+    """The flags are made from JobOptions' fields: a field added is a flag of both, with its default;
+    the delivery and the thumbnail have flags of their own, which reach the same JobOptions."""
     from dataclasses import fields
 
+    from matfuse_usd.delivery import Delivery
     from matfuse_usd.options import JobOptions
     from matfuse_usd.parser import build_parser, job_options
     parser = build_parser()
-    for command in (["generate", "s.usda", "--out", "o"], ["batch", "lib", "--out", "o"]):
-        assert job_options(parser.parse_args(command)) == JobOptions()
-        given = parser.parse_args([*command, "--steps", "7", "--max-image-pixels", "64", "--sampler", "unipc"])
-        assert job_options(given) == JobOptions(steps=7, max_image_pixels=64, sampler="unipc")
+    for command, thumbnail_size in ((["generate", "s.usda", "--out", "o"], 512), (["batch", "lib", "--out", "o"], 256)):
+        assert job_options(parser.parse_args(command)) == JobOptions(thumbnail_size=thumbnail_size)
+        given = parser.parse_args([*command, "--steps", "7", "--max-image-pixels", "64", "--sampler", "unipc",
+                                   "--mtlx", "--texture-format", "exr", "--usdz", "--no-thumbnail"])
+        assert job_options(given) == JobOptions(steps=7, max_image_pixels=64, sampler="unipc", thumbnail=False,
+                                                thumbnail_size=thumbnail_size,
+                                                delivery=Delivery(mtlx=True, texture_format="exr", usdz=True))
         flags = {a.dest: a for a in parser._subparsers._group_actions[0].choices[command[0]]._actions}
         for f in fields(JobOptions):
-            assert f.name in flags and flags[f.name].help == f.metadata["help"], f.name
+            if "help" in f.metadata:
+                assert f.name in flags and flags[f.name].help == f.metadata["help"], f.name
+            else:
+                assert f.name in ("delivery", "thumbnail", "thumbnail_size"), f.name
 
 
 def test_result_lines_reach_a_file_or_log_as_they_are_made(tmp_path, tiny_model):
