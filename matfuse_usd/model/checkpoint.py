@@ -222,17 +222,13 @@ class _InertUnpickler(pickle.Unpickler):
     _placeholders: dict[str, type] = {}
 
     def find_class(self, module: str, name: str):
-        allowed = _torch_allowed_globals()
+        allowed = _weights_only_unpickler._get_allowed_globals()  # what torch.load(weights_only=True) takes
         full = f"{module}.{name}"
         if full in allowed:
             return allowed[full]
         if full not in self._placeholders:
             self._placeholders[full] = type(name, (InertObject,), {"__qualname__": full})
         return self._placeholders[full]
-
-
-def _torch_allowed_globals() -> dict:
-    return _weights_only_unpickler._get_allowed_globals()
 
 
 class _InertPickleModule:
@@ -378,10 +374,7 @@ def load_official_config(path: str | os.PathLike | None) -> MatFuseConfig:
         return official()
     try:
         text = Path(path).read_text()
-        if Path(path).suffix in (".yaml", ".yml"):
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
+        data = yaml.safe_load(text) if Path(path).suffix in (".yaml", ".yml") else json.loads(text)
     except Exception as err:  # missing, unreadable, not YAML / JSON
         raise CheckpointError(f"{path}: cannot read the config ({type(err).__name__}: {_first_line(err)})") from None
     try:
