@@ -19,8 +19,8 @@ from pathlib import Path
 
 from pxr import Sdf, Usd
 
-from .delivery.mtlx import write_document
 from .checks import has_control_character
+from .delivery.mtlx import write_document
 from .errors import ArgumentError, RequestError, printable
 from .job import JobOptions, iter_job, job_order, plan_job
 from .preview.registration import register_thumbnail_in
@@ -77,18 +77,18 @@ def process(stage: Usd.Stage, layer: Sdf.Layer, options: JobOptions | None = Non
     if options.delivery.gltf or options.delivery.gltf_materials_only or options.delivery.usdz:
         raise ArgumentError("process: the hooks write into a layer, not an output folder: glTF and usdz come "
                             "from `matfuse-usd generate` or `batch`")
-    plan = plan_job(stage, options)
-    if prims is not None:
-        chosen = {str(p) for p in prims}
-        plan.requests = [r for r in plan.requests if r.prim_path in chosen]
-        plan.errors = [e for e in plan.errors if e.prim in chosen]
-    result = ProcessResult(errors=plan.errors, warnings=plan.warnings)
     if texture_dir is not None and not isinstance(texture_dir, (str, os.PathLike)):
         raise ArgumentError(f"process: `texture_dir` must be a folder's path, not {type(texture_dir).__name__}")
     if texture_dir is not None and has_control_character(os.fspath(texture_dir)):
         raise ArgumentError(f"process: `texture_dir` {printable(os.fspath(texture_dir))}: a control character (a "
                             "newline, a tab) in the path: USD cannot write an asset path holding one")
     texture_dir, prefix = _texture_location(layer, texture_dir)
+    plan = plan_job(stage, options)
+    if prims is not None:
+        chosen = {str(p) for p in prims}
+        plan.requests = [r for r in plan.requests if r.prim_path in chosen]
+        plan.errors = [e for e in plan.errors if e.prim in chosen]
+    result = ProcessResult(errors=plan.errors, warnings=plan.warnings)
     if plan.requests:
         check_space(_existing_parent(texture_dir), needed_bytes([r.resolution for r in plan.requests], options.delivery))
     with TextureStaging(texture_dir, options.delivery) as staging:  # textures written as each batch is made
