@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from .cache import CACHE_DIR, cache_key, cached_materials, check_cache_folder
 from .delivery import Delivery
-from .errors import MatfuseError, RequestError, printable, raise_on_sigterm
+from .errors import MatfuseError, RequestError, Terminated, printable, raise_on_sigterm
 from .job import JobOptions, picture_and_package, plan_job
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
@@ -241,6 +241,17 @@ def _worker_run(args):
         return SceneReport(relative, "ERR", f"{type(err).__name__}: {err}")
 
 
+def _pool_task(args):
+    """_worker_run in a pool worker: a SIGTERM or Ctrl-C ends the worker once the scene's unfinished
+    files are removed (concurrent.futures would catch it and hand the worker the next scene)."""
+    try:
+        return _worker_run(args)
+    except Terminated:
+        os._exit(143)
+    except KeyboardInterrupt:
+        os._exit(130)
+
+
 def run_batch(inputs: list[str], out_root: str | Path, options: JobOptions = JobOptions(), *, force: bool = False,
               jobs: int = 1, shard: tuple[int, int] = (0, 1), report_path: str | None = None,
               out=sys.stdout) -> list[SceneReport]:
@@ -257,12 +268,19 @@ def run_batch(inputs: list[str], out_root: str | Path, options: JobOptions = Job
     tasks = [(str(s.path), s.relative, s.out, str(out_root), options, force) for s in scenes]
     bar = tqdm(total=len(tasks), desc="scenes", unit="scene", disable=not out.isatty(), leave=False)
     if jobs > 1:
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-            for report in pool.map(_worker_run, tasks):
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_exit_with_parent, initargs=(os.getpid(),))
+        try:
+            for report in pool.map(_pool_task, tasks):
                 reports.append(report)
                 bar.write(report.line()) if out.isatty() else print(report.line(), file=out, flush=True)
                 bar.update()
+        except BaseException:  # SIGTERM or Ctrl-C: the workers stop too, each removing its unfinished files
+            for worker in multiprocessing.active_children():
+                worker.terminate()
+            pool.shutdown(cancel_futures=True)  # quick: the workers are ending
+            raise
+        pool.shutdown()
     else:
         for task in tasks:
             report = _worker_run(task)

@@ -95,10 +95,12 @@ def cached_materials(requests: list, keys: list[str], options: JobOptions, cache
             continue
         key = key_of[item.request.prim_path]
         staged = _stage_entry(entries[key], item)  # its maps are not kept
-        with FileLock(str(entries[key]) + ".lock"):
-            if is_missing(key):
-                _put_entry(staged, entries[key])
-        shutil.rmtree(staged, ignore_errors=True)  # what is left of it when another process was first
+        try:
+            with FileLock(str(entries[key]) + ".lock"):
+                if is_missing(key):
+                    _put_entry(staged, entries[key])
+        finally:  # what is left of it when another process was first, or the run is stopped
+            shutil.rmtree(staged, ignore_errors=True)
         counts["generated"] += 1
     for request, key in zip(requests, keys):
         if key not in failed:
@@ -137,8 +139,12 @@ def _stage_entry(entry: Path, material) -> Path:
     record = {name: material.provenance[name] for name in ("model", "backend", "dtype", "featureCache")
               if name in material.provenance}
     tmp = temp_path(entry)
-    write_maps(material.maps, tmp, "map", fmt="exr32")
-    (tmp / "record.json").write_text(json.dumps(record, sort_keys=True) + "\n")
+    try:
+        write_maps(material.maps, tmp, "map", fmt="exr32")
+        (tmp / "record.json").write_text(json.dumps(record, sort_keys=True) + "\n")
+    except BaseException:  # a full disk, a SIGTERM: no half entry left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return tmp
 
 

@@ -340,7 +340,7 @@ def test_batch_workers_exit_with_a_killed_parent(tmp_path, tiny_model):
     assert len(workers) == 2
     time.sleep(3)  # the workers are generating
     parent.send_signal(signal.SIGTERM)
-    parent.wait(timeout=60)
+    assert parent.wait(timeout=60) == 143  # it stops its workers, which remove their unfinished files
     deadline = time.monotonic() + 10
     while _running(workers) and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -348,6 +348,7 @@ def test_batch_workers_exit_with_a_killed_parent(tmp_path, tiny_model):
     for w in alive:
         os.kill(w, signal.SIGKILL)
     assert not alive, "workers outlived their batch"
+    assert not list((tmp_path / "out").rglob(".*.tmp*"))
 
 
 def test_an_output_folder_with_a_backslash_is_refused(example_scene, tmp_path):
