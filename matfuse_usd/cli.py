@@ -6,6 +6,7 @@ torch, USD nor the renderer."""
 
 from __future__ import annotations
 
+import atexit
 import functools
 import os
 import signal
@@ -250,5 +251,20 @@ def error_exit(err: Exception, prog: str, debug: bool = False) -> int:
     return EXIT_FAILED
 
 
+def run() -> None:
+    """The console script: `main`, then a quick exit. Once a command's files are written and the
+    exit functions have run (logging flushed, GL contexts released, worker processes joined), the
+    interpreter's teardown of torch, ONNX Runtime and Mesa would take ~0.6 s more (a tenth of a
+    cold `generate`) and change nothing on disk, so the process ends there."""
+    code = main()
+    atexit._run_exitfuncs()  # what a normal exit would run first, in the same order
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

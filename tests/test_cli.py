@@ -177,3 +177,21 @@ def test_result_lines_reach_a_file_or_log_as_they_are_made(tmp_path, tiny_model)
         rest = run.communicate(timeout=300)[0]
     assert "/World/Floor -> " in first and still_running, (first, rest)
     assert run.returncode == 0 and "thumbnail" in rest
+
+
+def test_the_console_script_ends_after_the_exit_functions_with_its_status(tmp_path):
+    # `run` ends the process without the interpreter's teardown: what a normal exit would still do
+    # (exit functions, buffered output to a pipe) must happen, and the command's status must come out.
+    ran = tmp_path / "atexit_ran"
+    code = ("import atexit, sys\nfrom matfuse_usd import cli\n"
+            f"atexit.register(lambda: open({str(ran)!r}, 'w').write('yes'))\n"
+            "sys.stdout.reconfigure(line_buffering=False)\n"  # main sets line buffering; the exit must flush anyway
+            "sys.argv = ['matfuse-usd', *sys.argv[1:]]\ncli.run()\n")
+    out = subprocess.run([sys.executable, "-c", code, "requests", str(EXAMPLES / "scene.usda")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert ran.read_text() == "yes"
+    assert out.stdout.count("/World/") >= 6, out.stdout  # every request line reached the pipe
+    missing = subprocess.run([sys.executable, "-c", code, "requests", str(tmp_path / "no_such.usda")],
+                             capture_output=True, text=True)
+    assert missing.returncode == 2 and "no_such.usda" in missing.stderr
