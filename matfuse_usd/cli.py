@@ -60,6 +60,13 @@ def _cmd_import_maps(args) -> int:
 
 
 def _cmd_generate(args) -> int:
+    from .preview.renderer_process import renderer_started
+
+    with renderer_started(enabled=not args.no_thumbnail):  # its imports on the other core while torch's run here
+        return _generate(args)
+
+
+def _generate(args) -> int:
     from .generate import generate_scene
 
     def made(line: str, done: int, count: int) -> None:  # progress, also in a log file

@@ -35,11 +35,11 @@ _HOST = socket.gethostname().replace(".", "_").replace("-", "_") or "host"
 _TEMP = re.compile(r"^\.(?P<stem>.*)\.(?P<host>[^.]+)-(?P<pid>\d+)\.tmp(?P<suffix>\.[^.]*)?$")
 
 
-def temp_path(path: str | os.PathLike) -> Path:
+def temp_path(path: str | os.PathLike, pid: int | None = None) -> Path:
     """A hidden sibling to write first and rename: the real extension stays last (OIIO and USD pick
-    their writer by it) and the name says which host and process writes it."""
+    their writer by it) and the name says which host and process (`pid`, default this one) writes it."""
     path = Path(path)
-    return path.with_name(f".{path.stem}.{_HOST}-{os.getpid()}.tmp{path.suffix}")
+    return path.with_name(f".{path.stem}.{_HOST}-{os.getpid() if pid is None else pid}.tmp{path.suffix}")
 
 
 @contextlib.contextmanager

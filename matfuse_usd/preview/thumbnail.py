@@ -21,6 +21,7 @@ from .geometry import DrawMesh, column_matrix, merge_static, stage_meshes, z_up_
 from .gl import pyrender
 from .lights import SceneLight, usd_lights
 from .registration import ThumbnailError, register_thumbnail
+from .renderer_process import render_started
 from .shading import Surface, Texture
 
 log = logging.getLogger(__name__)
@@ -357,7 +358,8 @@ def thumbnail_for_output(output, size: int = 512, camera: str | None = None) -> 
     OUT/<stem>_thumbnail.png."""
     root = Path(output.root_layer)
     image = root.with_name(thumbnail_name(root.stem))
-    write_thumbnail(root, image, size, camera)
+    if camera is not None or not render_started(root, image, size):  # a renderer process started early, or here
+        write_thumbnail(root, image, size, camera)
     register_thumbnail(root, image)
     return image
 
