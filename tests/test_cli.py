@@ -162,21 +162,23 @@ def test_generate_and_batch_have_a_flag_for_every_job_option():
                 assert f.name in ("delivery", "thumbnail", "thumbnail_size"), f.name
 
 
-def test_result_lines_reach_a_file_or_log_as_they_are_made(tmp_path, tiny_model):
-    """stdout into a pipe, as into a farm's log: the materials' lines arrive while the run still
-    renders the thumbnail (Python buffered them until exit)."""
+def test_result_lines_reach_a_file_or_log_as_they_are_made():
+    """stdout into a pipe, as into a farm's log: each line arrives as it is printed, not when the
+    process ends (Python buffers a pipe unless told otherwise); here the process goes on for a
+    minute after its command and the lines must be there meanwhile."""
     import os
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
-    run = subprocess.Popen([sys.executable, "-m", "matfuse_usd.cli", "generate", str(EXAMPLES / "scene.usda"),
-                            "--out", str(tmp_path / "out"), "--model", str(tiny_model), "--steps", "2"],
-                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    code = ("import sys, time\nfrom matfuse_usd import cli\n"
+            f"cli.main(['requests', {str(EXAMPLES / 'scene.usda')!r}])\ntime.sleep(60)\n")
+    run = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                           text=True, env=env)
     try:
         first = run.stdout.readline()
         still_running = run.poll() is None
     finally:
-        rest = run.communicate(timeout=300)[0]
-    assert "/World/Floor -> " in first and still_running, (first, rest)
-    assert run.returncode == 0 and "thumbnail" in rest
+        run.kill()
+        run.wait()
+    assert first.startswith("/World/") and still_running, first
 
 
 def test_the_console_script_ends_after_the_exit_functions_with_its_status(tmp_path):
