@@ -28,6 +28,9 @@ from ..textures import temp_path
 from .registration import ThumbnailError
 
 _started: subprocess.Popen | None = None
+# The same package as this process's, wherever it was imported from (an install or a checkout)
+_SERVE = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[2])!r}); "
+          "from matfuse_usd.preview.renderer_process import _serve; raise SystemExit(_serve())")
 
 
 @contextlib.contextmanager
@@ -38,8 +41,8 @@ def renderer_started(enabled: bool = True):
         yield
         return
     try:
-        _started = subprocess.Popen([sys.executable, "-P", "-m", __name__], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                    text=True)
+        _started = subprocess.Popen([sys.executable, "-P", "-c", _SERVE], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, text=True)
     except OSError:  # no process: the thumbnail is rendered here
         yield
         return
@@ -101,6 +104,3 @@ def _serve() -> int:
         print(json.dumps(reply), flush=True)
     return 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(_serve())
