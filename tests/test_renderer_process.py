@@ -56,3 +56,24 @@ def test_a_stopped_process_leaves_the_picture_to_this_one(tmp_path, monkeypatch)
         image = thumbnail.thumbnail_for_output(SimpleNamespace(root_layer=tmp_path / "scene.usda"), 32)
     assert len(calls) == 1 and read_image(image).shape == (32, 32, 3)
     assert renderer_process._started is None  # the block's end stops and forgets its process
+
+
+def test_an_interrupt_while_the_process_renders_stops_it_and_leaves_no_file(tmp_path):
+    import signal
+
+    shutil.copy(EXAMPLES / "scene.usda", tmp_path / "scene.usda")
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        with renderer_process.renderer_started():
+            process = renderer_process._started
+            signal.setitimer(signal.ITIMER_REAL, 1.0)  # mid-render: a 2048 px frame takes seconds
+            with pytest.raises(KeyboardInterrupt):
+                renderer_process.render_started(tmp_path / "scene.usda", tmp_path / "scene_thumbnail.png", 2048)
+            assert process.poll() is not None  # stopped at once, not left rendering
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.usda"]
