@@ -172,10 +172,10 @@ def test_a_generate_process_imports_neither_diffusers_nor_transformers(tmp_path)
     # Eager: on a CPU without bf16 the backend auto is ONNX Runtime, which imports onnxruntime by right.
     scene = tmp_path / "one.usda"
     scene.write_text((REPO / "benchmarks" / "latency.py").read_text().split('ONE_REQUEST = """')[1].split('"""')[0])
-    code = ("import runpy, sys; sys.argv = ['matfuse-usd', 'generate', sys.argv[1], '--out', sys.argv[2], "
-            "'--steps', '2', '--resolution', '64', '--quiet', '--no-thumbnail', '--backend', 'eager']\n"
-            "try:\n    runpy.run_module('matfuse_usd.cli', run_name='__main__')\nexcept SystemExit as e:\n"
-            "    assert not e.code, e.code\n"
+    # cli.main, not the console script's `run`, which ends the process before the modules can be listed
+    code = ("import sys\nfrom matfuse_usd import cli\n"
+            "status = cli.main(['generate', sys.argv[1], '--out', sys.argv[2], '--steps', '2', '--resolution', '64', "
+            "'--quiet', '--no-thumbnail', '--backend', 'eager'])\nassert not status, status\n"
             "print(sorted(m for m in ('diffusers', 'transformers', 'sentence_transformers', 'torch._dynamo', "
             "'onnxruntime', 'skimage') if m in sys.modules))")
     run = subprocess.run([sys.executable, "-c", code, str(scene), str(tmp_path / "out")], capture_output=True,
@@ -204,9 +204,8 @@ def test_without_diffusers_generation_runs_and_what_needs_it_says_so_in_one_line
     scene.write_text(one)
     (tmp_path / "unipc.usda").write_text(one.replace("int[] faceVertexCounts", 'token matfuse:sampler = '
                                                      '"unipc"\n        int[] faceVertexCounts', 1))
-    code = ("import runpy, sys; sys.modules['diffusers'] = None; cmd = sys.argv[1:]; sys.argv = ['matfuse-usd', *cmd]\n"
-            "try:\n    runpy.run_module('matfuse_usd.cli', run_name='__main__')\nexcept SystemExit as e:\n"
-            "    print('exit', e.code)\n")
+    code = ("import sys; sys.modules['diffusers'] = None\nfrom matfuse_usd import cli\n"
+            "print('exit', cli.main(sys.argv[1:]))\n")
 
     def run(*args):
         return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=REPO,
