@@ -10,9 +10,10 @@ renders the output as soon as it is written (the command line's own interpreter 
         thumbnail_for_output(output)  # rendered by the started process, registered here
 
 The process only renders and writes the picture (atomically, as every file is written); if it
-is stopped mid-write, this process removes its temporary. A scene with nothing to picture comes back as the ThumbnailError
-it is; anything else the process cannot do (it failed to start or to import) is left to this
-process, which renders as it would have without it and reports what fails as it always has.
+is stopped mid-write, this process removes its temporary. A scene with nothing to picture comes
+back as the ThumbnailError it is; anything else the process cannot do (it failed to start or to
+import) is left to this process, which renders as it would have without it and reports what
+fails as it always has.
 """
 
 from __future__ import annotations
@@ -103,4 +104,3 @@ def _serve() -> int:
             reply = {"written": False}
         print(json.dumps(reply), flush=True)
     return 0
-
