@@ -76,11 +76,12 @@ def save_random_official(folder: Path) -> None:
 
 
 def peak_rss_gb() -> float:
-    """This process's own peak RSS (VmHWM). Not ru_maxrss: across exec that keeps the RSS the parent
-    had when it forked, and this script's parent has just made and saved the official model."""
+    """This process's own peak RSS (VmHWM) in GB (10^9 bytes, as the targets). Not ru_maxrss: across
+    exec that keeps the RSS the parent had when it forked, and this script's parent has just made and
+    saved the official model."""
     kib = next(line.split()[1] for line in Path("/proc/self/status").read_text().splitlines()
                if line.startswith("VmHWM:"))
-    return int(kib) / 2**20
+    return int(kib) * 1024 / 1e9
 
 
 def child(size: int, backend: str, runs: int, threads: int, sampler: str, steps: int, clip: str,
@@ -123,7 +124,7 @@ def official(size: int, steps: int, threads: int, deps: Path) -> dict:
     r = json.loads(out.stdout.strip().splitlines()[-1])
     rest = 50 - steps
     return {"cpu": r["gen_cpu_s"] + rest * r["step_cpu_median_s"], "wall": r["gen_wall_s"] + rest * r["step_median_s"],
-            "peak_gb": r["peak_rss_gb"], "extrapolated": rest > 0}
+            "peak_gb": r["peak_rss_gb"] * 2**30 / 1e9, "extrapolated": rest > 0}  # the runner's figure is GiB
 
 
 def ours(size: int, dtype: str, backend: str, args, clip: Path, model: Path) -> dict:

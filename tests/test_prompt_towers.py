@@ -54,9 +54,9 @@ def test_clip_towers_from_a_local_folder(tmp_path):
     import gc
 
     from transformers import CLIPModel, CLIPProcessor
-    from transformers.models.clip.modeling_clip import CLIPVisionEmbeddings
-    gc.collect()
-    assert not any(isinstance(o, CLIPVisionEmbeddings) for o in gc.get_objects())  # held only while it encodes
+    from transformers.models.clip.modeling_clip import CLIPTextEmbeddings, CLIPVisionEmbeddings
+    gc.collect()  # each tower is held only while it encodes
+    assert not any(isinstance(o, (CLIPTextEmbeddings, CLIPVisionEmbeddings)) for o in gc.get_objects())
     # Each tower on its own gives the whole CLIPModel's features.
     whole, processor = CLIPModel.from_pretrained(tmp_path / "clip"), CLIPProcessor.from_pretrained(tmp_path / "clip")
     with torch.no_grad():

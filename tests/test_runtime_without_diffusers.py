@@ -13,7 +13,7 @@ import torch
 
 from matfuse_usd.model.autoencoder import Decoder, Encoder
 from matfuse_usd.model.config import PRESETS
-from matfuse_usd.model.solvers import DDIM, DPMSolverPP2M
+from matfuse_usd.model.solvers import DDIM, DPMSolverPP
 from matfuse_usd.model.unet import UNet
 
 from .conftest import REPO
@@ -126,18 +126,19 @@ def test_ddim_is_diffusers_ddimscheduler_with_the_official_settings(prediction):
 
 @pytest.mark.parametrize("prediction", ["epsilon", "v_prediction"])
 @pytest.mark.parametrize("karras", [False, True])
-def test_dpm_solver_is_diffusers_dpmsolvermultistepscheduler(prediction, karras):
+@pytest.mark.parametrize("order", [2, 3])
+def test_dpm_solver_is_diffusers_dpmsolvermultistepscheduler(prediction, karras, order):
     pytest.importorskip("diffusers")
     from diffusers import DPMSolverMultistepScheduler
 
     a = _alphas().double()
     betas = (1 - a / torch.cat([a.new_ones(1), a[:-1]])).numpy()
-    for steps, first in [(1, None), (2, None), (12, None), (12, 0), (12, 4), (30, None)]:
+    for steps, first in [(1, None), (2, None), (3, None), (8, None), (12, None), (12, 0), (12, 4), (30, None)]:
         reference = DPMSolverMultistepScheduler(
             num_train_timesteps=1000, trained_betas=betas, prediction_type=prediction, algorithm_type="dpmsolver++",
-            solver_order=2, use_karras_sigmas=karras, lower_order_final=True, final_sigmas_type="zero",
+            solver_order=order, use_karras_sigmas=karras, lower_order_final=True, final_sigmas_type="zero",
             timestep_spacing="trailing")
-        ours = DPMSolverPP2M(_alphas(), prediction, karras)
+        ours = DPMSolverPP(_alphas(), prediction, karras, order)
         reference.set_timesteps(steps)
         ours.set_timesteps(steps)
         assert torch.equal(ours.timesteps, reference.timesteps) and torch.equal(ours.sigmas, reference.sigmas)

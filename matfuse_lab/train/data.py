@@ -51,13 +51,14 @@ def loader_workers() -> int:
     return max(0, min(8, len(os.sched_getaffinity(0)) - 1))
 
 
-def materials(dataset, workers: int):
-    """dataset.load(0), dataset.load(1), ... in order, made by `workers` processes (0: by this one)."""
+def materials(dataset, workers: int, start: int = 0):
+    """dataset.load(start), dataset.load(start + 1), ... in order, made by `workers` processes (0: by this one)."""
+    indices = range(start, len(dataset))
     if workers == 0:
-        yield from (dataset.load(i) for i in range(len(dataset)))
+        yield from (dataset.load(i) for i in indices)
         return
     # batch_size=None hands each index to collate_fn in a worker, so load(i) runs there.
-    for item in DataLoader(range(len(dataset)), batch_size=None, num_workers=workers, collate_fn=dataset.load):
+    for item in DataLoader(indices, batch_size=None, num_workers=workers, collate_fn=dataset.load):
         # Copies in this process's memory: a worker's tensor keeps a shared-memory file open while it lives.
         yield {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in item.items()}
 

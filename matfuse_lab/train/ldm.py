@@ -16,6 +16,7 @@ import contextlib
 import copy
 import dataclasses
 import hashlib
+import shutil
 from pathlib import Path
 
 import torch
@@ -80,20 +81,35 @@ def vq_fingerprint(vq_state: dict) -> str:
     return digest.hexdigest()[:16]
 
 
+PART_ITEMS = 250  # dataset items per saved part of an encoding in progress (a few minutes on 2 CPU cores)
+
+
 @torch.no_grad()
 def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast=contextlib.nullcontext,
-               workers: int = 0) -> dict:
-    """Everything the UNet's training needs, computed once (the latents unscaled: see scale_factor)."""
-    latents, sketches, images, palettes, captions, densities, families, pending = [], [], [], [], [], [], [], []
+               workers: int = 0, parts: Path | None = None) -> dict:
+    """Everything the UNet's training needs, computed once (the latents unscaled: see scale_factor).
+    With `parts` (a folder), every PART_ITEMS dataset items are saved there as they are encoded, and
+    an encoding started again goes on after the last part saved; the caller removes them once the
+    whole cache is saved."""
+    done = [load_state(f) for f in sorted(parts.glob("part-*.pt"))] if parts and parts.is_dir() else []
     size = model.config.conditions.image_size
+    # A GPU encodes batches far faster than one material at a time; on CPU one 256^2 material at a
+    # time in channels-last is 3x faster than batches of 16 (0.35 s against 1.05 s a material on 2 cores).
+    on_gpu = torch.device(device).type == "cuda"
+    batch = 16 if on_gpu else 1
+    memory_format = torch.contiguous_format if on_gpu else torch.channels_last
+    model.vq.to(memory_format=memory_format)
+    columns = ("latents", "sketches", "images", "palettes", "captions", "densities", "families")
+    part, pending = {key: [] for key in columns} | {"items": 0}, []
 
-    def flush():  # encode in batches: far faster than one material at a time
+    def flush():
         if pending:
             with autocast():
-                latents.extend(model.vq.encode(torch.stack(pending).to(device)).float().cpu())
+                maps = torch.stack(pending).to(device).contiguous(memory_format=memory_format)
+                part["latents"].extend(model.vq.encode(maps).float().cpu())
             pending.clear()
 
-    for item in materials(dataset, workers):
+    for item in materials(dataset, workers, start=sum(p["items"] for p in done)):
         variants = [item]
         if flip_copies:
             flipped = {**item, "maps": item["maps"].flip(-1).clone(), "sketch": item["sketch"].flip(-1),
@@ -102,19 +118,30 @@ def precompute(model: MatFuseModel, dataset, flip_copies: bool, device, autocast
             variants.append(flipped)
         for v in variants:
             pending.append(v["maps"])
-            sketches.append(v["sketch"] > 0.5)
-            images.append(F.interpolate(v["image"][None], size=(size, size), mode="bilinear", antialias=True)[0])
-            palettes.append(v["palette"])
-            captions.append(v["caption"])
-            densities.append(v.get("density", 1.0))
-            families.append(v.get("family", ""))  # a folder dataset's materials have none
-        if len(pending) >= 16:
+            part["sketches"].append(v["sketch"] > 0.5)
+            part["images"].append(F.interpolate(v["image"][None], size=(size, size), mode="bilinear",
+                                                antialias=True)[0])
+            part["palettes"].append(v["palette"])
+            part["captions"].append(v["caption"])
+            part["densities"].append(float(v.get("density", 1.0)))
+            part["families"].append(v.get("family", ""))  # a folder dataset's materials have none
+        part["items"] += 1
+        if len(pending) >= batch:
             flush()
+        if parts and part["items"] == PART_ITEMS:
+            flush()
+            save_state(parts / f"part-{len(done):05d}.pt", part)
+            done.append(part)
+            part = {key: [] for key in columns} | {"items": 0}
     flush()
-    text = model.prompts.sentence_embeddings(captions + [""])
-    return {"latents": torch.stack(latents), "sketches": torch.stack(sketches), "images": torch.stack(images),
-            "palettes": torch.stack(palettes), "text": text[:-1].float(), "null_text": text[-1].float(),
-            "density": torch.tensor(densities, dtype=torch.float32), "families": families, "captions": captions}
+    model.vq.to(memory_format=torch.contiguous_format)
+    whole = {key: [x for p in [*done, part] for x in p[key]] for key in columns}
+    text = model.prompts.sentence_embeddings(whole["captions"] + [""])
+    return {"latents": torch.stack(whole["latents"]), "sketches": torch.stack(whole["sketches"]),
+            "images": torch.stack(whole["images"]), "palettes": torch.stack(whole["palettes"]),
+            "text": text[:-1].float(), "null_text": text[-1].float(),
+            "density": torch.tensor(whole["densities"], dtype=torch.float32), "families": whole["families"],
+            "captions": whole["captions"]}
 
 
 def with_density_crops(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig, device, autocast) -> dict:
@@ -151,6 +178,15 @@ def draw_weights(cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
     return torch.tensor([weights.get(f, 1.0) for f in cache["families"]], dtype=torch.float64)
 
 
+def wordings(caption: str) -> list[str]:
+    """A procedural caption's WORDINGS wordings; a real scan's caption (its name and colours, not in
+    the procedural pattern) stands for itself in each."""
+    try:
+        return caption_wordings(caption)
+    except ValueError:  # caption_parts: "not a procedural caption"
+        return [caption] * WORDINGS
+
+
 def short_caption_features(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig) -> torch.Tensor | None:
     """(N, WORDINGS, 384) text features of each cached caption's other wordings: its noun, its colour
     and noun, and paraphrases (`caption_wordings`), for --short-captions (None without it)."""
@@ -159,7 +195,7 @@ def short_caption_features(model: MatFuseModel, cache: dict, cfg: LDMTrainConfig
     if "captions" not in cache or not all(cache.get("families", [""])):
         raise UsageError(f"{cfg.out}/latents.pt holds no captions with procedural families (encoded before "
                          f"--short-captions existed, or from a folder): give the run a new --out")
-    texts = [t for c in cache["captions"] for t in caption_wordings(c)]
+    texts = [t for c in cache["captions"] for t in wordings(c)]
     unique = sorted(set(texts))
     feats = model.prompts.sentence_embeddings(unique).float()
     row = {t: i for i, t in enumerate(unique)}
@@ -222,11 +258,18 @@ def train_ldm(cfg: LDMTrainConfig) -> torch.nn.Module:
     if cache is None:
         if env.main:
             print("encoding the dataset once ...", flush=True)
+        # Parts are written by the main process only; the others (DDP on GPUs) encode it all again.
+        parts = run / "latents-parts" if env.main else None
+        if parts and parts.is_dir() and load_state(parts / "vq.pt")["vq"] != fingerprint:
+            raise UsageError(f"{parts} was encoded by another VQ than --vq {cfg.vq}: give the run a new --out")
+        if parts:
+            save_state(parts / "vq.pt", {"vq": fingerprint})
         cache = precompute(model, build_dataset(cfg, crop=None), cfg.flip_copies, env.device, autocast,
-                           loader_workers())
+                           loader_workers(), parts)
         cache["vq"] = fingerprint
         if env.main:
             save_state(cache_file, cache)
+            shutil.rmtree(parts)
     if cfg.densities:
         encoded = "density_crops" in cache
         cache = with_density_crops(model, cache, cfg, env.device, autocast)

@@ -113,10 +113,10 @@ class ClipPromptTowers(nn.Module):
     """The official towers: OpenAI CLIP ViT-B/16 from a local `transformers` folder.
 
     Image token: projected image features, L2-normalised. Text token: projected text features
-    (what sentence-transformers' clip-ViT-B-16 returns). Nothing is downloaded. Each tower is
-    loaded on its own: the text tower once, the vision tower (0.35 GB, mapped from the file) for
-    each encode and dropped after, so that a job without images holds it only while the null
-    image's token is made. A load takes about 0.1 s.
+    (what sentence-transformers' clip-ViT-B-16 returns). Nothing is downloaded. Each tower
+    (text 0.25 GB, vision 0.35 GB, mapped from the file) is loaded for each encode and dropped
+    after, so that neither is held while the UNet samples and the decoder decodes, where a
+    material's peak memory is. A load takes about 0.1 s once transformers is imported.
     """
 
     ENV = "MATFUSE_CLIP_DIR"
@@ -124,7 +124,7 @@ class ClipPromptTowers(nn.Module):
     def __init__(self, clip_dir: str | os.PathLike | None = None):
         super().__init__()
         self.clip_dir = clip_dir
-        self._text = self._processor = None
+        self._processor = None
 
     def _folder(self) -> Path:
         folder = self.clip_dir or os.environ.get(self.ENV)
@@ -166,9 +166,9 @@ class ClipPromptTowers(nn.Module):
 
     @torch.no_grad()
     def encode_text(self, texts: list[str], device=None) -> torch.Tensor:
-        self._text = self._text or self._load("text")
+        text = self._load("text")
         tokens = self._processor(text=list(texts), return_tensors="pt", padding=True, truncation=True)
-        return self._text(**tokens).text_embeds.to(device or "cpu")
+        return text(**tokens).text_embeds.to(device or "cpu")
 
     @torch.no_grad()
     def encode_image(self, images: torch.Tensor) -> torch.Tensor:

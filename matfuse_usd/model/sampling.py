@@ -28,7 +28,7 @@ from tqdm.auto import tqdm
 
 from ..limits import SAMPLERS as SAMPLER_NAMES
 from .matfuse import MatFuseModel
-from .solvers import DPMSolverPP2M
+from .solvers import DPMSolverPP
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (x (B, C, h, w), t) -> UNet output
 Callback = Callable[[dict], None]  # {"x", "i", "t", "denoised"}: observes a step, returns nothing
@@ -120,7 +120,7 @@ def dpmpp_2m_schedule(model: MatFuseModel, steps: int, strength: float = 1.0, ka
     """DPM-Solver++(2M), the second-order multistep solver of the diffusion ODE in data prediction
     (Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling"); `karras`: the noise levels
     of Karras et al. 2022. First order on the last step, as the paper recommends for few steps."""
-    scheduler = DPMSolverPP2M(model.alphas_cumprod, model.config.schedule.prediction_type, karras)
+    scheduler = DPMSolverPP(model.alphas_cumprod, model.config.schedule.prediction_type, karras)
     return _schedule("DPM++ 2M", model, scheduler, steps, strength)
 
 

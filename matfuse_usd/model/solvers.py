@@ -1,6 +1,6 @@
 """The default samplers' arithmetic on a model's own noise schedule, with the interface of a
 diffusers scheduler (`set_timesteps`, `timesteps`, `step(...).prev_sample`, `add_noise`) so every
-sampler runs the same loop: DDIM and DPM-Solver++(2M), the same arithmetic as diffusers'
+sampler runs the same loop: DDIM and DPM-Solver++ (2M, 3M), the same arithmetic as diffusers'
 DDIMScheduler and DPMSolverMultistepScheduler with this package's settings (the tests compare them
 bit for bit), without diffusers' import (about 4 s, most of a one-request command).
 """
@@ -63,20 +63,24 @@ class DDIM:
         return a ** 0.5 * original + (1 - a) ** 0.5 * noise
 
 
-class DPMSolverPP2M:
-    """DPM-Solver++(2M) (Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling of Diffusion
-    Probabilistic Models"): the multistep second-order solver of the diffusion ODE in data
-    prediction, midpoint form; first order on the first step and on the last, which lands on
-    sigma 0. "trailing" timesteps (T - 1, ..., ending near T / steps); with `karras` the noise
-    levels of Karras et al. 2022 ("Elucidating the Design Space of Diffusion-Based Generative
-    Models", rho 7) between the schedule's extremes."""
+class DPMSolverPP:
+    """DPM-Solver++ (Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling of Diffusion
+    Probabilistic Models"): the multistep solver of the diffusion ODE in data prediction, of `order`
+    2 (2M, midpoint form) or 3 (3M). First order on the first step and on the last, which lands on
+    sigma 0; 3M is second order on its second step and, under 15 steps, on the last but one (as
+    diffusers' lower_order_final). "trailing" timesteps (T - 1, ..., ending near T / steps); with
+    `karras` the noise levels of Karras et al. 2022 ("Elucidating the Design Space of
+    Diffusion-Based Generative Models", rho 7) between the schedule's extremes."""
 
-    def __init__(self, alphas_cumprod: torch.Tensor, prediction_type: str = "epsilon", karras: bool = False):
+    def __init__(self, alphas_cumprod: torch.Tensor, prediction_type: str = "epsilon", karras: bool = False,
+                 order: int = 2):
+        if order not in (2, 3):
+            raise ValueError(f"DPM-Solver++ here is of order 2 or 3, not {order}")
         # diffusers' arithmetic: betas recovered in float64, the cumulative product redone in float32
         a = alphas_cumprod.detach().cpu().double()
         betas = (1 - a / torch.cat([a.new_ones(1), a[:-1]])).float()
         self.alphas_cumprod = torch.cumprod(1.0 - betas, dim=0)
-        self.prediction_type, self.karras = prediction_type, karras
+        self.prediction_type, self.karras, self.order = prediction_type, karras, order
         self.num_train_timesteps = len(self.alphas_cumprod)
         self.timesteps = torch.arange(self.num_train_timesteps).flip(0)
         self.sigmas = ((1 - self.alphas_cumprod) / self.alphas_cumprod) ** 0.5
@@ -109,6 +113,11 @@ class DPMSolverPP2M:
         alpha = 1 / ((self.sigmas[i] ** 2 + 1) ** 0.5)
         return alpha, self.sigmas[i] * alpha
 
+    def _lambda(self, i: int) -> torch.Tensor:
+        """log(alpha / sigma) at schedule index i: the solver's time variable."""
+        alpha, sigma = self._alpha_sigma(i)
+        return torch.log(alpha) - torch.log(sigma)
+
     def _index_of(self, timestep) -> int:
         matches = (self.timesteps == timestep).nonzero()
         if len(matches) == 0:
@@ -126,19 +135,30 @@ class DPMSolverPP2M:
             x0 = alpha_s * sample - sigma_s * model_output
         else:
             raise ValueError(f"unknown prediction_type {self.prediction_type!r}")
-        self.outputs = [*self.outputs[-1:], x0]
+        self.outputs = [*self.outputs[1 - self.order:], x0]
         x = sample.to(torch.float32)
         alpha_t, sigma_t = self._alpha_sigma(i + 1)
-        lambda_t, lambda_s = torch.log(alpha_t) - torch.log(sigma_t), torch.log(alpha_s) - torch.log(sigma_s)
+        lambda_t, lambda_s = self._lambda(i + 1), self._lambda(i)
         h = lambda_t - lambda_s
-        if len(self.outputs) < 2 or i == len(self.timesteps) - 1:
+        last = len(self.timesteps) - 1
+        order = 1 if i == last else min(len(self.outputs), 2 if i == last - 1 and last < 14 else self.order)
+        # The arithmetic in diffusers' order, so that the results agree bit for bit.
+        if order == 1:
             prev = (sigma_t / sigma_s) * x - (alpha_t * (torch.exp(-h) - 1.0)) * x0
-        else:
-            alpha_r, sigma_r = self._alpha_sigma(i - 1)
-            r0 = (lambda_s - (torch.log(alpha_r) - torch.log(sigma_r))) / h
-            d1 = (1.0 / r0) * (x0 - self.outputs[0])
+        elif order == 2:
+            r0 = (lambda_s - self._lambda(i - 1)) / h
+            d1 = (1.0 / r0) * (x0 - self.outputs[-2])
             prev = ((sigma_t / sigma_s) * x - (alpha_t * (torch.exp(-h) - 1.0)) * x0
                     - 0.5 * (alpha_t * (torch.exp(-h) - 1.0)) * d1)
+        else:
+            lambda_s1, lambda_s2 = self._lambda(i - 1), self._lambda(i - 2)
+            r0, r1 = (lambda_s - lambda_s1) / h, (lambda_s1 - lambda_s2) / h
+            d1_0, d1_1 = (1.0 / r0) * (x0 - self.outputs[-2]), (1.0 / r1) * (self.outputs[-2] - self.outputs[-3])
+            d1 = d1_0 + (r0 / (r0 + r1)) * (d1_0 - d1_1)
+            d2 = (1.0 / (r0 + r1)) * (d1_0 - d1_1)
+            prev = ((sigma_t / sigma_s) * x - (alpha_t * (torch.exp(-h) - 1.0)) * x0
+                    + (alpha_t * ((torch.exp(-h) - 1.0) / h + 1.0)) * d1
+                    - (alpha_t * ((torch.exp(-h) - 1.0 + h) / h ** 2 - 0.5)) * d2)
         self.index += 1
         return SolverStep(prev.to(model_output.dtype), x0)
 
