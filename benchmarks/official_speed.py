@@ -1,7 +1,7 @@
 """The official-size model's speed and peak memory beside the official code's, measured in one run.
 
     python benchmarks/official_speed.py [--sizes 256 512] [--rounds 3] [--threads 1]
-        [--dtype auto fp32 bf16 int8] [--backends eager onnx] [--sampler dpmpp-2m] [--steps 12]
+        [--dtype auto fp32 bf16 int8] [--backends eager onnx] [--sampler dpmpp-2m] [--steps 8]
         [--official-steps 256:50 512:5] [--official-deps FOLDER]
 
 Ours: the `official` preset with random weights (speed and memory do not depend on the values),
@@ -32,6 +32,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from matfuse_usd.limits import DEFAULT_STEPS
 
 REPO = Path(__file__).resolve().parents[1]
 OFFICIAL_RUNNER = REPO.parent / "shared" / "official-code" / "run_official.py"
@@ -145,7 +147,7 @@ def main():
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--backends", nargs="+", default=["eager", "onnx"])
     parser.add_argument("--sampler", default="dpmpp-2m")
-    parser.add_argument("--steps", type=int, default=12)
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS)
     parser.add_argument("--feature-cache", type=int, default=0)
     parser.add_argument("--dtype", nargs="+", default=["auto"], choices=("auto", "fp32", "bf16", "int8"))
     parser.add_argument("--official-steps", nargs="+", default=["256:50", "512:5"],

@@ -6,7 +6,7 @@ and measured materials (matfuse_lab/evaluate_measured.py), with the prompt's pri
 Prints each model's shares per priors setting and the targets met or missed (family >= 75 % and not
 below priors off, colour words >= 85 %, metals >= 85 %, measured materials >= 85 %: the mean albedo
 or F0 within dE 20 of the Physically Based database with the right specular kind), then the prompts
-any run missed. Samples: 256^2, the request defaults (DPM-Solver++ 2M, 12 steps, guidance 5), seeds 200...
+any run missed. Samples: 256^2, the request defaults (DPM-Solver++ 2M, 8 steps, guidance 5), seeds 200...
 """
 
 from __future__ import annotations

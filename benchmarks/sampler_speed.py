@@ -4,7 +4,7 @@
 
 One 256x256 material (a prompt and a palette, guidance 5) per run; prints the median of `--runs`
 runs for each (sampler, steps) and its speed-up over DDIM-50, then a scene of `--batch` requests
-(distinct seeds) generated in one call against one call per request (dpmpp-2m, 12 steps).
+(distinct seeds) generated in one call against one call per request (the default sampler and steps).
 Targets (issue 17): one material <= 1.0 s on 2 cores; batched >= 2x one by one.
 """
 
@@ -15,6 +15,7 @@ import time
 
 import torch
 
+from matfuse_usd.limits import DEFAULT_SAMPLER, DEFAULT_STEPS
 from matfuse_usd.model.pipeline import MatFusePipeline
 from matfuse_usd.request import MaterialRequest
 
@@ -47,30 +48,30 @@ def median_time(call, runs):
 print(f"model {args.model} ({pipe.model_id}), device {pipe.device}, backend {pipe.backend}, "
       f"threads {torch.get_num_threads()}")
 reference, medians = None, {}
-for sampler, steps in (("ddim", 50), ("ddim", 12), ("dpmpp-2m", 12), ("dpmpp-2m", 10), ("unipc", 10)):
+for sampler, steps in (("ddim", 50), ("ddim", 12), ("dpmpp-2m", 12), ("dpmpp-2m", DEFAULT_STEPS), ("unipc", 8)):
     request = dataclasses.replace(base, sampler=sampler, steps=steps)
     med, lo, hi = median_time(lambda: pipe(request, progress=False), args.runs)
     reference = reference or med
     medians[sampler, steps] = med
     print(f"{sampler:>9} {steps:>2} steps: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}) over {args.runs} runs, "
           f"{reference / med:.1f}x DDIM-50")
-default = medians["dpmpp-2m", 12]
-print(f"target: the default (dpmpp-2m 12) <= 1.0 s: {default:.2f} s, {'met' if default <= 1.0 else 'missed'}")
+default = medians[DEFAULT_SAMPLER, DEFAULT_STEPS]
+print(f"target: the default ({DEFAULT_SAMPLER} {DEFAULT_STEPS}) <= 1.0 s: {default:.2f} s, {'met' if default <= 1.0 else 'missed'}")
 
 # Feature caching (DeepCache) runs the UNet eagerly: compared with the eager UNet without it.
 eager = MatFusePipeline.from_pretrained(args.model, device=args.device, backend="eager")
 eager(dataclasses.replace(base, steps=2), progress=False)
-request = dataclasses.replace(base, sampler="dpmpp-2m", steps=12)
+request = dataclasses.replace(base, sampler=DEFAULT_SAMPLER, steps=DEFAULT_STEPS)
 for cache in (0, 2, 3):
     eager.feature_cache = cache
     med, lo, hi = median_time(lambda: eager(request, progress=False), args.runs)
     label = f"eager, feature cache {cache}" if cache else "eager, no feature cache"
-    print(f" dpmpp-2m 12 steps, {label}: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}), "
+    print(f" {DEFAULT_SAMPLER} {DEFAULT_STEPS} steps, {label}: median {med:.2f} s (min {lo:.2f}, max {hi:.2f}), "
           f"{reference / med:.1f}x DDIM-50 ({pipe.backend})")
 
-scene = [dataclasses.replace(base, sampler="dpmpp-2m", steps=12, seed=s) for s in range(args.batch)]
+scene = [dataclasses.replace(base, sampler=DEFAULT_SAMPLER, steps=DEFAULT_STEPS, seed=s) for s in range(args.batch)]
 one_by_one, _, _ = median_time(lambda: [pipe(r, progress=False) for r in scene], 1)
 batched, _, _ = median_time(lambda: pipe(scene, progress=False), 1)
-print(f"{args.batch} requests, dpmpp-2m 12 steps: one by one {one_by_one:.1f} s, batched {batched:.1f} s "
+print(f"{args.batch} requests, {DEFAULT_SAMPLER} {DEFAULT_STEPS} steps: one by one {one_by_one:.1f} s, batched {batched:.1f} s "
       f"({one_by_one / batched:.2f}x; batch size {pipe.batch_size}); target >= 2x: "
       f"{'met' if one_by_one / batched >= 2 else 'missed'}")

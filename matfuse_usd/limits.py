@@ -13,6 +13,7 @@ PRIORS = ("on", "off")  # whether the prompt's words steer the maps with measure
 IMAGE_MODES = ("full", "embedding")  # what an image prompt conditions on: see MaterialRequest.image_mode
 PHOTO_FITS = ("crop", "mirror")  # how a photo that is not square becomes one: its centre square, or mirrored out
 PHOTO_GENERATED = ("normal", "roughness", "specular")  # the maps a photo material generates around its photo
-# DPM-Solver++ 2M at 12 steps held the shipped model's evaluation against the paper's DDIM-50 on 24
-# samples (palette dE 16.3 vs 15.7, sketch F1 0.588 vs 0.591, text 81.8 vs 77.3 %) at 3.3x the speed.
-DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 12
+# DPM-Solver++ 2M at 8 steps holds the shipped model's evaluation at 12 steps on 48 samples (palette
+# dE 15.3 vs 14.1, sketch F1 0.598 vs 0.610, text 86.5 vs 88.5 %; docs/model.md), and 12 held the
+# paper's DDIM-50: 8 steps are 5x fewer UNet calls than the paper's.
+DEFAULT_SAMPLER, DEFAULT_STEPS = "dpmpp-2m", 8

@@ -51,7 +51,7 @@ def test_example_scene_requests():
     assert set(edit.edit_source_maps) == {"diffuse", "normal", "roughness", "specular"}
     assert edit.edit_mask.endswith("requests/mask.png")
     # Defaults from the schema where nothing is authored.
-    assert by_prim["/World/Crate"].resolution == 256 and by_prim["/World/Crate"].steps == 12
+    assert by_prim["/World/Crate"].resolution == 256 and by_prim["/World/Crate"].steps == 8
     assert by_prim["/World/Crate"].guidance_scale == 5.0 and by_prim["/World/Crate"].tileable
     assert by_prim["/World/Crate"].sampler == "dpmpp-2m"
 

@@ -1,7 +1,7 @@
 """Samplers in k-diffusion's shape: a denoiser, a start and a schedule built outside.
 
     denoise = guided_denoiser(model, cond, uncond, guidance)     # the UNet, guided: x, t -> output
-    schedule = SCHEDULES["dpmpp-2m"](model, steps=12)            # the sampler, on the model's schedule
+    schedule = SCHEDULES["dpmpp-2m"](model, steps=8)             # the sampler, on the model's schedule
     x0 = sample(denoise, x_T, schedule, callback=show)           # show({"x", "i", "t", "denoised"})
 
 One schedule builder per sampler, the paper named in its docstring; solvers.py (DDIM, DPM++ 2M)
