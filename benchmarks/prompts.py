@@ -1,12 +1,13 @@
 """Prompts as artists type them: family, colour word, metal, adjective (matfuse_lab/evaluate_prompts.py)
 and measured materials (matfuse_lab/evaluate_measured.py), with the prompt's priors off and on.
 
-    python benchmarks/prompts.py [MODEL ...] [--seeds 2] [--priors off on] [--json OUT]
+    python benchmarks/prompts.py [MODEL ...] [--seeds 2] [--priors off on] [--steps N] [--json OUT]
 
 Prints each model's shares per priors setting and the targets met or missed (family >= 75 % and not
 below priors off, colour words >= 85 %, metals >= 85 %, measured materials >= 85 %: the mean albedo
 or F0 within dE 20 of the Physically Based database with the right specular kind), then the prompts
-any run missed. Samples: 256^2, the request defaults (DPM-Solver++ 2M, 8 steps, guidance 5), seeds 200...
+any run missed. Samples: 256^2, the request defaults (DPM-Solver++ 2M, 8 steps, guidance 5; `--steps` changes
+the steps), seeds 200...
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from matfuse_lab.evaluate import FamilyClassifier  # noqa: E402
 from matfuse_lab.evaluate_measured import MAX_DELTA_E, evaluate_measured  # noqa: E402
 from matfuse_lab.evaluate_prompts import evaluate_prompts  # noqa: E402
+from matfuse_usd.limits import DEFAULT_STEPS  # noqa: E402
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 
 TARGETS = {"family": 0.75, "colour": 0.85, "metal": 0.85, "measured": 0.85}
@@ -31,6 +33,7 @@ def main() -> int:
     parser.add_argument("models", nargs="*", default=["default"])
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--priors", nargs="+", default=["off", "on"], choices=("off", "on"))
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS)
     parser.add_argument("--json", help="write every run's figures here")
     args = parser.parse_args()
     classifier, reports = None, {}
@@ -39,8 +42,9 @@ def main() -> int:
         size = pipe.model.config.resolution
         classifier = classifier or FamilyClassifier(size=size)
         for priors in args.priors:
-            report = evaluate_prompts(pipe, classifier, seeds=args.seeds, size=size, priors=priors)
-            report["measured_report"] = evaluate_measured(pipe, seeds=args.seeds, size=size, priors=priors)
+            settings = dict(size=size, priors=priors, steps=args.steps)
+            report = evaluate_prompts(pipe, classifier, seeds=args.seeds, **settings)
+            report["measured_report"] = evaluate_measured(pipe, seeds=args.seeds, **settings)
             report["measured"] = report["measured_report"]["measured"]
             reports[f"{model} priors {priors}"] = report
     all_met = True

@@ -177,6 +177,18 @@ def test_int8_holds_the_transformer_linears_in_int8_and_generates_near_fp32(pipe
         MatFusePipeline(copy.deepcopy(pipe.model), device="cpu", dtype="int8", backend="onnx")
 
 
+def test_freed_memory_is_handed_back_before_each_decode_where_glibc_can(pipe, monkeypatch):
+    import platform
+
+    from matfuse_usd.model import matfuse, memory
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert memory._malloc_trim() is not None  # the lever is there on the platform it was measured on
+    calls = []
+    monkeypatch.setattr(matfuse, "release_freed_memory", lambda: calls.append(1) or memory.release_freed_memory())
+    generate(pipe, request(prompt="slate", seed=4))
+    assert calls == [1]  # one material, one decode
+
+
 def test_an_int8_linear_quantizes_each_sample_over_its_own_range():
     from matfuse_usd.model.int8 import Int8Linear
     torch.manual_seed(0)

@@ -10,6 +10,7 @@ from torch import nn
 
 from .conditions import ClipPromptTowers, OfflinePromptTowers, PaletteEncoder, SketchEncoder
 from .config import MatFuseConfig, UNetConfig
+from .memory import release_freed_memory
 from .solvers import DDIM
 from .tiled_vq import tiled_decode, tiled_pre_quant
 from .unet import UNet
@@ -84,6 +85,7 @@ class MatFuseModel(nn.Module):
         with `norm_sample` > 1 the GroupNorm statistics are estimated from part of the map, faster).
         `decode`: a function like `self.vq.decode` for maps decoded whole (the backend's)."""
         latent = latent / self.config.schedule.scale_factor
+        release_freed_memory()  # what the sampler freed, before the decoder's larger maps (memory.py)
         if tile and max(latent.shape[-2:]) * self.config.vq.downsample > tile:
             return tiled_decode(self.vq, latent, tile, norm_sample)
         return (decode or self.vq.decode)(latent)
