@@ -102,6 +102,22 @@ def test_detail_pass_unet_sees_windows_and_vq_sees_tiles(pipe, monkeypatch):
     assert max(conv_sizes) < 256 and max(conv_sizes) <= 64 + 2 * 16
 
 
+def test_up_to_twice_the_native_size_the_detail_pass_is_the_conditional_unet_on_the_whole_latent(pipe, monkeypatch):
+    """At 2x the detail pass calls the UNet on the whole latent (not nine windows) with the prompt's
+    half alone (no unconditional half), and the maps still tile."""
+    calls = []
+    unet = pipe._unet
+    monkeypatch.setattr(pipe, "_unet", lambda x, *a: calls.append(tuple(x.shape[:1] + x.shape[-1:])) or unet(x, *a))
+    request = MaterialRequest(prompt="slate", resolution=128, steps=4, seed=5)
+    assert request.guidance_scale > 1
+    final = pipe(request, progress=False)
+    native = pipe.model.config.resolution // 8
+    assert calls[:4] == [(2, native)] * 4  # the structure pass: guided, [uncond; cond]
+    assert calls[4:] == [(1, 2 * native)]  # the detail pass: the last 30 % of 4 steps, one call
+    for name, image in final.items():
+        assert seam_ratio(image) < 1.2, name
+
+
 def test_up_to_twice_the_native_size_the_detail_pass_starts_from_the_latent_and_never_encodes(tiny_model):
     """At 2x the structure pass's latent is upsampled for the detail pass: the VQ encoders (read from
     the file at a first encode) are never read. Above 2x the maps are encoded again."""

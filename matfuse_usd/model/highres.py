@@ -4,11 +4,12 @@ The material's layout comes from a pass at the model's native texel density (`st
 request's extent in native tiles), so a 256^2 preview and its 2048^2 final are the same material. Its
 latent is then upsampled to the requested size (up to 2x; beyond, its maps are resized and encoded
 again, which kept more detail at 4x and costs 1.5x the time), and detail is added by a short
-diffusion from part-way (SDEdit: Meng et al. 2022) over overlapping windows of the native size
+diffusion from part-way (SDEdit: Meng et al. 2022; guided only from maps encoded again), on the
+whole latent up to twice the native side and over overlapping windows of the native size beyond
 (MultiDiffusion, model/windows.py), which wrap around for tileable maps. The UNet never sees more
-than one window, the VQ runs in tiles (model/tiled_vq.py): memory follows the map, not the square
-of it. A UNet with a density condition (model/config.py) is told the texel density the windows are
-drawn at (the final size over the structure's).
+than four native tiles' area, the VQ runs in tiles (model/tiled_vq.py): memory follows the map,
+not the square of it. A UNet with a density condition (model/config.py) is told the texel density
+the windows are drawn at (the final size over the structure's).
 """
 
 from __future__ import annotations
@@ -76,10 +77,14 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     size). `cond` and `uncond` are the structure pass's, sketch features at its latent size; `noise`
     (1, 12, size/8, size/8); `unet` and `decode` functions like `model.denoise` and
     `model.vq.decode` (the backend's; None: the decoder's own). `structure`:
-    the structure pass's latent (1, 12, h/8, h/8), upsampled to start from; None: the coarse maps resized and
-    encoded."""
+    the structure pass's latent (1, 12, h/8, h/8), upsampled to start from and sampled unguided;
+    None: the coarse maps resized and encoded, sampled with `guidance`."""
     if structure is not None:  # no VQ encode at the final size
         init = upsample(structure, size // model.config.vq.downsample, tileable)
+        # Guidance only where it adds detail: from the latent (up to 2x) the conditional UNet alone
+        # gives the same maps at half the calls; from maps encoded again (4x, 8x) guided wood and
+        # stone kept 1.4-2.2x the fine detail (matfuse_lab/notes/model_measurements.md).
+        guidance = 1.0
     else:
         with circular_padding(model.vq) if tileable else contextlib.nullcontext():
             init = model.to_latent(resize_maps(coarse, size, tileable), tile=tile, norm_sample=norm_sample)
@@ -91,10 +96,13 @@ def add_detail(model: MatFuseModel, unet: Callable, coarse: torch.Tensor, size: 
     if model.config.unet.density_condition:
         unet = functools.partial(unet, density=detail_density(size, coarse.shape[-1]))
     window = model.config.resolution // model.config.vq.downsample
-    windowed = WindowedUNet(unet, window, window // 4, wrap=tileable)  # no circular convs: windows wrap
-    denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, windowed)
+    whole = latent <= 2 * window  # one call on the whole latent: half the time of nine windows
+    if not whole:  # no circular convs: the windows wrap
+        unet = WindowedUNet(unet, window, window // 4, wrap=tileable)
+    denoise = guided_denoiser(model, at_size(cond), at_size(uncond), guidance, unet)
     schedule = SCHEDULES[sampler](model, steps, strength)
-    x0 = sample(denoise, schedule.start(init, noise.to(init)), schedule, progress=False)
+    with circular_padding(model.unet) if whole and tileable else contextlib.nullcontext():
+        x0 = sample(denoise, schedule.start(init, noise.to(init)), schedule, progress=False)
     with circular_padding(model.vq.decoder) if tileable else contextlib.nullcontext():
         detailed = model.from_latent(x0, tile=tile, norm_sample=norm_sample, decode=decode)
     return keep_structure(detailed, coarse, tileable)
