@@ -140,7 +140,7 @@ def detail_child(args) -> None:
     import matfuse_usd.model.pipeline as pipeline
     from matfuse_usd.request import MaterialRequest
     torch.set_num_threads(2)
-    pipe = pipeline.MatFusePipeline.from_pretrained(args.model, device="cpu")
+    pipe = pipeline.MatFusePipeline.from_pretrained(args.model, device="cpu", dtype=args.dtype)
     seconds, add_detail = [], pipeline.add_detail
 
     def timed(*a, **k):
@@ -217,11 +217,11 @@ def detail_time(args) -> None:
     ours, theirs = [], []
     env = dict(os.environ, PYTHONPATH=str(Path(args.reference).resolve())) if args.reference else None
     for _ in range(args.runs):
-        ours.append(run(["--detail-child", "--model", args.model, "--steps", str(args.steps)])["seconds"])
+        common = ["--detail-child", "--model", args.model, "--dtype", args.dtype]
+        ours.append(run([*common, "--steps", str(args.steps)])["seconds"])
         if env:
-            theirs.append(run(["--detail-child", "--model", args.model, "--steps", str(args.reference_steps)],
-                              env)["seconds"])
-    print(f"\n512^2 detail pass, {args.model}, median of {args.runs}: {statistics.median(ours):.2f} s at "
+            theirs.append(run([*common, "--steps", str(args.reference_steps)], env)["seconds"])
+    print(f"\n512^2 detail pass, {args.model}, dtype {args.dtype}, median of {args.runs}: {statistics.median(ours):.2f} s at "
           f"{args.steps} steps ({', '.join(f'{s:.2f}' for s in ours)})")
     if theirs:
         ratio = statistics.median(ours) / statistics.median(theirs)
@@ -245,6 +245,7 @@ def main() -> None:
     p.add_argument("--reference", help="a checkout whose detail pass to time beside this one")
     p.add_argument("--steps", type=int, default=DEFAULT_STEPS)
     p.add_argument("--reference-steps", type=int, default=12)
+    p.add_argument("--dtype", default="auto", help="--detail-time's dtype (auto: what generate picks)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--detail-child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--quality", action="store_true", help=argparse.SUPPRESS)

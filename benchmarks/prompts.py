@@ -1,13 +1,13 @@
 """Prompts as artists type them: family, colour word, metal, adjective (matfuse_lab/evaluate_prompts.py)
 and measured materials (matfuse_lab/evaluate_measured.py), with the prompt's priors off and on.
 
-    python benchmarks/prompts.py [MODEL ...] [--seeds 2] [--priors off on] [--steps N] [--json OUT]
+    python benchmarks/prompts.py [MODEL ...] [--seeds 2] [--priors off on] [--steps N] [--dtype fp32] [--json OUT]
 
 Prints each model's shares per priors setting and the targets met or missed (family >= 75 % and not
 below priors off, colour words >= 85 %, metals >= 85 %, measured materials >= 85 %: the mean albedo
 or F0 within dE 20 of the Physically Based database with the right specular kind), then the prompts
 any run missed. Samples: 256^2, the request defaults (DPM-Solver++ 2M, 8 steps, guidance 5; `--steps` changes
-the steps), seeds 200...
+the steps), seeds 200..., fp32 (`--dtype`: another precision, e.g. auto's choice on this machine).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from matfuse_lab.evaluate import FamilyClassifier  # noqa: E402
 from matfuse_lab.evaluate_measured import MAX_DELTA_E, evaluate_measured  # noqa: E402
 from matfuse_lab.evaluate_prompts import evaluate_prompts  # noqa: E402
 from matfuse_usd.limits import DEFAULT_STEPS  # noqa: E402
+from matfuse_usd.model.devices import DTYPES  # noqa: E402
 from matfuse_usd.model.pipeline import MatFusePipeline  # noqa: E402
 
 TARGETS = {"family": 0.75, "colour": 0.85, "metal": 0.85, "measured": 0.85}
@@ -34,11 +35,12 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--priors", nargs="+", default=["off", "on"], choices=("off", "on"))
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS)
+    parser.add_argument("--dtype", default="fp32", choices=DTYPES)
     parser.add_argument("--json", help="write every run's figures here")
     args = parser.parse_args()
     classifier, reports = None, {}
     for model in args.models:
-        pipe = MatFusePipeline.from_pretrained(model, device="cpu")
+        pipe = MatFusePipeline.from_pretrained(model, device="cpu", dtype=args.dtype)
         size = pipe.model.config.resolution
         classifier = classifier or FamilyClassifier(size=size)
         for priors in args.priors:
@@ -50,7 +52,8 @@ def main() -> int:
     all_met = True
     for name, r in reports.items():
         m = r["measured_report"]
-        print(f"{name}: {r['prompts']} prompts x {r['seeds']} seeds, {m['prompts']} measured-material prompts")
+        print(f"{name}: {r['prompts']} prompts x {r['seeds']} seeds, {m['prompts']} measured-material prompts, "
+              f"{args.dtype}")
         for kind in ("family", "colour", "metal", "adjective", "measured"):
             target = TARGETS.get(kind)
             verdict = "" if target is None else ("  met" if r[kind] >= target else f"  MISSED (>= {target:.0%})")

@@ -140,7 +140,7 @@ def test_bad_input_is_a_clear_error(pipe, tmp_path):
         MatFusePipeline(pipe.model, dtype="int4")
 
 
-def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
+def test_bf16_holds_the_unet_and_decoder_in_bf16_and_makes_the_maps_of_autocast(pipe):
     import contextlib
     import copy
 
@@ -150,6 +150,16 @@ def test_bf16_holds_the_unet_in_bf16_and_makes_the_maps_of_autocast(pipe):
     with pytest.warns(RuntimeWarning, match="without bf16") if slow else contextlib.nullcontext():
         fast = MatFusePipeline(model, device="cpu", dtype="bf16")
     assert model.unet.conv_in.weight.dtype == torch.bfloat16 and model.unet.conv_norm_out.weight.dtype == torch.float32
+    decoder = model.vq.decoder
+    assert decoder.conv_in.weight.dtype == torch.bfloat16 and decoder.conv_norm_out.weight.dtype == torch.float32
+    assert model.vq.post_quant_conv.weight.dtype == torch.bfloat16
+    latent = torch.randn(1, model.config.vq.latent_channels, 4, 4, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        decoded = model.from_latent(latent)  # under autocast, whatever the caller's context: float32 maps
+        exact = pipe.model.from_latent(latent)  # the fp32 decoder's: near (a random decoder's, 2-3 %)
+    assert decoded.dtype == torch.float32
+    error = (decoded - exact).abs()
+    assert error.mean() < 0.05 * exact.abs().mean() and error.max() < 0.05 * exact.abs().max()
     maps = fast(request(prompt="slate"), progress=False)
     assert maps.resolution == (RES, RES) and np.isfinite(maps.diffuse).all()
     model.unet.float()  # fp32 weights cast by autocast on every call, as bf16 ran before: the same maps

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import torch
 from torch import nn
@@ -86,9 +86,10 @@ class MatFuseModel(nn.Module):
         `decode`: a function like `self.vq.decode` for maps decoded whole (the backend's)."""
         latent = latent / self.config.schedule.scale_factor
         release_freed_memory()  # what the sampler freed, before the decoder's larger maps (memory.py)
-        if tile and max(latent.shape[-2:]) * self.config.vq.downsample > tile:
-            return tiled_decode(self.vq, latent, tile, norm_sample)
-        return (decode or self.vq.decode)(latent)
+        with autocast_to_weights(self.vq.post_quant_conv, latent.device):
+            if tile and max(latent.shape[-2:]) * self.config.vq.downsample > tile:
+                return tiled_decode(self.vq, latent, tile, norm_sample).float()
+            return (decode or self.vq.decode)(latent).float()
 
     def context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor, palette: torch.Tensor,
                 palette_strength: torch.Tensor | None = None) -> torch.Tensor:
@@ -136,6 +137,12 @@ def store_autocast_weights(module: nn.Module, dtype: torch.dtype) -> set[str]:
             layer.to(dtype)
             names.update(f"{name}.{p}" for p, _ in layer.named_parameters(recurse=False))
     return names
+
+
+def autocast_to_weights(layer: nn.Module, device: torch.device):
+    """Autocast to the dtype `layer`'s weights are held in (store_autocast_weights); nothing for fp32."""
+    dtype = layer.weight.dtype
+    return nullcontext() if dtype == torch.float32 else torch.autocast(device.type, dtype, cache_enabled=False)
 
 
 @contextmanager
