@@ -100,3 +100,21 @@ def test_sampled_statistics_stay_close_to_the_exact_vq(name):
                                (vq.decode(latent), tiled.tiled_decode(vq, latent, 64, sample=4))):
             error = (sampled - exact).square().mean().sqrt() / exact.std()
             assert 1e-5 < error < 0.03, error
+
+
+def test_a_decoder_held_in_bf16_decodes_in_tiles_what_it_decodes_whole():
+    """A bf16 pipeline holds the decoder in bf16: `from_latent` decodes under autocast, in tiles too."""
+    from matfuse_usd.model.matfuse import MatFuseModel, store_autocast_weights
+    torch.manual_seed(0)
+    model = MatFuseModel(small()).eval()
+    model.vq = _vq(small())
+    latent = torch.randn(1, 12, 13, 10) * model.config.schedule.scale_factor
+    with torch.no_grad():
+        exact = model.from_latent(latent)
+        for layer in (model.vq.post_quant_conv, model.vq.decoder):
+            store_autocast_weights(layer, torch.bfloat16)
+        whole, tiles = model.from_latent(latent), model.from_latent(latent, tile=16)
+    assert whole.dtype == tiles.dtype == torch.float32
+    scale = exact.abs().max()  # bf16 rounding through a random decoder: 3-5 % at most, 0.3 % on average
+    assert (whole - exact).abs().max() < 0.08 * scale and (tiles - whole).abs().max() < 0.08 * scale
+    assert (tiles - whole).abs().mean() < 0.01 * scale
