@@ -17,9 +17,10 @@ own 64^2 downsample: the same 8x):
   map: what a seam adds is a jump in one line; a mortar line on the wrap edge is no seam). Target
   <= 1: the wrap no stronger than the interior, mean over maps and seeds.
 `--speed`: median seconds and peak RSS per size (peak RSS <= 4 GB at 2048^2, 6 GB at 4096^2).
-`--detail-time`: the 512^2 detail pass alone (the time inside add_detail), median of `--runs`
-fresh processes, alternating with the same pass of the code in `--reference` (a checkout, e.g.
-`git worktree add /tmp/reference 44ce93e`) run at `--reference-steps`; target <= 1/3 of it.
+`--detail-time`: the 512^2 detail pass alone (the time inside add_detail) at `--dtype` (auto: what
+`generate` picks), median of `--runs` fresh processes, alternating with the same pass of the code
+in `--reference` (a checkout, e.g. `git worktree add /tmp/reference 44ce93e`) run at
+`--reference-steps`; target <= 1/3 of it.
 """
 
 import argparse
