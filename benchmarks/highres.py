@@ -217,13 +217,13 @@ def speed(args) -> None:
 def detail_time(args) -> None:
     ours, theirs = [], []
     env = dict(os.environ, PYTHONPATH=str(Path(args.reference).resolve())) if args.reference else None
+    common = ["--detail-child", "--model", args.model, "--dtype", args.dtype]
     for _ in range(args.runs):
-        common = ["--detail-child", "--model", args.model, "--dtype", args.dtype]
         ours.append(run([*common, "--steps", str(args.steps)])["seconds"])
         if env:
             theirs.append(run([*common, "--steps", str(args.reference_steps)], env)["seconds"])
-    print(f"\n512^2 detail pass, {args.model}, dtype {args.dtype}, median of {args.runs}: {statistics.median(ours):.2f} s at "
-          f"{args.steps} steps ({', '.join(f'{s:.2f}' for s in ours)})")
+    print(f"\n512^2 detail pass, {args.model}, dtype {args.dtype}, median of {args.runs}: "
+          f"{statistics.median(ours):.2f} s at {args.steps} steps ({', '.join(f'{s:.2f}' for s in ours)})")
     if theirs:
         ratio = statistics.median(ours) / statistics.median(theirs)
         print(f"{args.reference} at {args.reference_steps} steps: {statistics.median(theirs):.2f} s "

@@ -55,7 +55,9 @@ class MatFusePipeline:
         self.dtype = TORCH_DTYPES[self.precision]
         self.model = model.to(self.device).eval()
         store_autocast_weights(model.unet, self.dtype)  # the UNet's convolutions in the dtype they run in
-        if self.dtype == torch.bfloat16:  # and the decoder's: 2.4x faster at 512^2, within 0.025 of fp32
+        # bf16 holds the decoder's too: 2.4x faster at 512^2, its maps within 0.025 of fp32's in [-1, 1]
+        # (fp16's range on a GPU decoder is not measured: it stays fp32 there).
+        if self.dtype == torch.bfloat16:
             store_autocast_weights(model.vq.post_quant_conv, self.dtype)
             store_autocast_weights(model.vq.decoder, self.dtype)
         if self.precision == "int8":
