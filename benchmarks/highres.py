@@ -20,7 +20,8 @@ own 64^2 downsample: the same 8x):
 `--detail-time`: the 512^2 detail pass alone (the time inside add_detail) at `--dtype` (auto: what
 `generate` picks), median of `--runs` fresh processes, alternating with the same pass of the code
 in `--reference` (a checkout, e.g. `git worktree add /tmp/reference 44ce93e`) run at
-`--reference-steps`; target <= 1/3 of it.
+`--reference-steps`; target <= 1/3 of it. Beside the time, what the pass buys: the 512^2 maps'
+fine-band energy over that of the 256^2 material (the same seed) upsampled bicubically.
 """
 
 import argparse
@@ -151,8 +152,12 @@ def detail_child(args) -> None:
         return out
     pipeline.add_detail = timed
     for seed in range(2):  # the first builds what a backend keeps (an ONNX graph); the second is timed
-        pipe(MaterialRequest(prompt="red brick wall", seed=seed, resolution=512, steps=args.steps), progress=False)
-    print(json.dumps({"seconds": seconds[-1], "source": pipeline.__file__}))
+        final = pipe(MaterialRequest(prompt="red brick wall", seed=seed, resolution=512, steps=args.steps),
+                     progress=False)
+    preview = pipe(MaterialRequest(prompt="red brick wall", seed=1, resolution=pipe.model.config.resolution,
+                                   steps=args.steps), progress=False)
+    bands = {k: v for k, v in figures(dict(final.items()), dict(preview.items())).items() if k.endswith("_band")}
+    print(json.dumps({"seconds": seconds[-1], "source": pipeline.__file__, **bands}))
 
 
 def run(command: list[str], env: dict | None = None) -> dict:
@@ -215,15 +220,18 @@ def speed(args) -> None:
 
 
 def detail_time(args) -> None:
-    ours, theirs = [], []
+    runs, ours, theirs = [], [], []
     env = dict(os.environ, PYTHONPATH=str(Path(args.reference).resolve())) if args.reference else None
     common = ["--detail-child", "--model", args.model, "--dtype", args.dtype]
     for _ in range(args.runs):
-        ours.append(run([*common, "--steps", str(args.steps)])["seconds"])
+        runs.append(run([*common, "--steps", str(args.steps)]))
+        ours.append(runs[-1]["seconds"])
         if env:
             theirs.append(run([*common, "--steps", str(args.reference_steps)], env)["seconds"])
     print(f"\n512^2 detail pass, {args.model}, dtype {args.dtype}, median of {args.runs}: "
           f"{statistics.median(ours):.2f} s at {args.steps} steps ({', '.join(f'{s:.2f}' for s in ours)})")
+    print("what it buys, the maps' fine-band energy over a bicubic upscale of the 256^2 material: "
+          + ", ".join(f"{m} {runs[-1][f'{m}_band']:.2f}x" for m in MAPS))
     if theirs:
         ratio = statistics.median(ours) / statistics.median(theirs)
         print(f"{args.reference} at {args.reference_steps} steps: {statistics.median(theirs):.2f} s "
