@@ -154,7 +154,7 @@ def detail_child(args) -> None:
     for seed in range(2):  # the first builds what a backend keeps (an ONNX graph); the second is timed
         final = pipe(MaterialRequest(prompt="red brick wall", seed=seed, resolution=512, steps=args.steps),
                      progress=False)
-    preview = pipe(MaterialRequest(prompt="red brick wall", seed=1, resolution=pipe.model.config.resolution,
+    preview = pipe(MaterialRequest(prompt="red brick wall", seed=seed, resolution=pipe.model.config.resolution,
                                    steps=args.steps), progress=False)
     bands = {k: v for k, v in figures(dict(final.items()), dict(preview.items())).items() if k.endswith("_band")}
     print(json.dumps({"seconds": seconds[-1], "source": pipeline.__file__, **bands}))
