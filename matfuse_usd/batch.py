@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 from .cache import CACHE_DIR, cache_key, cached_materials, check_cache_folder
 from .delivery import Delivery
 from .errors import MatfuseError, RequestError, Terminated, printable, raise_on_sigterm
-from .job import JobOptions, picture_and_package, plan_job
+from .job import JobOptions, picture_and_package, plan_job, use_threads
 from .preview.registration import thumbnail_is_current
 from .reports import SceneReport, check_report_path, write_report
 from .textures import is_stale_temp
@@ -126,6 +126,7 @@ def process_scene(scene: Path, relative: str, out_root: str | Path, options: Job
     try:
         from .model.devices import model_dtype  # as weights_hash: torch only when a batch runs
 
+        use_threads(options)  # the keys name the dtype the model will run in, settled at its thread count
         dtypes = {m: model_dtype(options.dtype, m, options.device, options.backend) for m in {r.model for r in plan.requests}}
         keys = [cache_key(r, r.model, options.feature_cache, dtypes[r.model]) for r in plan.requests]
     except MatfuseError as err:

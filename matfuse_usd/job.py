@@ -94,14 +94,21 @@ def iter_job(requests: list[MaterialRequest], options: JobOptions = JobOptions()
                 yield GeneratedMaterial(request, maps, record, seconds, together)
 
 
+def use_threads(options: JobOptions) -> None:
+    """torch's thread count set to the job's, process-wide (its own and the ONNX Runtime sessions
+    made from then on), before the model loads or `auto` picks a dtype: the dtype probe is kept
+    per thread count, so a dtype settled at another count than the model runs with could differ."""
+    if options.threads:
+        import torch
+
+        torch.set_num_threads(options.threads)
+
+
 def load_pipeline(model_name: str, options: JobOptions, pipelines: dict, text: bool = True):
     """The pool's pipeline for `model_name` as `options` run it, loaded on first use, and warmed up
     (with its text tower when `text`: prompts will follow)."""
-    import torch
-
     from .model.pipeline import MatFusePipeline  # torch only when generating
-    if options.threads:  # process-wide: torch's own and the ONNX Runtime sessions made from here on
-        torch.set_num_threads(options.threads)
+    use_threads(options)
     key = options.pipeline_key(model_name)
     if key not in pipelines:
         pipelines[key] = MatFusePipeline.from_pretrained(model_name, device=options.device, dtype=options.dtype,

@@ -177,6 +177,37 @@ def test_two_processes_share_one_output_root(tmp_path, tiny_model):
     assert tree_digest(out) == tree_digest(reference)
 
 
+def test_cache_keys_name_the_dtype_the_model_runs_in_at_the_jobs_thread_count(tmp_path, tiny_model):
+    """A farm task runs the model at --threads; `auto`'s dtype probe is kept per thread count. Keys
+    settled at torch's default count named another dtype than the maps were made in, so the scenes
+    after the first model load were never up to date and shared no entry with the first."""
+    from pxr import Sdf
+
+    from matfuse_usd.model import devices
+    if devices.cpu_has_bf16() is False:
+        pytest.skip("without bf16 instructions auto picks fp32 whatever a probe says")
+    probes = tmp_path / "probes"
+    probes.mkdir(mode=0o700)
+    # Records as a loaded machine can measure them: bf16 not worth it at 2 threads, worth it at 1.
+    (probes / devices.PROBE_NAME).write_text(json.dumps({
+        devices.probe_key(2): {"fp32_ms": 10.0, "bf16_ms": 9.0, "bf16": False},
+        devices.probe_key(1): {"fp32_ms": 20.0, "bf16_ms": 9.0, "bf16": True}}))
+    lib, out = copies_of_example(tmp_path / "lib", 2, first_seed=60), tmp_path / "out"
+    env = {**os.environ, "MATFUSE_CACHE_DIR": str(probes), "OMP_NUM_THREADS": "2"}  # torch's default: 2
+    args = [lib, "--out", out, "--model", tiny_model, "--threads", "1", "--steps", "1", "--resolution", "32",
+            "--no-thumbnail", "--backend", "eager"]
+    first = batch(*args, env=env)
+    assert statuses(first.stdout) == {"s0.usda": "OK", "s1.usda": "OK"}, first.stderr[-2000:]
+    records = [json.loads(p.read_text()) for p in (out / ".cache").glob("*/*/record.json")]
+    assert {r["dtype"] for r in records} == {"bf16"}
+    keys = [set(Sdf.Layer.FindOrOpen(str(out / s / f"{s}.usda")).customLayerData["matfuse"]["cacheKeys"].split())
+            for s in ("s0", "s1")]
+    assert len(keys[0] & keys[1]) == 5  # the example's requests but the seeded one
+    assert len(records) == 7
+    again = batch(*args, env=env)
+    assert statuses(again.stdout) == {"s0.usda": "SKIP", "s1.usda": "SKIP"}, again.stdout
+
+
 def test_usdz_delivery(tmp_path, tiny_model):
     from pxr import Sdf, Usd, UsdShade
     lib = tmp_path / "lib"

@@ -62,22 +62,45 @@ def cpu_has_bf16() -> bool | None:
     return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16")) if flags else None
 
 
+def probe_key(threads: int) -> str:
+    """The dtype probe's record name for this CPU and torch version at `threads` threads."""
+    import torch
+
+    return hashlib.sha256(f"{cpu_identity()}|{torch.__version__}|{threads}".encode()).hexdigest()[:16]
+
+
 def probe_bf16() -> dict:
     """{"fp32_ms", "bf16_ms", "bf16"}: the UNet's two kinds of work, a 3x3 convolution and the
     feed-forward's matrix product at the official model's first width (320 channels, a 256²
     material's 32x32 latent), timed in fp32 and in bf16 at torch's thread count, best of three
     alternating rounds; "bf16" when it is BF16_MIN_SPEEDUP faster. Measured once per CPU, torch
-    version and thread count, kept in the cache folder: a first command pays for it once."""
+    version and thread count, kept in the cache folder: a first command pays for it once. Jobs
+    that start together measure under one lock: the first measures, the others read its record
+    (a batch's cache keys name the dtype, so every job of a machine must settle on the same one)."""
     import torch
+    from filelock import FileLock
 
     from ..textures import replacing
 
-    key = hashlib.sha256(f"{cpu_identity()}|{torch.__version__}|{torch.get_num_threads()}".encode())
-    key, path = key.hexdigest()[:16], cache_dir() / PROBE_NAME
-    private = is_private(path.parent)  # a planted record would only slow a job: still, own ones only
-    kept = _read_json(path) if private else {}
-    if isinstance(kept.get(key), dict) and {"fp32_ms", "bf16_ms", "bf16"} <= kept[key].keys():
-        return kept[key]
+    key, path = probe_key(torch.get_num_threads()), cache_dir() / PROBE_NAME
+    if not is_private(path.parent):  # a planted record would only slow a job: still, own ones only
+        return _measure_bf16()
+    with FileLock(str(path) + ".lock"):
+        kept = _read_json(path)
+        if isinstance(kept.get(key), dict) and {"fp32_ms", "bf16_ms", "bf16"} <= kept[key].keys():
+            return kept[key]
+        record = _measure_bf16()
+        try:
+            with replacing(path) as tmp:
+                tmp.write_text(json.dumps({**kept, key: record}, indent=1, sort_keys=True))
+        except OSError:
+            pass
+    return record
+
+
+def _measure_bf16() -> dict:
+    import torch
+
     times = {"fp32": [], "bf16": []}
     with torch.inference_mode():
         for _ in range(3):
@@ -94,12 +117,6 @@ def probe_bf16() -> dict:
                 break
     record = {"fp32_ms": round(min(times["fp32"]) * 1e3, 2), "bf16_ms": round(min(times["bf16"]) * 1e3, 2)}
     record["bf16"] = record["fp32_ms"] >= BF16_MIN_SPEEDUP * record["bf16_ms"]
-    if private:  # several jobs may probe together: the last one's file stands, each whole
-        try:
-            with replacing(path) as tmp:
-                tmp.write_text(json.dumps({**kept, key: record}, indent=1, sort_keys=True))
-        except OSError:
-            pass
     return record
 
 
