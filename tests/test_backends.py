@@ -202,3 +202,20 @@ def test_the_cache_prunes_only_its_own_entries_and_never_blocks_on_a_record(tmp_
         torch.testing.assert_close(OnnxUNet(model, cache=group)(*inputs), first)
     assert len(list((group / "onnx").iterdir())) == 1
     assert stat.S_IMODE((group / "onnx").stat().st_mode) == 0o775
+
+
+def test_jobs_that_probe_together_settle_on_one_record(tmp_path):
+    """Farm tasks starting at once on one machine: the first measures, the others read its record
+    (a batch's cache keys name the dtype: two tasks that measured apart could key alike requests apart)."""
+    import json
+    import subprocess
+    import sys
+
+    from matfuse_usd.model import devices
+    code = "import json; from matfuse_usd.model.devices import probe_bf16; print(json.dumps(probe_bf16()))"
+    env = {**os.environ, "MATFUSE_CACHE_DIR": str(tmp_path), "OMP_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    found = [json.loads(p.communicate(timeout=300)[0]) for p in procs]
+    kept = json.loads((tmp_path / devices.PROBE_NAME).read_text())
+    assert found[0] == found[1] == found[2] == kept[devices.probe_key(1)] and len(kept) == 1

@@ -249,24 +249,6 @@ def test_dtype_auto_is_bf16_where_a_probe_kept_for_the_machine_finds_it_fast(pip
 
 
 
-def test_jobs_that_probe_together_settle_on_one_record(tmp_path):
-    """Farm tasks starting at once on one machine: the first measures, the others read its record
-    (a batch's cache keys name the dtype: two tasks that measured apart could key alike requests apart)."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    from matfuse_usd.model import devices
-    code = "import json; from matfuse_usd.model.devices import probe_bf16; print(json.dumps(probe_bf16()))"
-    env = {**os.environ, "MATFUSE_CACHE_DIR": str(tmp_path), "OMP_NUM_THREADS": "1"}
-    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
-             for _ in range(3)]
-    found = [json.loads(p.communicate(timeout=300)[0]) for p in procs]
-    kept = json.loads((tmp_path / devices.PROBE_NAME).read_text())
-    assert found[0] == found[1] == found[2] == kept[devices.probe_key(1)] and len(kept) == 1
-
-
 def test_dtype_auto_is_int8_for_a_large_unet_where_bf16_is_not_fast(tiny_model, tmp_path, monkeypatch):
     from matfuse_usd.model import devices
     from matfuse_usd.model.int8 import Int8Linear, int8_available
