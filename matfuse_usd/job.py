@@ -99,7 +99,7 @@ def use_threads(options: JobOptions) -> None:
     made from then on), before the model loads or `auto` picks a dtype: the dtype probe is kept
     per thread count, so a dtype settled at another count than the model runs with could differ."""
     if options.threads:
-        import torch
+        import torch  # torch only when a job runs the model: planning a scene never loads it
 
         torch.set_num_threads(options.threads)
 
