@@ -23,6 +23,10 @@ def test_colour_l1_sees_block_colours_not_detail():
     redder_normal = target.clone()
     redder_normal[:, 3] += 0.2  # other maps do not count
     assert colour_l1(redder_normal, target) == 0
+    greener_specular = target.clone()
+    greener_specular[:, 10] += 0.3  # the specular map's green channel, seen by its own term alone
+    assert colour_l1(greener_specular, target) == 0
+    assert abs(colour_l1(greener_specular, target, map_index=3).item() - 0.3 / 3) < 1e-5
 
 
 def test_ldm_loss_weights_favour_high_noise_up_to_the_cap():

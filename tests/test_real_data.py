@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from matfuse_lab.data.datasets import DatasetError, MixedDataset, ProceduralDataset, RealPBRDataset
-from matfuse_lab.data.real_pbr import family_folds, load_real_pbr, real_caption, specular_workflow
+from matfuse_lab.data.real_pbr import family_folds, load_real_pbr, real_caption, specular_workflow, tint_metal
 from matfuse_lab.train.config import VQTrainConfig
 from matfuse_lab.train.data import build_dataset
 from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
@@ -124,3 +124,26 @@ def test_the_gpu_script_fine_tunes_both_parts_within_its_minutes_and_delivers_sm
     before, after = load_file(str(init / "model.safetensors")), load_file(str(joined / "model.safetensors"))
     assert not torch.equal(before["vq.decoder.conv_out.weight"].float(), after["vq.decoder.conv_out.weight"].float())
     assert model.config.name == "matfuse-tiny"
+
+
+def test_a_tinted_metal_keeps_its_brightness_and_detail_and_the_dielectric_parts_their_colour(scans):
+    rusty = next(s for s in scans if s.name.endswith("rustymetal"))
+    rng = np.random.default_rng(3)
+    tinted = tint_metal(rusty.color, rusty.metalness, rng)
+    bare, rust = rusty.metalness[..., 0] > 0.99, rusty.metalness[..., 0] < 0.01
+    assert bare.any() and rust.any()
+    np.testing.assert_allclose(tinted[rust], rusty.color[rust], atol=0.01)  # metalness 8-bit: 0 to 2/255
+    before, after = srgb_to_linear(rusty.color[bare]), srgb_to_linear(tinted[bare])
+    gains = after.mean(axis=0) / before.mean(axis=0)
+    assert gains.max() - gains.min() > 0.1  # another hue ...
+    assert abs(after.mean() / before.mean() - 1) < 0.1  # ... at about the same brightness
+    assert np.corrcoef(after[:, 1], before[:, 1])[0, 1] > 0.99  # the same scratches and grain
+    # In the dataset: only when asked (metal_tints 0 draws the crops of runs made before it), and the
+    # specular of a metal changes while a dielectric scan's maps stay as they were.
+    steel = next(i for i, s in enumerate(scans) if s.name.endswith("brushed_steel"))
+    brick = next(i for i, s in enumerate(scans) if s.name.endswith("red_brick"))
+    pair = [scans[steel], scans[brick]]
+    plain, tints = (RealPBRDataset(pair, size=64, seed=1, conditions=False, metal_tints=p) for p in (0.0, 1.0))
+    assert torch.equal(plain[0]["maps"], RealPBRDataset(pair, size=64, seed=1, conditions=False)[0]["maps"])
+    assert (tints[0]["maps"][9:] - plain[0]["maps"][9:]).abs().mean() > 0.02
+    torch.testing.assert_close(tints[1]["maps"], plain[1]["maps"], atol=1e-4, rtol=0)  # sRGB round trip only

@@ -342,3 +342,28 @@ def test_mixed_maps_come_whole_from_materials_of_the_batch_and_p0_changes_nothin
     assert (sources[..., 0] != torch.arange(6.0)[:, None]).any()  # some map came from another material
     with pytest.raises(ValueError, match="mix_maps"):
         VQTrainConfig(out=str(tmp_path), mix_maps=1.5)
+
+
+def test_a_slow_latent_side_moves_the_encoders_less_and_a_resumed_run_keeps_its_rate(tmp_path):
+    """--encoder-lr 0.01: Adam's steps are about the rate in size, so the encoders, 1x1 convolutions and
+    codebooks move ~100x less than the decoder (at 1 they move alike); the checkpoint keeps the rate."""
+    from matfuse_lab.train.config import VQTrainConfig
+    from matfuse_lab.train.vq import train_vq
+    from matfuse_usd.model.checkpoint import save_pretrained
+    init, run = tmp_path / "init", tmp_path / "run"
+    save_pretrained(MatFusePipeline.from_pretrained("tiny", device="cpu").model, init)
+    settings = dict(out=str(run), init=str(init), crop=32, lr=1e-3, warmup=1, restart_every=0, train_seeds="0:8",
+                    size=64, batch=2, save_every=2, device="cpu")
+    train_vq(VQTrainConfig(steps=2, encoder_lr=0.01, **settings))
+    before = load_file(str(init / "model.safetensors"))
+    state = torch.load(run / "state.pt", weights_only=True)
+    moved = {k: (state["vq"][k].float() - before[f"vq.{k}"].float()).abs().max().item() for k in state["vq"]}
+    latent = max(v for k, v in moved.items() if k.startswith(("encoders.", "quant_convs.", "codebooks.")))
+    decoder = max(v for k, v in moved.items() if k.startswith("decoder."))
+    assert 0 < latent < decoder / 20, (latent, decoder)
+    assert state["encoder_lr"] == 0.01
+    train_vq(VQTrainConfig(steps=3, **settings))  # resumed without the setting: the run's groups and rates
+    resumed = torch.load(run / "state.pt", weights_only=True)
+    assert resumed["step"] == 3 and [g["lr_scale"] for g in resumed["opt"]["param_groups"]] == [1.0, 0.01]
+    with pytest.raises(ValueError, match="encoder_lr"):
+        VQTrainConfig(out=str(tmp_path), encoder_lr=0)

@@ -185,13 +185,14 @@ class RealPBRDataset(Dataset):
     turned and mirrored with its normals, drawn anew each epoch (`set_epoch`). `crop` and `flip` as
     the other datasets' (a further random crop of the item; flips are already drawn). `conditions`
     False: items hold the maps (and caption) alone, for a VQ, which reads nothing else (the palette's
-    clustering is most of an item's cost)."""
+    clustering is most of an item's cost). `metal_tints`: the probability that a crop's metal takes
+    another tint (real_pbr.tint_metal; for a VQ: the caption still names the scan's colour)."""
 
     def __init__(self, materials, length: int | None = None, size: int = 256, zoom: float = 2.0,
-                 crop: int | None = None, seed: int = 0, conditions: bool = True):
+                 crop: int | None = None, seed: int = 0, conditions: bool = True, metal_tints: float = 0.0):
         from .real_pbr import real_caption
         self.materials, self.size, self.zoom, self.crop, self.seed, self.epoch = materials, size, zoom, crop, seed, 0
-        self.conditions = conditions
+        self.conditions, self.metal_tints = conditions, metal_tints
         self.length = length or len(materials)
         self.captions = [real_caption(m) for m in materials]
 
@@ -207,10 +208,12 @@ class RealPBRDataset(Dataset):
 
     def __getitem__(self, index, epoch: int | None = None):
         from matfuse_usd.render.svbrdf import render, sample_lighting
-        from .real_pbr import sample_crop, specular_workflow
+        from .real_pbr import sample_crop, specular_workflow, tint_metal
         rng = np.random.default_rng([self.seed, self.epoch if epoch is None else epoch, index, 7])
         which = index % len(self.materials)
         cut = sample_crop(self.materials[which], rng, self.size, self.zoom, exposure=False)
+        if self.metal_tints and rng.random() < self.metal_tints:  # drawn only when asked: older runs' crops stay
+            cut["color"] = tint_metal(cut["color"], cut["metalness"], rng)
         maps = specular_workflow(cut["color"], cut["normal"], cut["roughness"], cut["metalness"])
         if not self.conditions:
             item = {"maps": torch.from_numpy(maps.to_packed()), "caption": self.captions[which]}

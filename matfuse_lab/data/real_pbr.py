@@ -119,6 +119,18 @@ def sample_crop(material: RealMaterial, rng: np.random.Generator, size: int = 12
     return maps
 
 
+def tint_metal(color: np.ndarray, metalness: np.ndarray, rng: np.random.Generator,
+               spread: float = 0.35) -> np.ndarray:
+    """`color` (sRGB) with its metal under another tint: the linear albedo times a random colour gain
+    (each channel within 1 +- `spread`, their mean 1) where metallic, the dielectric parts as they
+    were. A metal's colour is its specular's, and the scans' metals are mostly grey steels: tinted
+    copies (brass, blue-grey anodised panels) teach a VQ that a specular has a hue to keep."""
+    gain = rng.uniform(1 - spread, 1 + spread, size=3)
+    gain /= gain.mean()
+    tinted = srgb_to_linear(color) * (1 + metalness * (gain - 1))
+    return linear_to_srgb(np.clip(tinted, 0, 1)).astype(np.float32)
+
+
 def specular_workflow(color: np.ndarray, normal: np.ndarray, roughness: np.ndarray,
                       metalness: np.ndarray) -> MaterialMaps:
     """Scan maps -> the package's specular workflow, mixed in linear light: diffuse = albedo (1 - m),

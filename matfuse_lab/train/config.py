@@ -142,6 +142,12 @@ class VQTrainConfig(TrainConfig):
     mix_maps: float = option(0.0, "probability that a training sample takes each map from another material of the "
                                   "batch, so the decoder reads every map from its own latent")
     legacy_commitment: bool = option(False, "beta on the codebook term, as the official checkpoint was trained")
+    specular_colour_weight: float = option(0.0, "weight of the same block colour L1 on the specular maps (a metal's "
+                                                "tint, which per-pixel L1 lets fade to grey)")
+    encoder_lr: float = option(1.0, "the encoders', 1x1 convolutions' and codebooks' learning rate as a share of "
+                                    "--lr (below 1 the latents stay nearer the --init model's, whose UNet reads them)")
+    metal_tints: float = option(0.0, "with --real: the probability that a real crop's metal takes another tint (its "
+                                     "albedo times a random colour where metallic), so tinted metals are seen")
     train: str = option("all", "'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)",
                         choices=("all", "decoder"))
 
@@ -149,6 +155,10 @@ class VQTrainConfig(TrainConfig):
         super().__post_init__()
         if not 0 <= self.mix_maps <= 1:
             raise UsageError(f"mix_maps is a probability, between 0 and 1, not {self.mix_maps}")
+        if not 0 <= self.metal_tints <= 1:
+            raise UsageError(f"metal_tints is a probability, between 0 and 1, not {self.metal_tints}")
+        if not 0 < self.encoder_lr <= 1:
+            raise UsageError(f"encoder_lr is a share of --lr, above 0 and at most 1, not {self.encoder_lr}")
 
 
 @dataclass

@@ -29,8 +29,9 @@ def build_dataset(cfg, crop: int | None, conditions: bool = True):
         return data
     real = real_materials(cfg.real, cfg.hold_out)
     length = max(round(len(data) * cfg.real_share / (1 - cfg.real_share)), len(real))
-    return MixedDataset(data, RealPBRDataset(real, length, size=cfg.size, crop=crop, seed=cfg.seed,
-                                                     conditions=conditions), cfg.real_share)
+    real_data = RealPBRDataset(real, length, size=cfg.size, crop=crop, seed=cfg.seed, conditions=conditions,
+                               metal_tints=getattr(cfg, "metal_tints", 0.0))  # a VQ's setting
+    return MixedDataset(data, real_data, cfg.real_share)
 
 
 def real_materials(folder: str, holdout: str = ""):

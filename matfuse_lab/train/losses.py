@@ -16,13 +16,15 @@ def per_map_l1(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return sum((recon[:, 3 * i:3 * i + 3] - target[:, 3 * i:3 * i + 3]).abs().mean() for i in range(4))
 
 
-def colour_l1(recon: torch.Tensor, target: torch.Tensor, cell: int = 8) -> torch.Tensor:
-    """L1 between the diffuse maps averaged over cell x cell blocks (one latent cell at f = 8).
+def colour_l1(recon: torch.Tensor, target: torch.Tensor, cell: int = 8, map_index: int = 0) -> torch.Tensor:
+    """L1 between one map (0 the diffuse, 3 the specular) averaged over cell x cell blocks (one
+    latent cell at f = 8).
 
     Per-pixel L1 pulls a blurry reconstruction's colour only weakly (the signs of its pixel errors
     cancel around unreproduced detail), and the VQ learned to desaturate; this term sees the block
     colours alone."""
-    return (F.avg_pool2d(recon[:, :3], cell) - F.avg_pool2d(target[:, :3], cell)).abs().mean()
+    part = slice(3 * map_index, 3 * map_index + 3)
+    return (F.avg_pool2d(recon[:, part], cell) - F.avg_pool2d(target[:, part], cell)).abs().mean()
 
 
 def rendering_loss(recon: torch.Tensor, target: torch.Tensor, generator: torch.Generator, count: int = 2):

@@ -3,14 +3,15 @@
 `--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`).
 
 Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of
-the diffuse) (+ hinge PatchGAN after --disc-start, + VGG perceptual when --perceptual-weights is
-given). Unused codebook rows are re-seeded from encoder outputs every --restart-every steps.
+the diffuse, + --specular-colour-weight x that of the specular) (+ hinge PatchGAN after
+--disc-start, + VGG perceptual when --perceptual-weights is given). Unused codebook rows are re-seeded from encoder outputs every --restart-every steps.
 Resumes from RUN/state.pt.
 
 `--train decoder` freezes the encoders, 1x1 convolutions and codebooks and trains the decoder
 alone (as Stable Diffusion's fine-tuned VAE decoders were made): the latent space stays the same,
 so the diffusion model of the --init model folder still applies, and --model-out writes that model
-with the new decoder.
+with the new decoder. `--encoder-lr S` is a middle way: everything trains, the latent side at
+S x the rate, so the latents move less from the --init model's than the decoder does.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     if part == "decoder":
         for frozen in (vq.encoders, vq.quant_convs, vq.codebooks):
             frozen.requires_grad_(False)
-    opt = torch.optim.AdamW([p for p in vq.parameters() if p.requires_grad], lr=cfg.lr, betas=(0.5, 0.9),
-                            weight_decay=0.0)
+    encoder_lr = state.get("encoder_lr", 1.0) if state else cfg.encoder_lr  # a resumed run keeps its groups
+    opt = torch.optim.AdamW(_param_groups(vq, encoder_lr), lr=cfg.lr, betas=(0.5, 0.9), weight_decay=0.0)
     if state:
         opt.load_state_dict(state["opt"])
     restart_every = cfg.restart_every if part == "all" else 0  # frozen codebooks keep their codes
@@ -123,7 +124,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
                 _restart_dead_codes(vq, maps, unseeded, env)
                 fresh_codebooks = []
             for group in opt.param_groups:
-                group["lr"] = lr_at(step, cfg, deadline.minutes_left)
+                group["lr"] = lr_at(step, cfg, deadline.minutes_left) * group.get("lr_scale", 1.0)
             with autocast():
                 recon, codebook_loss, indices = vq_ddp(maps)
             recon = recon.float()
@@ -135,6 +136,10 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
                 colour = colour_l1(recon, maps)
                 loss = loss + cfg.colour_weight * colour
                 terms["colour"] = colour.item()
+            if cfg.specular_colour_weight:
+                specular_colour = colour_l1(recon, maps, map_index=3)
+                loss = loss + cfg.specular_colour_weight * specular_colour
+                terms["specular_colour"] = specular_colour.item()
             if perceptual is not None:
                 p = perceptual(recon, maps)
                 loss = loss + cfg.perceptual_weight * p
@@ -171,7 +176,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
             if env.main and (step % cfg.save_every == 0 or last):
                 save_state(run / "state.pt", {"vq": vq.state_dict(), "disc": disc.state_dict(), "opt": opt.state_dict(),
                                               "opt_d": opt_d.state_dict(), "step": step, "config": config.to_dict(),
-                                              "train": part})
+                                              "train": part, "encoder_lr": encoder_lr})
                 losses.plot()
             if last:
                 break
@@ -185,6 +190,21 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     if env.main and cfg.model_out:
         _write_model(vq, cfg)
     return vq
+
+
+def _param_groups(vq: MultiEncoderVQ, encoder_lr: float) -> list[dict]:
+    """The trainable parameters, the latent side (encoders, 1x1 convolutions, codebooks) at
+    `encoder_lr` x the rate where that is not 1: a slow latent side keeps the latents near an --init
+    model's, whose diffusion UNet learned to read them."""
+    latent_side = [p for m in (vq.encoders, vq.quant_convs, vq.codebooks) for p in m.parameters()]
+    ids = {id(p) for p in latent_side}
+    rest = [p for p in vq.parameters() if id(p) not in ids]
+    if encoder_lr == 1.0:
+        groups = [{"params": [p for p in vq.parameters() if p.requires_grad], "lr_scale": 1.0}]
+    else:
+        groups = [{"params": [p for p in rest if p.requires_grad], "lr_scale": 1.0},
+                  {"params": [p for p in latent_side if p.requires_grad], "lr_scale": encoder_lr}]
+    return [g for g in groups if g["params"]]  # --train decoder: the latent side is frozen
 
 
 def _write_model(vq: MultiEncoderVQ, cfg: VQTrainConfig) -> None:
