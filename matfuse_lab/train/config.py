@@ -148,6 +148,9 @@ class VQTrainConfig(TrainConfig):
                                     "--lr (below 1 the latents stay nearer the --init model's, whose UNet reads them)")
     metal_tints: float = option(0.0, "with --real: the probability that a real crop's metal takes another tint (its "
                                      "albedo times a random colour where metallic), so tinted metals are seen")
+    specular_tints: float = option(0.0, "the probability that a training sample's metal, procedural or real, takes "
+                                        "another tint (where its specular rises above a dielectric's); the "
+                                        "procedural metals are eight measured colours")
     train: str = option("all", "'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)",
                         choices=("all", "decoder"))
 
@@ -155,8 +158,9 @@ class VQTrainConfig(TrainConfig):
         super().__post_init__()
         if not 0 <= self.mix_maps <= 1:
             raise UsageError(f"mix_maps is a probability, between 0 and 1, not {self.mix_maps}")
-        if not 0 <= self.metal_tints <= 1:
-            raise UsageError(f"metal_tints is a probability, between 0 and 1, not {self.metal_tints}")
+        for name in ("metal_tints", "specular_tints"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise UsageError(f"{name} is a probability, between 0 and 1, not {getattr(self, name)}")
         if not 0 < self.encoder_lr <= 1:
             raise UsageError(f"encoder_lr is a share of --lr, above 0 and at most 1, not {self.encoder_lr}")
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from matfuse_usd.errors import UsageError
+from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
 from ..data.datasets import FolderDataset, MixedDataset, ProceduralDataset, RealPBRDataset
 from .config import parse_fold
 
@@ -83,6 +85,24 @@ def mix_maps(maps: torch.Tensor, probability: float, gen: torch.Generator) -> to
     mixed = torch.rand(b, generator=gen) < probability
     source = torch.where(mixed, torch.randint(b, (4, b), generator=gen), torch.arange(b))  # (4, B)
     return torch.cat([maps[source[i].to(maps.device), 3 * i:3 * i + 3] for i in range(4)], 1)
+
+
+def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator, spread: float = 0.35) -> torch.Tensor:
+    """(B, 12, H, W) packed maps -> the same, where each sample drawn with `probability` has its metal
+    under another tint: the linear specular times a random colour gain (each channel within 1 +- `spread`,
+    their mean 1), weighted by how far the specular rises above a dielectric's 0.04 (fully at 0.5, where
+    metals start), so a dielectric's specular stays as it was. The procedural metals' F0 are eight
+    measured ones: without tints a VQ learns a specular as the nearest of eight colours."""
+    b = maps.shape[0]
+    tinted = torch.rand(b, generator=gen) < probability
+    gain = 1 + spread * (2 * torch.rand(b, 3, generator=gen) - 1)
+    gain = (gain / gain.mean(dim=1, keepdim=True)).numpy()[:, :, None, None]
+    specular = srgb_to_linear((maps[:, 9:12].cpu().numpy() + 1) / 2)
+    metal = np.clip((specular.max(axis=1, keepdims=True) - 0.04) / 0.46, 0, 1)
+    out = linear_to_srgb(specular * (1 + metal * (gain - 1))) * 2 - 1
+    maps = maps.clone()
+    maps[tinted, 9:12] = torch.from_numpy(out).to(maps)[tinted]
+    return maps
 
 
 def collate_maps(items: list[dict]) -> dict:

@@ -1,6 +1,7 @@
 """`python -m matfuse_lab train vq`: the multi-encoder VQ-GAN.
 
-`--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`).
+`--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`);
+`--specular-tints P` gives metals other colours (`data.tint_speculars`).
 
 Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of
 the diffuse, + --specular-colour-weight x that of the specular) (+ hinge PatchGAN after
@@ -31,7 +32,7 @@ from matfuse_usd.model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
-from .data import build_dataset, collate_maps, fill_caches, loader_workers, mix_maps
+from .data import build_dataset, collate_maps, fill_caches, loader_workers, mix_maps, tint_speculars
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     losses = LossLog(run, enabled=env.main, start_step=step)
     render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
     mix_gen = torch.Generator().manual_seed(cfg.seed * 104729 + env.rank + step)
+    tint_gen = torch.Generator().manual_seed(cfg.seed * 15485863 + env.rank + step)
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
@@ -115,7 +117,10 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
             sampler.set_epoch(epoch)
         dataset.set_epoch(epoch)
         for batch in loader:
-            maps = batch["maps"].to(env.device)
+            maps = batch["maps"]
+            if cfg.specular_tints:
+                maps = tint_speculars(maps, cfg.specular_tints, tint_gen)
+            maps = maps.to(env.device)
             if cfg.mix_maps:
                 maps = mix_maps(maps, cfg.mix_maps, mix_gen)
             if fresh_codebooks:  # the others keep their --init codes
