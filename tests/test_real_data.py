@@ -147,3 +147,12 @@ def test_a_tinted_metal_keeps_its_brightness_and_detail_and_the_dielectric_parts
     assert torch.equal(plain[0]["maps"], RealPBRDataset(pair, size=64, seed=1, conditions=False)[0]["maps"])
     assert (tints[0]["maps"][9:] - plain[0]["maps"][9:]).abs().mean() > 0.02
     torch.testing.assert_close(tints[1]["maps"], plain[1]["maps"], atol=1e-4, rtol=0)  # sRGB round trip only
+
+
+def test_the_lab_reads_default_as_the_shipped_model_as_the_docs_benchmark_commands_name_it():
+    from matfuse_lab.train.common import read_config, read_vq
+    from matfuse_usd.model.checkpoint import DEFAULT_MODEL
+    from matfuse_usd.model.config import MatFuseConfig
+    assert read_config("default") == MatFuseConfig.load(DEFAULT_MODEL / "config.json")
+    config, weights = read_vq("default")
+    assert config == read_config("default").vq and "decoder.conv_out.weight" in weights

@@ -42,20 +42,26 @@ def setup_distributed(device: str = "auto") -> Dist:
     return Dist(rank, world, dev)
 
 
+def run_or_model_folder(path: str | Path) -> Path:
+    """`path`, or the model shipped in the package for "default" (as the plug-in's --model reads it)."""
+    from matfuse_usd.model.checkpoint import DEFAULT_MODEL
+    return DEFAULT_MODEL if str(path) == "default" else Path(path)
+
+
 def read_config(path: str | Path):
-    """The MatFuseConfig of a run folder (its state.pt) or a model folder."""
+    """The MatFuseConfig of a run folder (its state.pt), a model folder or "default"."""
     from matfuse_usd.model.config import MatFuseConfig
-    path = Path(path)
+    path = run_or_model_folder(path)
     if (path / "state.pt").is_file():
         return MatFuseConfig.from_dict(load_state(path / "state.pt")["config"])
     return MatFuseConfig.load(path / "config.json")
 
 
 def read_vq(path: str | Path):
-    """(VQConfig, VQ state dict) of a VQ run folder (its state.pt) or a model folder."""
+    """(VQConfig, VQ state dict) of a VQ run folder (its state.pt), a model folder or "default"."""
     from matfuse_usd.model.checkpoint import from_pretrained
     from matfuse_usd.model.config import MatFuseConfig
-    path = Path(path)
+    path = run_or_model_folder(path)
     if (path / "state.pt").is_file():
         state = load_state(path / "state.pt")
         return MatFuseConfig.from_dict(state["config"]).vq, state["vq"]
