@@ -387,5 +387,8 @@ def test_specular_tints_recolour_metals_only_at_their_brightness(tmp_path):
     assert len({tuple(c.round(3)) for c in colours}) == 4  # each steel its own tint ...
     assert (colours.max(axis=1) - colours.min(axis=1)).min() > 0.05  # ... a hue, where steel is nearly grey
     np.testing.assert_allclose(colours.mean(axis=1), np.mean(METALS_F0["steel"]), atol=0.01)  # as bright
+    dark = torch.full((2, 12, 4, 4), float(linear_to_srgb(np.float32(0.1))) * 2 - 1)  # a weathered metal's F0
+    dark_colours = srgb_to_linear((tint_speculars(dark, 1.0, gen)[:, 9:12, 0, 0].numpy() + 1) / 2)
+    assert (dark_colours.max(axis=1) - dark_colours.min(axis=1)).min() > 0.01  # tinted too (0.04-0.5 ramp: < 0.0092)
     with pytest.raises(ValueError, match="specular_tints"):
         VQTrainConfig(out=str(tmp_path), specular_tints=2)

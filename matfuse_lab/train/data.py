@@ -90,15 +90,16 @@ def mix_maps(maps: torch.Tensor, probability: float, gen: torch.Generator) -> to
 def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator, spread: float = 0.35) -> torch.Tensor:
     """(B, 12, H, W) packed maps -> the same, where each sample drawn with `probability` has its metal
     under another tint: the linear specular times a random colour gain (each channel within 1 +- `spread`,
-    their mean 1), weighted by how far the specular rises above a dielectric's 0.04 (fully at 0.5, where
-    metals start), so a dielectric's specular stays as it was. The procedural metals' F0 are eight
-    measured ones: without tints a VQ learns a specular as the nearest of eight colours."""
+    their mean 1), weighted by how far the specular rises above any dielectric's (not at all below 0.06,
+    fully from 0.12: dark metals such as a weathered panel's 0.08 are tinted too), so a dielectric's
+    specular stays as it was. The procedural metals' F0 are eight measured ones: without tints a VQ learns a
+    specular as the nearest of eight colours (benchmarks/vq_metal_colours.py)."""
     b = maps.shape[0]
     tinted = torch.rand(b, generator=gen) < probability
     gain = 1 + spread * (2 * torch.rand(b, 3, generator=gen) - 1)
     gain = (gain / gain.mean(dim=1, keepdim=True)).numpy()[:, :, None, None]
     specular = srgb_to_linear((maps[:, 9:12].cpu().numpy() + 1) / 2)
-    metal = np.clip((specular.max(axis=1, keepdims=True) - 0.04) / 0.46, 0, 1)
+    metal = np.clip((specular.max(axis=1, keepdims=True) - 0.06) / 0.06, 0, 1)  # dielectrics: 0.02-0.055
     out = linear_to_srgb(specular * (1 + metal * (gain - 1))) * 2 - 1
     maps = maps.clone()
     maps[tinted, 9:12] = torch.from_numpy(out).to(maps)[tinted]
