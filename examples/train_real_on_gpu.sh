@@ -4,7 +4,10 @@
 #
 #   bash examples/train_real_on_gpu.sh OUT_DIR [MINUTES] [REAL_FOLDER]
 #
-# OUT_DIR/vq       the VQ run (state.pt, losses.csv): every part trains (encoders, codebooks, decoder)
+# OUT_DIR/vq       the VQ run (state.pt, losses.csv): every part trains (encoders, codebooks, decoder);
+#                  metals (a scan's by its metalness map, any item's by its specular level) under
+#                  random colour gains and the specular's block colour in the loss, so that a metal's
+#                  hue survives the round trip
 # OUT_DIR/ldm      the UNet run on the new VQ's latents (encoded once, flipped copies too)
 # OUT_DIR/model    the model folder
 # OUT_DIR/deliver  what to bring back: config.json, empty_prompt.safetensors, model.safetensors in
@@ -46,7 +49,8 @@ if [ ! -f "$out/vq/.done" ]; then
     python -m matfuse_lab train vq --out "$out/vq" --init "$init" --train all "${common[@]}" \
         --minutes "$vq_minutes" --cooldown-minutes "$(awk "BEGIN { print $vq_minutes * 0.3 }")" \
         --batch "${VQ_BATCH:-64}" --crop "${VQ_CROP:-128}" --lr 2e-4 --disc-start 1000000000 \
-        --restart-every 50 --colour-weight 2 --mix-maps 0.5
+        --restart-every 50 --colour-weight 2 --mix-maps 0.5 --metal-tints 0.75 --specular-colour-weight 2 \
+        --specular-tints 0.5
     touch "$out/vq/.done"
 fi
 
