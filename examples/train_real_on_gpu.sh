@@ -6,8 +6,8 @@
 #
 # OUT_DIR/vq       the VQ run (state.pt, losses.csv): every part trains (encoders, codebooks, decoder);
 #                  metals (a scan's by its metalness map, any item's by its specular level) under
-#                  random colour gains and the specular's block colour in the loss, so that a metal's
-#                  hue survives the round trip
+#                  random colour gains and the specular's block colour in the loss (on CPU this brought
+#                  flat metals' colours closer; a held-out textured coloured metal still comes back grey)
 # OUT_DIR/ldm      the UNet run on the new VQ's latents (encoded once, flipped copies too)
 # OUT_DIR/model    the model folder
 # OUT_DIR/deliver  what to bring back: config.json, empty_prompt.safetensors, model.safetensors in
