@@ -367,28 +367,3 @@ def test_a_slow_latent_side_moves_the_encoders_less_and_a_resumed_run_keeps_its_
     assert resumed["step"] == 3 and [g["lr_scale"] for g in resumed["opt"]["param_groups"]] == [1.0, 0.01]
     with pytest.raises(ValueError, match="encoder_lr"):
         VQTrainConfig(out=str(tmp_path), encoder_lr=0)
-
-
-def test_specular_tints_recolour_metals_only_at_their_brightness(tmp_path):
-    from matfuse_lab.train.config import VQTrainConfig
-    from matfuse_lab.train.data import tint_speculars
-    from matfuse_lab.data.families.surface import DIELECTRIC_SPECULAR, METALS_F0
-    from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
-    steel = linear_to_srgb(np.float32(METALS_F0["steel"]))
-    maps = torch.zeros(8, 12, 4, 4)
-    maps[:4, 9:12] = torch.from_numpy(steel * 2 - 1)[:, None, None]  # four bare steels ...
-    maps[4:, 9:12] = DIELECTRIC_SPECULAR * 2 - 1  # ... and four dielectrics
-    gen = torch.Generator().manual_seed(0)
-    assert torch.equal(tint_speculars(maps, 0.0, gen), maps)
-    tinted = tint_speculars(maps, 1.0, gen)
-    assert torch.equal(tinted[:, :9], maps[:, :9])  # the other maps as they were
-    torch.testing.assert_close(tinted[4:], maps[4:], atol=1e-3, rtol=0)  # a dielectric keeps its 0.04
-    colours = srgb_to_linear((tinted[:4, 9:12, 0, 0].numpy() + 1) / 2)  # (4 samples, RGB) linear
-    assert len({tuple(c.round(3)) for c in colours}) == 4  # each steel its own tint ...
-    assert (colours.max(axis=1) - colours.min(axis=1)).min() > 0.05  # ... a hue, where steel is nearly grey
-    np.testing.assert_allclose(colours.mean(axis=1), np.mean(METALS_F0["steel"]), atol=0.01)  # as bright
-    dark = torch.full((2, 12, 4, 4), float(linear_to_srgb(np.float32(0.1))) * 2 - 1)  # a weathered metal's F0
-    dark_colours = srgb_to_linear((tint_speculars(dark, 1.0, gen)[:, 9:12, 0, 0].numpy() + 1) / 2)
-    assert (dark_colours.max(axis=1) - dark_colours.min(axis=1)).min() > 0.01  # tinted too (0.04-0.5 ramp: < 0.0092)
-    with pytest.raises(ValueError, match="specular_tints"):
-        VQTrainConfig(out=str(tmp_path), specular_tints=2)

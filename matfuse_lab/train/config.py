@@ -151,6 +151,9 @@ class VQTrainConfig(TrainConfig):
     specular_tints: float = option(0.0, "the probability that a training sample's metal, procedural or real, takes "
                                         "another tint (where its specular rises above a dielectric's); the "
                                         "procedural metals are eight measured colours")
+    specular_tint_hues: str = option("gain", "--specular-tints' colours: 'gain', the specular times 1 +- 0.35 per "
+                                             "channel; 'measured', the Physically Based database's 32 metal "
+                                             "hues at 0-2x saturation", choices=("gain", "measured"))
     train: str = option("all", "'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)",
                         choices=("all", "decoder"))
 

@@ -11,6 +11,7 @@ from torch.utils.data import DataLoader
 
 from matfuse_usd.errors import UsageError
 from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
+from matfuse_usd.priors.lexicon import database
 from ..data.datasets import FolderDataset, MixedDataset, ProceduralDataset, RealPBRDataset
 from .config import parse_fold
 
@@ -87,20 +88,37 @@ def mix_maps(maps: torch.Tensor, probability: float, gen: torch.Generator) -> to
     return torch.cat([maps[source[i].to(maps.device), 3 * i:3 * i + 3] for i in range(4)], 1)
 
 
-def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator, spread: float = 0.35) -> torch.Tensor:
+def measured_metal_hues() -> torch.Tensor:
+    """(32, 3) the Physically Based database's metals' F0 as hues: each row over its mean, so mean 1."""
+    f0 = torch.tensor([m.f0 for m in database().values() if m.metal])
+    return f0 / f0.mean(dim=1, keepdim=True)
+
+
+def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator, spread: float = 0.35,
+                   hues: torch.Tensor | None = None) -> torch.Tensor:
     """(B, 12, H, W) packed maps -> the same, where each sample drawn with `probability` has its metal
-    under another tint: the linear specular times a random colour gain (each channel within 1 +- `spread`,
-    their mean 1), weighted by how far the specular rises above any dielectric's (not at all below 0.06,
-    fully from 0.12: dark metals such as a weathered panel's 0.08 are tinted too), so a dielectric's
-    specular stays as it was. The procedural metals' F0 are eight measured ones: without tints a VQ learns a
-    specular as the nearest of eight colours (benchmarks/vq_metal_colours.py)."""
+    under another tint, weighted by how far the specular rises above any dielectric's (not at all below
+    0.06, fully from 0.12: dark metals such as a weathered panel's 0.08 are tinted too), so a dielectric's
+    specular stays as it was. The tint is the linear specular times a random colour gain (each channel
+    within 1 +- `spread`, their mean 1) or, given `hues` (N, 3), its per-pixel grey times one of them at a
+    random saturation (0-2x: beyond the database's gold, as some scans' gold is; the crop darkened
+    where a channel would pass 1, so its pattern stays): a gain around a grey steel never reaches a
+    gold, and a VQ learns the hues it sees, not a hue code. The procedural metals' F0 are eight
+    measured ones: without tints a VQ learns a specular as the nearest of eight colours
+    (benchmarks/vq_metal_colours.py)."""
     b = maps.shape[0]
     tinted = torch.rand(b, generator=gen) < probability
-    gain = 1 + spread * (2 * torch.rand(b, 3, generator=gen) - 1)
-    gain = (gain / gain.mean(dim=1, keepdim=True)).numpy()[:, :, None, None]
-    specular = srgb_to_linear((maps[:, 9:12].cpu().numpy() + 1) / 2)
+    specular = srgb_to_linear((maps[:, 9:12].cpu().numpy() + 1) / 2)  # (B, 3, H, W) linear
+    if hues is None:
+        gain = 1 + spread * (2 * torch.rand(b, 3, generator=gen) - 1)
+        target = specular * (gain / gain.mean(dim=1, keepdim=True)).numpy()[:, :, None, None]
+    else:
+        hue = hues[torch.randint(len(hues), (b,), generator=gen)]
+        hue = (1 + 2 * torch.rand(b, 1, generator=gen) * (hue - 1)).clamp(min=0)
+        target = specular.mean(axis=1, keepdims=True) * hue.numpy()[:, :, None, None]
+        target /= np.maximum(target.max(axis=(1, 2, 3), keepdims=True), 1)  # darker, not clipped flat
     metal = np.clip((specular.max(axis=1, keepdims=True) - 0.06) / 0.06, 0, 1)  # dielectrics: 0.02-0.055
-    out = linear_to_srgb(specular * (1 + metal * (gain - 1))) * 2 - 1
+    out = linear_to_srgb(np.clip(specular + metal * (target - specular), 0, 1)) * 2 - 1
     maps = maps.clone()
     maps[tinted, 9:12] = torch.from_numpy(out).to(maps)[tinted]
     return maps

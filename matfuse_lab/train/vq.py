@@ -32,7 +32,8 @@ from matfuse_usd.model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
-from .data import build_dataset, collate_maps, fill_caches, loader_workers, mix_maps, tint_speculars
+from .data import (build_dataset, collate_maps, fill_caches, loader_workers, measured_metal_hues, mix_maps,
+                   tint_speculars)
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
 log = logging.getLogger(__name__)
@@ -107,6 +108,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
     mix_gen = torch.Generator().manual_seed(cfg.seed * 104729 + env.rank + step)
     tint_gen = torch.Generator().manual_seed(cfg.seed * 15485863 + env.rank + step)
+    tint_hues = measured_metal_hues() if cfg.specular_tint_hues == "measured" else None
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
@@ -119,7 +121,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
         for batch in loader:
             maps = batch["maps"]
             if cfg.specular_tints:
-                maps = tint_speculars(maps, cfg.specular_tints, tint_gen)
+                maps = tint_speculars(maps, cfg.specular_tints, tint_gen, hues=tint_hues)
             maps = maps.to(env.device)
             if cfg.mix_maps:
                 maps = mix_maps(maps, cfg.mix_maps, mix_gen)
