@@ -6,7 +6,7 @@ import torch
 
 from matfuse_lab.data.families.surface import DIELECTRIC_SPECULAR, METALS_F0
 from matfuse_lab.train.config import VQTrainConfig
-from matfuse_lab.train.data import measured_metal_hues, tint_speculars
+from matfuse_lab.train.data import any_hues, measured_metal_hues, tint_speculars
 from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
 
 
@@ -61,3 +61,16 @@ def test_measured_hues_reach_gold_and_copper_from_a_grey_steel():
     brightness = colours.mean(axis=1)  # kept, but where a saturated hue's channel clips at 1 (anodised red)
     assert np.median(brightness) == pytest.approx(np.mean(METALS_F0["steel"]), abs=0.005)
     assert brightness.max() < np.mean(METALS_F0["steel"]) + 0.005
+
+
+def test_any_hues_span_the_chroma_plane_up_to_a_scan_gold():
+    hues = any_hues(4096, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(hues.mean(dim=1), torch.ones(4096))
+    assert hues.min() >= -1e-6  # no channel below black
+    assert {int(i) for i in hues.argmax(dim=1)} == {0, 1, 2}  # reds, greens and blues
+    # A scan's gold (its specular's hue 1.91 1.08 0.01) is near full saturation, far beyond the database's.
+    assert ((hues[:, 2] / hues[:, 0] < 0.05) & (hues[:, 0] > hues[:, 1])).float().mean() > 0.01
+    maps = steels_and_dielectrics()
+    tinted = tint_speculars(maps, 1.0, torch.Generator().manual_seed(0), hues="any")
+    torch.testing.assert_close(tinted[4:], maps[4:], atol=1e-3, rtol=0)
+    assert np.ptp(linear_speculars(tinted[:4]), axis=1).min() > 0.01

@@ -94,14 +94,23 @@ def measured_metal_hues() -> torch.Tensor:
     return f0 / f0.mean(dim=1, keepdim=True)
 
 
+def any_hues(count: int, gen: torch.Generator) -> torch.Tensor:
+    """(count, 3) hues (mean 1) of uniform angle and uniform saturation, from grey up to a channel at 0."""
+    angle = 2 * torch.pi * torch.rand(count, generator=gen)
+    u, v = torch.tensor([1.0, -1.0, 0.0]) / 2 ** 0.5, torch.tensor([1.0, 1.0, -2.0]) / 6 ** 0.5  # span the chroma plane
+    direction = angle.cos()[:, None] * u + angle.sin()[:, None] * v
+    reach = 1 / (-direction).amax(dim=1, keepdim=True)  # where the lowest channel reaches 0
+    return 1 + torch.rand(count, 1, generator=gen) * reach * direction
+
+
 def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator, spread: float = 0.35,
-                   hues: torch.Tensor | None = None) -> torch.Tensor:
+                   hues: torch.Tensor | str | None = None) -> torch.Tensor:
     """(B, 12, H, W) packed maps -> the same, where each sample drawn with `probability` has its metal
     under another tint, weighted by how far the specular rises above any dielectric's (not at all below
     0.06, fully from 0.12: dark metals such as a weathered panel's 0.08 are tinted too), so a dielectric's
     specular stays as it was. The tint is the linear specular times a random colour gain (each channel
-    within 1 +- `spread`, their mean 1) or, given `hues` (N, 3), its per-pixel grey times one of them at a
-    random saturation (0-2x: beyond the database's gold, as some scans' gold is; the crop darkened
+    within 1 +- `spread`, their mean 1) or its per-pixel grey times a hue: with `hues` "any", one of
+    `any_hues`; given `hues` (N, 3), one of them at a random saturation (0-2x: beyond the database's gold, as some scans' gold is; the crop darkened
     where a channel would pass 1, so its pattern stays): a gain around a grey steel never reaches a
     gold, and a VQ learns the hues it sees, not a hue code. The procedural metals' F0 are eight
     measured ones: without tints a VQ learns a specular as the nearest of eight colours
@@ -113,8 +122,11 @@ def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator,
         gain = 1 + spread * (2 * torch.rand(b, 3, generator=gen) - 1)
         target = specular * (gain / gain.mean(dim=1, keepdim=True)).numpy()[:, :, None, None]
     else:
-        hue = hues[torch.randint(len(hues), (b,), generator=gen)]
-        hue = (1 + 2 * torch.rand(b, 1, generator=gen) * (hue - 1)).clamp(min=0)
+        if isinstance(hues, str):  # "any"
+            hue = any_hues(b, gen)
+        else:
+            hue = hues[torch.randint(len(hues), (b,), generator=gen)]
+            hue = (1 + 2 * torch.rand(b, 1, generator=gen) * (hue - 1)).clamp(min=0)
         target = specular.mean(axis=1, keepdims=True) * hue.numpy()[:, :, None, None]
         target /= np.maximum(target.max(axis=(1, 2, 3), keepdims=True), 1)  # darker, not clipped flat
     metal = np.clip((specular.max(axis=1, keepdims=True) - 0.06) / 0.06, 0, 1)  # dielectrics: 0.02-0.055

@@ -108,7 +108,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
     mix_gen = torch.Generator().manual_seed(cfg.seed * 104729 + env.rank + step)
     tint_gen = torch.Generator().manual_seed(cfg.seed * 15485863 + env.rank + step)
-    tint_hues = measured_metal_hues() if cfg.specular_tint_hues == "measured" else None
+    tint_hues = {"gain": None, "measured": measured_metal_hues(), "any": "any"}[cfg.specular_tint_hues]
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
