@@ -8,6 +8,7 @@
 #                  metals (a scan's by its metalness map, any item's by its specular level) under
 #                  random colour gains and the specular's block colour in the loss (on CPU this brought
 #                  flat metals' colours closer; a held-out textured coloured metal still comes back grey)
+#                  (judge that with HOLD_OUT=1/4 and `python benchmarks/vq_metal_hues.py default OUT_DIR/vq`)
 # OUT_DIR/ldm      the UNet run on the new VQ's latents (encoded once, flipped copies too)
 # OUT_DIR/model    the model folder
 # OUT_DIR/deliver  what to bring back: config.json, empty_prompt.safetensors, model.safetensors in
