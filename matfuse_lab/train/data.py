@@ -109,12 +109,11 @@ def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator,
     under another tint, weighted by how far the specular rises above any dielectric's (not at all below
     0.06, fully from 0.12: dark metals such as a weathered panel's 0.08 are tinted too), so a dielectric's
     specular stays as it was. The tint is the linear specular times a random colour gain (each channel
-    within 1 +- `spread`, their mean 1) or its per-pixel grey times a hue: with `hues` "any", one of
-    `any_hues`; given `hues` (N, 3), one of them at a random saturation (0-2x: beyond the database's gold, as some scans' gold is; the crop darkened
-    where a channel would pass 1, so its pattern stays): a gain around a grey steel never reaches a
-    gold, and a VQ learns the hues it sees, not a hue code. The procedural metals' F0 are eight
-    measured ones: without tints a VQ learns a specular as the nearest of eight colours
-    (benchmarks/vq_metal_colours.py)."""
+    within 1 +- `spread`, their mean 1), or its per-pixel grey times a hue: with `hues` "any", one of
+    `any_hues`; given `hues` (N, 3), one of them at a random 0-2x saturation (beyond the database's
+    gold, as some scans' gold is). A hue that would take a channel past 1 darkens the crop rather than
+    flattening its pattern. The procedural metals' F0 are eight measured ones: without tints a VQ
+    learns a specular as the nearest of eight colours (benchmarks/vq_metal_colours.py)."""
     b = maps.shape[0]
     tinted = torch.rand(b, generator=gen) < probability
     specular = srgb_to_linear((maps[:, 9:12].cpu().numpy() + 1) / 2)  # (B, 3, H, W) linear

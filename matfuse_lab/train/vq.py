@@ -1,7 +1,7 @@
 """`python -m matfuse_lab train vq`: the multi-encoder VQ-GAN.
 
 `--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`);
-`--specular-tints P` gives metals other colours (`data.tint_speculars`).
+`--specular-tints P` gives metals other colours (`data.tint_speculars`; `--specular-tint-hues` which).
 
 Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of
 the diffuse, + --specular-colour-weight x that of the specular) (+ hinge PatchGAN after
