@@ -153,7 +153,7 @@ class VQTrainConfig(TrainConfig):
                                         "procedural metals are eight measured colours")
     specular_tint_hues: str = option("gain", "--specular-tints' colours: 'gain', the specular times 1 +- 0.35 per "
                                              "channel; 'measured', the Physically Based database's 32 metal "
-                                             "hues at 0-2x saturation; 'any', any hue at any saturation",
+                                             "hues, up to twice as saturated; 'any', any hue at any saturation",
                                      choices=("gain", "measured", "any"))
     train: str = option("all", "'decoder': freeze encoders and codebooks (keeps the latent space; needs --init)",
                         choices=("all", "decoder"))
