@@ -6,7 +6,7 @@ import torch
 
 from matfuse_lab.data.families.surface import DIELECTRIC_SPECULAR, METALS_F0
 from matfuse_lab.train.config import VQTrainConfig
-from matfuse_lab.train.data import any_hues, measured_metal_hues, tint_speculars
+from matfuse_lab.train.data import any_hues, measured_hues, measured_metal_hues, tint_speculars
 from matfuse_usd.maps import linear_to_srgb, srgb_to_linear
 
 
@@ -47,7 +47,7 @@ def test_measured_hues_reach_gold_and_copper_from_a_grey_steel():
     assert hues.shape == (32, 3)
     torch.testing.assert_close(hues.mean(dim=1), torch.ones(32))
     maps = steels_and_dielectrics().repeat(64, 1, 1, 1)  # 256 steels and dielectrics
-    tinted = tint_speculars(maps, 1.0, torch.Generator().manual_seed(0), hues=hues)
+    tinted = tint_speculars(maps, 1.0, torch.Generator().manual_seed(0), hues=measured_hues)
     metal = tinted.reshape(64, 8, 12, 4, 4)[:, :4].reshape(256, 12, 4, 4)
     torch.testing.assert_close(tinted.reshape(64, 8, 12, 4, 4)[:, 4:], maps.reshape(64, 8, 12, 4, 4)[:, 4:],
                                atol=1e-3, rtol=0)  # dielectrics as they were
@@ -71,6 +71,6 @@ def test_any_hues_span_the_chroma_plane_up_to_a_scan_gold():
     # A scan's gold (its specular's hue 1.91 1.08 0.01) is near full saturation, far beyond the database's.
     assert ((hues[:, 2] / hues[:, 0] < 0.05) & (hues[:, 0] > hues[:, 1])).float().mean() > 0.01
     maps = steels_and_dielectrics()
-    tinted = tint_speculars(maps, 1.0, torch.Generator().manual_seed(0), hues="any")
+    tinted = tint_speculars(maps, 1.0, torch.Generator().manual_seed(0), hues=any_hues)
     torch.testing.assert_close(tinted[4:], maps[4:], atol=1e-3, rtol=0)
     assert np.ptp(linear_speculars(tinted[:4]), axis=1).min() > 0.01

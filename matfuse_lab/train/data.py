@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -103,15 +104,22 @@ def any_hues(count: int, gen: torch.Generator) -> torch.Tensor:
     return 1 + torch.rand(count, 1, generator=gen) * reach * direction
 
 
+def measured_hues(count: int, gen: torch.Generator) -> torch.Tensor:
+    """(count, 3) hues (mean 1): the database's metals', each at a random 0-2x saturation (beyond the
+    database's gold, as some scans' gold is)."""
+    hues = measured_metal_hues()
+    hue = hues[torch.randint(len(hues), (count,), generator=gen)]
+    return (1 + 2 * torch.rand(count, 1, generator=gen) * (hue - 1)).clamp(min=0)
+
+
 def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator, spread: float = 0.35,
-                   hues: torch.Tensor | str | None = None) -> torch.Tensor:
+                   hues: Callable[[int, torch.Generator], torch.Tensor] | None = None) -> torch.Tensor:
     """(B, 12, H, W) packed maps -> the same, where each sample drawn with `probability` has its metal
     under another tint, weighted by how far the specular rises above any dielectric's (not at all below
     0.06, fully from 0.12: dark metals such as a weathered panel's 0.08 are tinted too), so a dielectric's
     specular stays as it was. The tint is the linear specular times a random colour gain (each channel
-    within 1 +- `spread`, their mean 1), or its per-pixel grey times a hue: with `hues` "any", one of
-    `any_hues`; given `hues` (N, 3), one of them at a random 0-2x saturation (beyond the database's
-    gold, as some scans' gold is). A hue that would take a channel past 1 darkens the crop rather than
+    within 1 +- `spread`, their mean 1), or its per-pixel grey times a hue drawn by `hues`
+    (`measured_hues`, `any_hues`). A hue that would take a channel past 1 darkens the crop rather than
     flattening its pattern. The procedural metals' F0 are eight measured ones: without tints a VQ
     learns a specular as the nearest of eight colours (benchmarks/vq_metal_colours.py)."""
     b = maps.shape[0]
@@ -121,11 +129,7 @@ def tint_speculars(maps: torch.Tensor, probability: float, gen: torch.Generator,
         gain = 1 + spread * (2 * torch.rand(b, 3, generator=gen) - 1)
         target = specular * (gain / gain.mean(dim=1, keepdim=True)).numpy()[:, :, None, None]
     else:
-        if isinstance(hues, str):  # "any"
-            hue = any_hues(b, gen)
-        else:
-            hue = hues[torch.randint(len(hues), (b,), generator=gen)]
-            hue = (1 + 2 * torch.rand(b, 1, generator=gen) * (hue - 1)).clamp(min=0)
+        hue = hues(b, gen)
         target = specular.mean(axis=1, keepdims=True) * hue.numpy()[:, :, None, None]
         target /= np.maximum(target.max(axis=(1, 2, 3), keepdims=True), 1)  # darker, not clipped flat
     metal = np.clip((specular.max(axis=1, keepdims=True) - 0.06) / 0.06, 0, 1)  # dielectrics: 0.02-0.055

@@ -1,7 +1,7 @@
 """`python -m matfuse_lab train vq`: the multi-encoder VQ-GAN.
 
 `--mix-maps P` recombines the maps of a batch across materials (see `data.mix_maps`);
-`--specular-tints P` gives metals other colours (`data.tint_speculars`; `--specular-tint-hues` which).
+`--specular-tints P` gives metals other colours (`data.tint_speculars`), of `--specular-tint-hues`.
 
 Loss: per-map L1 + codebook/commitment + rendering MSE (+ --colour-weight x block colour L1 of
 the diffuse, + --specular-colour-weight x that of the specular) (+ hinge PatchGAN after
@@ -32,7 +32,7 @@ from matfuse_usd.model.vq import MultiEncoderVQ
 from .common import (Deadline, LossLog, cleanup_distributed, load_state, lr_at, read_config, read_vq, save_state,
                      setup_distributed, sync_buffers, warm_start)
 from .config import VQTrainConfig
-from .data import (build_dataset, collate_maps, fill_caches, loader_workers, measured_metal_hues, mix_maps,
+from .data import (any_hues, build_dataset, collate_maps, fill_caches, loader_workers, measured_hues, mix_maps,
                    tint_speculars)
 from .losses import PatchDiscriminator, VGGPerceptual, colour_l1, hinge_d_loss, per_map_l1, rendering_loss
 
@@ -108,7 +108,7 @@ def train_vq(cfg: VQTrainConfig) -> torch.nn.Module:
     render_gen = torch.Generator().manual_seed(cfg.seed * 7919 + env.rank + step)
     mix_gen = torch.Generator().manual_seed(cfg.seed * 104729 + env.rank + step)
     tint_gen = torch.Generator().manual_seed(cfg.seed * 15485863 + env.rank + step)
-    tint_hues = {"gain": None, "measured": measured_metal_hues(), "any": "any"}[cfg.specular_tint_hues]
+    tint_hues = {"gain": None, "measured": measured_hues, "any": any_hues}[cfg.specular_tint_hues]
     usage = torch.zeros(4, config.vq.n_embed, dtype=torch.long)
     autocast = (lambda: torch.autocast(env.device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
 
